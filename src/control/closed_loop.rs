@@ -1,0 +1,163 @@
+//! The closed loop of the paper's Fig. 1: `y = P(u + f + d)`, `u = C(r - y)`, `d = H(z) nu`.
+//!
+//! This is how ivnn makes datasets when no machine is at hand, and how it measures the
+//! tracking error a learned feedforward leaves on the noiseless loop.
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha20Rng;
+use rand_distr::{Distribution, Normal};
+
+use super::plant::StribeckPlant;
+use super::tf::TransferFunction;
+
+/// Why a closed-loop simulation cannot run or did not finish.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum LoopError {
+    /// The controller has direct feedthrough, which would make `u(k)` depend on `y(k)`.
+    #[error("controller must be strictly proper (numerator degree below denominator degree)")]
+    ControllerNotStrictlyProper,
+    /// The feedforward signal has another length than the reference.
+    #[error("feedforward has {got} samples, the reference has {expected}")]
+    FeedforwardLength {
+        /// Reference length.
+        expected: usize,
+        /// Feedforward length.
+        got: usize,
+    },
+    /// The noise standard deviation is negative or not finite.
+    #[error("sigma must be finite and >= 0, got {0}")]
+    Sigma(f64),
+    /// The output ran away: the loop is unstable with these settings.
+    #[error("closed loop is unstable: |y| exceeded {limit} m at sample {k}")]
+    Unstable {
+        /// 0-based sample index.
+        k: usize,
+        /// Bound that was crossed, m.
+        limit: f64,
+    },
+    /// The plant's forward solve failed.
+    #[error("plant forward solve did not converge at sample {k}")]
+    Plant {
+        /// 0-based sample index.
+        k: usize,
+    },
+}
+
+/// Plant, feedback controller and disturbance filter of one closed loop.
+#[derive(Debug, Clone)]
+pub struct ClosedLoop {
+    /// The plant P.
+    pub plant: StribeckPlant,
+    /// Feedback controller C(z), strictly proper.
+    pub controller: TransferFunction,
+    /// Disturbance filter H(z) that colours the white noise nu.
+    pub disturbance: TransferFunction,
+}
+
+/// The signals of one closed-loop run, all of the reference's length, sample k at index
+/// k-1. Forces in N, positions in m.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LoopSignals {
+    /// Reference r, m.
+    pub r: Vec<f64>,
+    /// Feedback controller output u = C(r - y), N. This is what a machine logs as "u".
+    pub u: Vec<f64>,
+    /// Plant output y, m.
+    pub y: Vec<f64>,
+    /// True input disturbance d = H nu, N.
+    pub d: Vec<f64>,
+    /// Feedforward f applied, N (zeros when none).
+    pub f: Vec<f64>,
+}
+
+/// Bound on |y| (m) past which a run counts as unstable.
+pub const RUNAWAY_LIMIT: f64 = 1e3;
+
+/// The paper's feedback controller `C(z) = (123.38 z - 122.76) / (z^2 - 1.908 z + 0.91)`.
+pub fn paper_controller() -> TransferFunction {
+    TransferFunction {
+        num: vec![123.38, -122.76],
+        den: vec![1.0, -1.908, 0.91],
+    }
+}
+
+/// The paper's disturbance filter `H(z) = (0.8048 z^2 - 1.61 z + 0.8048) / (z^2 - 1.57 z + 0.65)`.
+pub fn paper_disturbance() -> TransferFunction {
+    TransferFunction {
+        num: vec![0.8048, -1.61, 0.8048],
+        den: vec![1.0, -1.57, 0.65],
+    }
+}
+
+/// White Gaussian noise nu of standard deviation `sigma` from a ChaCha20 stream: the same
+/// seed gives the same sequence on every platform.
+pub fn white_noise(n: usize, sigma: f64, seed: u64) -> Result<Vec<f64>, LoopError> {
+    if !(sigma.is_finite() && sigma >= 0.0) {
+        return Err(LoopError::Sigma(sigma));
+    }
+    if sigma == 0.0 {
+        return Ok(vec![0.0; n]);
+    }
+    let mut rng = ChaCha20Rng::seed_from_u64(seed);
+    let normal = Normal::new(0.0, sigma).map_err(|_| LoopError::Sigma(sigma))?;
+    Ok((0..n).map(|_| normal.sample(&mut rng)).collect())
+}
+
+impl ClosedLoop {
+    /// Runs the loop on reference `r` with optional feedforward `f` and disturbance noise
+    /// of standard deviation `sigma` (N, before H) drawn from `seed`.
+    pub fn simulate(
+        &self,
+        r: &[f64],
+        f: Option<&[f64]>,
+        sigma: f64,
+        seed: u64,
+    ) -> Result<LoopSignals, LoopError> {
+        if !self.controller.is_strictly_proper() {
+            return Err(LoopError::ControllerNotStrictlyProper);
+        }
+        let n = r.len();
+        if let Some(f) = f
+            && f.len() != n
+        {
+            return Err(LoopError::FeedforwardLength {
+                expected: n,
+                got: f.len(),
+            });
+        }
+        let nu = white_noise(n, sigma, seed)?;
+        let d = self.disturbance.simulate(&nu);
+        let ff = f.map(<[f64]>::to_vec).unwrap_or_else(|| vec![0.0; n]);
+        let mut c = self.controller.filter();
+        let mut u = Vec::with_capacity(n);
+        let mut y = Vec::with_capacity(n);
+        let (mut y1, mut y2) = (0.0, 0.0);
+        for k in 0..n {
+            // Strictly proper C: u(k) is fixed by errors up to k-1.
+            let uk = c.peek();
+            let ut = uk + ff[k] + d[k];
+            let yk = self
+                .plant
+                .solve_output(ut, y1, y2)
+                .ok_or(LoopError::Plant { k })?;
+            if !yk.is_finite() || yk.abs() > RUNAWAY_LIMIT {
+                return Err(LoopError::Unstable {
+                    k,
+                    limit: RUNAWAY_LIMIT,
+                });
+            }
+            c.step(r[k] - yk);
+            u.push(uk);
+            y.push(yk);
+            y2 = y1;
+            y1 = yk;
+        }
+        Ok(LoopSignals {
+            r: r.to_vec(),
+            u,
+            y,
+            d,
+            f: ff,
+        })
+    }
+}

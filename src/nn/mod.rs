@@ -1,0 +1,7 @@
+//! The feedforward model: forward pass, analytic Jacobian, and its JSON document.
+
+pub mod document;
+pub mod network;
+
+pub use document::{FORMAT_V1, LayerDocument, ModelDocument};
+pub use network::{Activation, InputTransform, LayerShape, ModelError, Network, Workspace};

@@ -1,0 +1,488 @@
+//! The feedforward network `F_phi` of the paper's eq. (9) and (16): a delay line of `p`
+//! lags, a fixed input transform `T`, tanh hidden layers and a linear output neuron, with
+//! its analytic parameter Jacobian by backpropagation.
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha20Rng;
+use rand_distr::{Distribution, Uniform};
+use serde::{Deserialize, Serialize};
+
+/// Element-wise activation of a layer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Activation {
+    /// Hyperbolic tangent, the paper's hidden-layer choice.
+    Tanh,
+    /// Identity, for the output neuron.
+    Linear,
+}
+
+impl Activation {
+    #[inline]
+    fn apply(self, z: f64) -> f64 {
+        match self {
+            Activation::Tanh => z.tanh(),
+            Activation::Linear => z,
+        }
+    }
+
+    /// Derivative expressed through the activation's output `a`.
+    #[inline]
+    fn slope_from_output(self, a: f64) -> f64 {
+        match self {
+            Activation::Tanh => 1.0 - a * a,
+            Activation::Linear => 1.0,
+        }
+    }
+}
+
+/// Shape of one dense layer: `n_out x n_in` weights, `n_out` biases, where its parameters
+/// start in the flat vector.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct LayerShape {
+    /// Inputs to the layer.
+    pub n_in: usize,
+    /// Neurons in the layer.
+    pub n_out: usize,
+    /// Activation applied to `W h + b`.
+    pub activation: Activation,
+    /// Offset of `W[0][0]` in the parameter vector; the bias follows the weights.
+    pub offset: usize,
+}
+
+impl LayerShape {
+    /// Number of parameters (weights and biases).
+    pub fn n_params(&self) -> usize {
+        self.n_out * (self.n_in + 1)
+    }
+}
+
+/// The fixed input transform applied to the delay line.
+#[derive(Debug, Clone, PartialEq)]
+pub enum InputTransform {
+    /// Backward-difference basis `[x, dx, d2x, ...]`: row i is the i-th backward difference
+    /// divided by `ts^i` (the paper's `T` for p = 2).
+    Derivative,
+    /// A given `(p+1) x (p+1)` matrix, row-major.
+    Matrix(Vec<Vec<f64>>),
+}
+
+/// The derivative-basis matrix for `lags` lags at sample time `ts` (s), row-major.
+pub fn derivative_basis(lags: usize, ts: f64) -> Vec<Vec<f64>> {
+    let n = lags + 1;
+    (0..n)
+        .map(|i| {
+            let scale = ts.powi(i as i32);
+            let mut binom = 1.0;
+            (0..n)
+                .map(|j| {
+                    if j > i {
+                        return 0.0;
+                    }
+                    let c = if j % 2 == 0 { binom } else { -binom } / scale;
+                    binom = binom * (i - j) as f64 / (j + 1) as f64;
+                    c
+                })
+                .collect()
+        })
+        .collect()
+}
+
+/// Why a network description is unusable. `path` is a JSON pointer into the model
+/// document so a user can find the offending entry.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{path}: {reason}")]
+pub struct ModelError {
+    /// JSON pointer of the offending entry, e.g. `/layers/1/weights/3`.
+    pub path: String,
+    /// What is wrong.
+    pub reason: String,
+}
+
+impl ModelError {
+    pub(crate) fn new(path: impl Into<String>, reason: impl Into<String>) -> Self {
+        Self {
+            path: path.into(),
+            reason: reason.into(),
+        }
+    }
+}
+
+/// Largest network accepted, in parameters; keeps a request from asking for gigabytes.
+pub const MAX_PARAMS: usize = 100_000;
+
+/// A feedforward network with its parameters. Input: delay line
+/// `[x(k), x(k-1), ..., x(k-p)]` of a position signal (m); output: force (N).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Network {
+    /// Sample time the transform was built for, s.
+    pub ts: f64,
+    /// Number of lags p of the delay line.
+    pub lags: usize,
+    /// `(p+1) x (p+1)` input transform, row-major.
+    pub transform: Vec<f64>,
+    /// Layer shapes, input to output; the last has one linear neuron.
+    pub layers: Vec<LayerShape>,
+    /// Parameter vector phi: layer by layer, weights row-major, then the bias.
+    pub params: Vec<f64>,
+}
+
+/// Scratch space for one forward/backward pass, reused across samples.
+#[derive(Debug, Clone)]
+pub struct Workspace {
+    /// Activations per layer, index 0 = transformed input.
+    acts: Vec<Vec<f64>>,
+    /// Backpropagated sensitivities per layer.
+    deltas: Vec<Vec<f64>>,
+}
+
+impl Network {
+    /// A network with zero parameters of the given architecture: `hidden` tanh layers
+    /// sizes, one linear output.
+    pub fn new(
+        ts: f64,
+        lags: usize,
+        transform: &InputTransform,
+        hidden: &[usize],
+    ) -> Result<Self, ModelError> {
+        if !(ts.is_finite() && ts > 0.0) {
+            return Err(ModelError::new("/ts", "must be positive and finite (s)"));
+        }
+        let n = lags + 1;
+        if lags > 64 {
+            return Err(ModelError::new("/lags", "at most 64 lags"));
+        }
+        let rows = match transform {
+            InputTransform::Derivative => derivative_basis(lags, ts),
+            InputTransform::Matrix(m) => m.clone(),
+        };
+        if rows.len() != n {
+            return Err(ModelError::new(
+                "/input_transform",
+                format!("must have lags + 1 = {n} rows, has {}", rows.len()),
+            ));
+        }
+        let mut t = Vec::with_capacity(n * n);
+        for (i, row) in rows.iter().enumerate() {
+            if row.len() != n {
+                return Err(ModelError::new(
+                    format!("/input_transform/{i}"),
+                    format!("must have {n} entries, has {}", row.len()),
+                ));
+            }
+            if let Some(j) = row.iter().position(|v| !v.is_finite()) {
+                return Err(ModelError::new(
+                    format!("/input_transform/{i}/{j}"),
+                    "must be finite",
+                ));
+            }
+            t.extend_from_slice(row);
+        }
+        let mut sizes = vec![n];
+        for (i, &h) in hidden.iter().enumerate() {
+            if h == 0 {
+                return Err(ModelError::new(
+                    format!("/hidden/{i}"),
+                    "a layer needs at least one neuron",
+                ));
+            }
+            sizes.push(h);
+        }
+        sizes.push(1);
+        let mut layers = Vec::new();
+        let mut offset = 0usize;
+        for w in sizes.windows(2) {
+            let activation = if layers.len() + 2 == sizes.len() {
+                Activation::Linear
+            } else {
+                Activation::Tanh
+            };
+            let shape = LayerShape {
+                n_in: w[0],
+                n_out: w[1],
+                activation,
+                offset,
+            };
+            offset = offset.saturating_add(shape.n_params());
+            layers.push(shape);
+        }
+        if offset > MAX_PARAMS {
+            return Err(ModelError::new(
+                "/hidden",
+                format!("network has {offset} parameters, at most {MAX_PARAMS} allowed"),
+            ));
+        }
+        Ok(Self {
+            ts,
+            lags,
+            transform: t,
+            layers,
+            params: vec![0.0; offset],
+        })
+    }
+
+    /// Number of parameters N_phi (161 for the paper's network).
+    pub fn n_params(&self) -> usize {
+        self.params.len()
+    }
+
+    /// Glorot-uniform weights (limit `sqrt(6/(n_in+n_out))`), zero biases, from a ChaCha20
+    /// stream seeded with `seed`: the same seed gives the same network everywhere.
+    pub fn randomize(&mut self, seed: u64) {
+        let mut rng = ChaCha20Rng::seed_from_u64(seed);
+        for layer in &self.layers {
+            let lim = (6.0 / (layer.n_in + layer.n_out) as f64).sqrt();
+            let dist = Uniform::new_inclusive(-lim, lim).expect("finite positive limit");
+            let nw = layer.n_in * layer.n_out;
+            for w in &mut self.params[layer.offset..layer.offset + nw] {
+                *w = dist.sample(&mut rng);
+            }
+            for b in &mut self.params[layer.offset + nw..layer.offset + layer.n_params()] {
+                *b = 0.0;
+            }
+        }
+    }
+
+    /// Scratch buffers sized for this architecture.
+    pub fn workspace(&self) -> Workspace {
+        let mut acts = vec![vec![0.0; self.lags + 1]];
+        let mut deltas = vec![vec![0.0; self.lags + 1]];
+        for l in &self.layers {
+            acts.push(vec![0.0; l.n_out]);
+            deltas.push(vec![0.0; l.n_out]);
+        }
+        Workspace { acts, deltas }
+    }
+
+    /// Index of a first-layer weight `W0(i, j)` (0-based row = neuron, column = input) in
+    /// the parameter vector. The paper's Fig. 4 tracks W0(3,1) (1-based) = `w0_index(2, 0)`.
+    pub fn w0_index(&self, i: usize, j: usize) -> usize {
+        self.layers[0].offset + i * self.layers[0].n_in + j
+    }
+
+    /// Forward pass on one delay line `window = [x(k), x(k-1), ..., x(k-p)]` (m) with the
+    /// given parameters; leaves the activations in `ws` for [`Network::backprop`].
+    #[inline]
+    pub fn forward_with(&self, params: &[f64], window: &[f64], ws: &mut Workspace) -> f64 {
+        let n = self.lags + 1;
+        {
+            let a0 = &mut ws.acts[0];
+            for (i, a) in a0.iter_mut().enumerate() {
+                let row = &self.transform[i * n..(i + 1) * n];
+                *a = row.iter().zip(window).map(|(t, x)| t * x).sum();
+            }
+        }
+        for (l, layer) in self.layers.iter().enumerate() {
+            let (prev, next) = ws.acts.split_at_mut(l + 1);
+            let input = &prev[l];
+            let out = &mut next[0];
+            let w = &params[layer.offset..layer.offset + layer.n_in * layer.n_out];
+            let b =
+                &params[layer.offset + layer.n_in * layer.n_out..layer.offset + layer.n_params()];
+            for i in 0..layer.n_out {
+                let row = &w[i * layer.n_in..(i + 1) * layer.n_in];
+                let z = b[i] + dot(row, input);
+                out[i] = layer.activation.apply(z);
+            }
+        }
+        ws.acts[self.layers.len()][0]
+    }
+
+    /// Writes dF/dphi at the sample last passed to [`Network::forward_with`] into `grad`
+    /// (length N_phi, same order as the parameters).
+    #[inline]
+    pub fn backprop(&self, params: &[f64], ws: &mut Workspace, grad: &mut [f64]) {
+        let nl = self.layers.len();
+        {
+            let last = &self.layers[nl - 1];
+            let a = &ws.acts[nl];
+            for i in 0..last.n_out {
+                ws.deltas[nl][i] = last.activation.slope_from_output(a[i]);
+            }
+        }
+        for l in (0..nl).rev() {
+            let layer = &self.layers[l];
+            let nw = layer.n_in * layer.n_out;
+            let (dprev, dnext) = ws.deltas.split_at_mut(l + 1);
+            let delta = &dnext[0];
+            let input = &ws.acts[l];
+            let g = &mut grad[layer.offset..layer.offset + layer.n_params()];
+            let (gw, gb) = g.split_at_mut(nw);
+            for i in 0..layer.n_out {
+                let di = delta[i];
+                let row = &mut gw[i * layer.n_in..(i + 1) * layer.n_in];
+                for (r, &x) in row.iter_mut().zip(input) {
+                    *r = di * x;
+                }
+                gb[i] = di;
+            }
+            if l > 0 {
+                let below = &self.layers[l - 1];
+                let w = &params[layer.offset..layer.offset + nw];
+                let dp = &mut dprev[l];
+                dp.iter_mut().for_each(|v| *v = 0.0);
+                for i in 0..layer.n_out {
+                    let di = delta[i];
+                    let row = &w[i * layer.n_in..(i + 1) * layer.n_in];
+                    for (d, &wij) in dp.iter_mut().zip(row) {
+                        *d += wij * di;
+                    }
+                }
+                for (d, &a) in dp.iter_mut().zip(&ws.acts[l]) {
+                    *d *= below.activation.slope_from_output(a);
+                }
+            }
+        }
+    }
+
+    /// F(x(k)) for each k in `range` (0-based sample indices, each `>= lags`) of `signal`,
+    /// written to `out` in order.
+    pub fn outputs_into(
+        &self,
+        params: &[f64],
+        signal: &[f64],
+        range: std::ops::Range<usize>,
+        ws: &mut Workspace,
+        out: &mut [f64],
+    ) {
+        let mut window = vec![0.0; self.lags + 1];
+        for (o, k) in out.iter_mut().zip(range) {
+            fill_window(signal, k, &mut window);
+            *o = self.forward_with(params, &window, ws);
+        }
+    }
+
+    /// The feedforward the network gives on a whole signal, of the signal's length: values
+    /// before the start are padded with the first sample (how a reference is evaluated).
+    pub fn evaluate(&self, signal: &[f64]) -> Vec<f64> {
+        if signal.is_empty() {
+            return Vec::new();
+        }
+        let p = self.lags;
+        let mut padded = vec![signal[0]; p];
+        padded.extend_from_slice(signal);
+        let mut out = vec![0.0; signal.len()];
+        let mut ws = self.workspace();
+        self.outputs_into(&self.params, &padded, p..padded.len(), &mut ws, &mut out);
+        out
+    }
+}
+
+/// Fills `window = [x(k), x(k-1), ..., x(k-p)]`.
+#[inline]
+pub fn fill_window(signal: &[f64], k: usize, window: &mut [f64]) {
+    for (j, w) in window.iter_mut().enumerate() {
+        *w = signal[k - j];
+    }
+}
+
+#[inline]
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn paper_net(seed: u64) -> Network {
+        let mut net = Network::new(1e-3, 2, &InputTransform::Derivative, &[10, 10]).unwrap();
+        net.randomize(seed);
+        net
+    }
+
+    #[test]
+    fn paper_network_has_161_parameters() {
+        assert_eq!(paper_net(1).n_params(), 161);
+    }
+
+    #[test]
+    fn derivative_basis_is_the_papers_t() {
+        let t = derivative_basis(2, 1e-3);
+        let expect = [[1.0, 0.0, 0.0], [1e3, -1e3, 0.0], [1e6, -2e6, 1e6]];
+        for i in 0..3 {
+            for j in 0..3 {
+                assert!((t[i][j] - expect[i][j]).abs() <= 1e-9 * expect[i][j].abs().max(1.0));
+            }
+        }
+        // Third order: binomial row [1, -3, 3, -1] / ts^3.
+        let t3 = derivative_basis(3, 0.5);
+        assert_eq!(t3[3], vec![8.0, -24.0, 24.0, -8.0]);
+    }
+
+    #[test]
+    fn jacobian_matches_central_differences() {
+        let mut net = paper_net(7);
+        // Non-zero biases so every parameter path is exercised.
+        for (i, p) in net.params.iter_mut().enumerate() {
+            *p += 0.01 * ((i as f64) * 0.37).sin();
+        }
+        let mut ws = net.workspace();
+        let mut grad = vec![0.0; net.n_params()];
+        for window in [
+            [0.1, 0.0999, 0.0997],
+            [-0.05, -0.0502, -0.0501],
+            [0.0, 0.0, 0.0],
+        ] {
+            net.forward_with(&net.params, &window, &mut ws);
+            net.backprop(&net.params, &mut ws, &mut grad);
+            for i in 0..net.n_params() {
+                let h = 1e-6 * (1.0 + net.params[i].abs());
+                let mut pp = net.params.clone();
+                pp[i] += h;
+                let fp = net.forward_with(&pp, &window, &mut ws);
+                pp[i] -= 2.0 * h;
+                let fm = net.forward_with(&pp, &window, &mut ws);
+                let fd = (fp - fm) / (2.0 * h);
+                let scale = grad[i].abs().max(1e-3);
+                assert!(
+                    (fd - grad[i]).abs() <= 1e-6 * scale,
+                    "param {i}: analytic {} vs fd {fd}",
+                    grad[i]
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn linear_network_is_exactly_linear_map() {
+        // No hidden layers: F = w . T window + b.
+        let mut net = Network::new(1e-3, 2, &InputTransform::Derivative, &[]).unwrap();
+        net.params = vec![2.0, 0.5, 5.0, 0.25];
+        let window = [0.3, 0.2999, 0.2997];
+        let mut ws = net.workspace();
+        let x = 0.3;
+        let dx = (0.3 - 0.2999) / 1e-3;
+        let d2x = (0.3 - 2.0 * 0.2999 + 0.2997) / 1e-6;
+        let expect = 2.0 * x + 0.5 * dx + 5.0 * d2x + 0.25;
+        let got = net.forward_with(&net.params, &window, &mut ws);
+        assert!((got - expect).abs() < 1e-9);
+    }
+
+    #[test]
+    fn glorot_init_is_seeded_and_bounded() {
+        let a = paper_net(42);
+        let b = paper_net(42);
+        let c = paper_net(43);
+        assert_eq!(a.params, b.params);
+        assert_ne!(a.params, c.params);
+        let l0 = a.layers[0];
+        let lim = (6.0f64 / 13.0).sqrt();
+        assert!(a.params[..30].iter().all(|w| w.abs() <= lim));
+        assert!(a.params[30..40].iter().all(|&b| b == 0.0));
+        assert_eq!(l0.n_params(), 40);
+    }
+
+    #[test]
+    fn evaluate_pads_with_first_sample() {
+        let net = paper_net(3);
+        let signal = [0.2, 0.21, 0.23, 0.26];
+        let f = net.evaluate(&signal);
+        assert_eq!(f.len(), 4);
+        let mut ws = net.workspace();
+        let first = net.forward_with(&net.params, &[0.2, 0.2, 0.2], &mut ws);
+        let third = net.forward_with(&net.params, &[0.23, 0.21, 0.2], &mut ws);
+        assert_eq!(f[0], first);
+        assert_eq!(f[2], third);
+    }
+}

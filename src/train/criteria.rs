@@ -1,0 +1,677 @@
+//! The LS and IV criteria of the paper's eq. (10) and (20) over the samples
+//! `k = p+1 .. N`, evaluated in chunks so that no `N x N_phi` matrix is ever held: memory
+//! beyond the dataset stays the same whatever N is.
+//!
+//! Each pass walks the samples in chunks of [`CHUNK`]: the network's Jacobian for the chunk
+//! (one column per sample) is formed and immediately folded into the small normal matrices
+//! with faer's matrix product. With several threads, the samples are split into one
+//! contiguous block per thread and the blocks' sums are added in block order, so a run is
+//! bit-for-bit repeatable for a given seed and thread count.
+
+use std::ops::Range;
+
+use faer::linalg::matmul::matmul;
+use faer::linalg::matmul::triangular::{BlockStructure, matmul as tri_matmul};
+use faer::{Accum, Mat, MatMut, MatRef, Par};
+use serde::{Deserialize, Serialize};
+
+use crate::nn::Network;
+use crate::nn::network::fill_window;
+
+/// Samples per chunk: large enough for the matrix product to run near peak, small enough
+/// that the chunk's Jacobian (N_phi x CHUNK doubles, 1.3 MB for 161 parameters) stays in
+/// cache.
+pub const CHUNK: usize = 1024;
+
+/// Which instrumental variables z(k) to use (SPEC section 2).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum InstrumentKind {
+    /// The paper's: `z(k) = [r(k), r(k-1), ..., r(k-L+1)]`.
+    ReferenceLags,
+    /// The same lags of the output y of another realization recorded with the same reference.
+    DatasetOutputLags,
+    /// `z(k) = dF/dphi` on the delay line of the noise-free reference at the initial
+    /// parameters. Not in the paper.
+    ReferenceJacobian,
+}
+
+/// The signal instruments are built from, with how many columns and whether a constant
+/// column is added.
+#[derive(Debug, Clone)]
+pub enum InstrumentSource {
+    /// Lags of a signal (the reference, or another realization's output), of the
+    /// dataset's length. Before the start, values equal the first sample.
+    Lags {
+        /// The lagged signal.
+        signal: Vec<f64>,
+        /// Number of lags L (columns).
+        count: usize,
+    },
+    /// Jacobian of the network at `params` on the delay line of `reference`.
+    Jacobian {
+        /// Noise-free reference, m.
+        reference: Vec<f64>,
+        /// Parameters at which the Jacobian is taken (the initial ones).
+        params: Vec<f64>,
+    },
+}
+
+/// Instruments Z ready to use: rows z(k) for the training samples.
+#[derive(Debug, Clone)]
+pub struct Instruments {
+    /// Where z(k) comes from.
+    pub source: InstrumentSource,
+    /// Adds a column of ones (penalizes an output offset where the reference is constant).
+    pub constant: bool,
+}
+
+impl Instruments {
+    /// Number of instrument columns L (the IV residual's length).
+    pub fn len(&self) -> usize {
+        let base = match &self.source {
+            InstrumentSource::Lags { count, .. } => *count,
+            InstrumentSource::Jacobian { params, .. } => params.len(),
+        };
+        base + usize::from(self.constant)
+    }
+
+    /// Whether there are no columns (never true for a valid set).
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Writes z(k) for k in `range` as the columns of `zt` (L x range.len(), column-major).
+    fn fill(
+        &self,
+        net: &Network,
+        range: Range<usize>,
+        zt: &mut [f64],
+        ws: &mut crate::nn::Workspace,
+    ) {
+        let l = self.len();
+        match &self.source {
+            InstrumentSource::Lags { signal, count } => {
+                for (col, k) in zt.chunks_exact_mut(l).zip(range) {
+                    // Values before the start equal the first sample.
+                    let direct = (k + 1).min(*count);
+                    for (j, z) in col[..direct].iter_mut().enumerate() {
+                        *z = signal[k - j];
+                    }
+                    col[direct..*count].fill(signal[0]);
+                }
+            }
+            InstrumentSource::Jacobian { reference, params } => {
+                let mut window = vec![0.0; net.lags + 1];
+                let p = params.len();
+                for (col, k) in zt.chunks_exact_mut(l).zip(range) {
+                    fill_window(reference, k, &mut window);
+                    net.forward_with(params, &window, ws);
+                    net.backprop(params, ws, &mut col[..p]);
+                }
+            }
+        }
+        if self.constant {
+            for col in zt.chunks_exact_mut(l) {
+                col[l - 1] = 1.0;
+            }
+        }
+    }
+}
+
+/// The training criterion.
+#[derive(Debug, Clone)]
+pub enum Criterion {
+    /// Least squares: residual `u - F(y)`, length N - p.
+    Ls,
+    /// Instrumental variables: residual `Z^T (u - F(y))`, length L.
+    Iv(Instruments),
+}
+
+/// Why a criterion cannot be set up on the given data.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CriterionError {
+    /// Two signals that must be aligned have different lengths.
+    #[error("{field} has {got} samples, expected {expected}")]
+    Length {
+        /// The signal's name.
+        field: &'static str,
+        /// Length expected (the dataset's N).
+        expected: usize,
+        /// Its length.
+        got: usize,
+    },
+    /// Fewer samples than the delay line needs.
+    #[error("{n} samples is too few for {lags} lags: need at least {}", lags + 1)]
+    TooFewSamples {
+        /// N.
+        n: usize,
+        /// p.
+        lags: usize,
+    },
+    /// A NaN or infinity in a signal.
+    #[error("{field}[{index}] is not finite")]
+    NonFinite {
+        /// The signal's name.
+        field: &'static str,
+        /// 0-based sample index.
+        index: usize,
+    },
+    /// An instrument set with no columns.
+    #[error("instruments need at least one lag")]
+    NoInstruments,
+}
+
+/// Checks that a signal is finite, naming the first bad sample.
+pub fn check_finite(field: &'static str, x: &[f64]) -> Result<(), CriterionError> {
+    match x.iter().position(|v| !v.is_finite()) {
+        Some(index) => Err(CriterionError::NonFinite { field, index }),
+        None => Ok(()),
+    }
+}
+
+/// Sums that one pass over the samples accumulates.
+struct Partial {
+    /// `sum e^2` for LS; unused for IV (its cost is `|s|^2`, formed after the sum).
+    sse: f64,
+    /// LS: `J_F^T e` (N_phi); IV: `s = Z^T e` (L).
+    vec: Vec<f64>,
+    /// LS: lower triangle of `J_F^T J_F` (N_phi x N_phi); IV: `A = Z^T J_F` (L x N_phi).
+    /// Empty when only the cost is asked for.
+    mat: Mat<f64>,
+}
+
+/// The linearization the optimizer needs at one point: cost, gradient `g = J^T res`, and
+/// `G = J^T J`, where `res` is the criterion's residual and `J = d res / d phi`.
+#[derive(Debug, Clone)]
+pub struct Linearization {
+    /// `|res|^2`.
+    pub cost: f64,
+    /// Gradient `J^T res` (half the gradient of the cost).
+    pub gradient: Vec<f64>,
+    /// Gauss-Newton matrix `J^T J`, full (both triangles).
+    pub normal: Mat<f64>,
+}
+
+/// One criterion on one dataset: the closed-loop signals u (N) and y (m), the network
+/// architecture, and the thread count used for a pass.
+pub struct Objective<'a> {
+    net: &'a Network,
+    u: &'a [f64],
+    y: &'a [f64],
+    criterion: Criterion,
+    pool: Option<rayon::ThreadPool>,
+    threads: usize,
+}
+
+impl<'a> Objective<'a> {
+    /// Sets up a criterion; `threads` >= 1 worker threads split each pass.
+    pub fn new(
+        net: &'a Network,
+        u: &'a [f64],
+        y: &'a [f64],
+        criterion: Criterion,
+        threads: usize,
+    ) -> Result<Self, CriterionError> {
+        let n = u.len();
+        if y.len() != n {
+            return Err(CriterionError::Length {
+                field: "y",
+                expected: n,
+                got: y.len(),
+            });
+        }
+        if n <= net.lags {
+            return Err(CriterionError::TooFewSamples { n, lags: net.lags });
+        }
+        check_finite("u", u)?;
+        check_finite("y", y)?;
+        if let Criterion::Iv(ins) = &criterion {
+            match &ins.source {
+                InstrumentSource::Lags { signal, count } => {
+                    if *count == 0 {
+                        return Err(CriterionError::NoInstruments);
+                    }
+                    if signal.len() != n {
+                        return Err(CriterionError::Length {
+                            field: "instruments",
+                            expected: n,
+                            got: signal.len(),
+                        });
+                    }
+                    check_finite("instruments", signal)?;
+                }
+                InstrumentSource::Jacobian { reference, params } => {
+                    if reference.len() != n {
+                        return Err(CriterionError::Length {
+                            field: "r",
+                            expected: n,
+                            got: reference.len(),
+                        });
+                    }
+                    if params.len() != net.n_params() {
+                        return Err(CriterionError::Length {
+                            field: "instrument parameters",
+                            expected: net.n_params(),
+                            got: params.len(),
+                        });
+                    }
+                    check_finite("r", reference)?;
+                }
+            }
+        }
+        let threads = threads.max(1);
+        let pool = if threads > 1 {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .thread_name(|i| format!("ivnn-pass-{i}"))
+                .build()
+                .ok()
+        } else {
+            None
+        };
+        Ok(Self {
+            net,
+            u,
+            y,
+            criterion,
+            pool,
+            threads,
+        })
+    }
+
+    /// Number of parameters.
+    pub fn n_params(&self) -> usize {
+        self.net.n_params()
+    }
+
+    /// The samples the criterion sums over: 0-based `p .. N`.
+    pub fn samples(&self) -> Range<usize> {
+        self.net.lags..self.u.len()
+    }
+
+    /// Length of the residual vector: N - p for LS, L for IV.
+    pub fn residual_len(&self) -> usize {
+        match &self.criterion {
+            Criterion::Ls => self.samples().len(),
+            Criterion::Iv(ins) => ins.len(),
+        }
+    }
+
+    /// The criterion's value `|res|^2` at `params`.
+    pub fn cost(&self, params: &[f64]) -> f64 {
+        let part = self.pass(params, false);
+        match self.criterion {
+            Criterion::Ls => part.sse,
+            Criterion::Iv(_) => part.vec.iter().map(|s| s * s).sum(),
+        }
+    }
+
+    /// Cost, gradient and Gauss–Newton matrix at `params`.
+    pub fn linearize(&self, params: &[f64]) -> Linearization {
+        let part = self.pass(params, true);
+        let p = self.n_params();
+        match self.criterion {
+            Criterion::Ls => {
+                // res = u - F: J = -J_F, so g = -J_F^T e and G = J_F^T J_F.
+                let mut normal = part.mat;
+                for j in 0..p {
+                    for i in 0..j {
+                        normal[(i, j)] = normal[(j, i)];
+                    }
+                }
+                Linearization {
+                    cost: part.sse,
+                    gradient: part.vec.iter().map(|v| -v).collect(),
+                    normal,
+                }
+            }
+            Criterion::Iv(_) => {
+                // res = s = Z^T e, J = -A with A = Z^T J_F: G = A^T A, g = -A^T s.
+                let a = part.mat.as_ref();
+                let s = MatRef::from_column_major_slice(&part.vec, part.vec.len(), 1);
+                let mut normal = Mat::<f64>::zeros(p, p);
+                matmul(
+                    normal.as_mut(),
+                    Accum::Replace,
+                    a.transpose(),
+                    a,
+                    1.0,
+                    Par::Seq,
+                );
+                let mut g = Mat::<f64>::zeros(p, 1);
+                matmul(g.as_mut(), Accum::Replace, a.transpose(), s, -1.0, Par::Seq);
+                Linearization {
+                    cost: part.vec.iter().map(|v| v * v).sum(),
+                    gradient: (0..p).map(|i| g[(i, 0)]).collect(),
+                    normal,
+                }
+            }
+        }
+    }
+
+    fn pass(&self, params: &[f64], jacobian: bool) -> Partial {
+        let range = self.samples();
+        let blocks = split(range, self.threads);
+        let parts: Vec<Partial> = match &self.pool {
+            Some(pool) => pool.install(|| {
+                use rayon::prelude::*;
+                blocks
+                    .par_iter()
+                    .map(|b| self.block(params, b.clone(), jacobian))
+                    .collect()
+            }),
+            None => blocks
+                .iter()
+                .map(|b| self.block(params, b.clone(), jacobian))
+                .collect(),
+        };
+        let mut iter = parts.into_iter();
+        let mut total = iter.next().expect("at least one block");
+        for part in iter {
+            total.sse += part.sse;
+            for (a, b) in total.vec.iter_mut().zip(&part.vec) {
+                *a += b;
+            }
+            if jacobian {
+                total.mat += &part.mat;
+            }
+        }
+        total
+    }
+
+    fn block(&self, params: &[f64], range: Range<usize>, jacobian: bool) -> Partial {
+        let net = self.net;
+        let p = net.n_params();
+        let mut ws = net.workspace();
+        let mut zws = net.workspace();
+        let mut window = vec![0.0; net.lags + 1];
+        let mut e = vec![0.0; CHUNK];
+        let mut jt = if jacobian {
+            vec![0.0; p * CHUNK]
+        } else {
+            Vec::new()
+        };
+        let (l, mut zt) = match &self.criterion {
+            Criterion::Ls => (0, Vec::new()),
+            Criterion::Iv(ins) => (ins.len(), vec![0.0; ins.len() * CHUNK]),
+        };
+        let vec_len = if l == 0 { p } else { l };
+        let mut part = Partial {
+            sse: 0.0,
+            vec: vec![0.0; if l == 0 && !jacobian { 0 } else { vec_len }],
+            mat: if jacobian {
+                Mat::zeros(if l == 0 { p } else { l }, p)
+            } else {
+                Mat::zeros(0, 0)
+            },
+        };
+        let mut start = range.start;
+        while start < range.end {
+            let end = (start + CHUNK).min(range.end);
+            let b = end - start;
+            for (s, k) in (start..end).enumerate() {
+                fill_window(self.y, k, &mut window);
+                let f = net.forward_with(params, &window, &mut ws);
+                e[s] = self.u[k] - f;
+                if jacobian {
+                    net.backprop(params, &mut ws, &mut jt[s * p..(s + 1) * p]);
+                }
+            }
+            let ev = MatRef::from_column_major_slice(&e[..b], b, 1);
+            match &self.criterion {
+                Criterion::Ls => {
+                    part.sse += e[..b].iter().map(|v| v * v).sum::<f64>();
+                    if jacobian {
+                        let j = MatRef::from_column_major_slice(&jt[..p * b], p, b);
+                        tri_matmul(
+                            part.mat.as_mut(),
+                            BlockStructure::TriangularLower,
+                            Accum::Add,
+                            j,
+                            BlockStructure::Rectangular,
+                            j.transpose(),
+                            BlockStructure::Rectangular,
+                            1.0,
+                            Par::Seq,
+                        );
+                        matmul(col_mut(&mut part.vec), Accum::Add, j, ev, 1.0, Par::Seq);
+                    }
+                }
+                Criterion::Iv(ins) => {
+                    ins.fill(net, start..end, &mut zt[..l * b], &mut zws);
+                    let z = MatRef::from_column_major_slice(&zt[..l * b], l, b);
+                    matmul(col_mut(&mut part.vec), Accum::Add, z, ev, 1.0, Par::Seq);
+                    if jacobian {
+                        let j = MatRef::from_column_major_slice(&jt[..p * b], p, b);
+                        matmul(
+                            part.mat.as_mut(),
+                            Accum::Add,
+                            z,
+                            j.transpose(),
+                            1.0,
+                            Par::Seq,
+                        );
+                    }
+                }
+            }
+            start = end;
+        }
+        part
+    }
+}
+
+fn col_mut(v: &mut [f64]) -> MatMut<'_, f64> {
+    let n = v.len();
+    MatMut::from_column_major_slice_mut(v, n, 1)
+}
+
+/// Splits a range into `parts` contiguous blocks of nearly equal length (at least one).
+fn split(range: Range<usize>, parts: usize) -> Vec<Range<usize>> {
+    let n = range.len();
+    let parts = parts.clamp(1, n.max(1));
+    (0..parts)
+        .map(|i| range.start + i * n / parts..range.start + (i + 1) * n / parts)
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nn::InputTransform;
+
+    fn setup() -> (Network, Vec<f64>, Vec<f64>, Vec<f64>) {
+        let mut net = Network::new(1e-3, 2, &InputTransform::Derivative, &[6, 5]).unwrap();
+        net.randomize(5);
+        let n = 2500;
+        let r: Vec<f64> = (0..n).map(|k| 0.1 * (k as f64 * 0.004).sin()).collect();
+        let y: Vec<f64> = r
+            .iter()
+            .enumerate()
+            .map(|(k, v)| v + 1e-5 * (k as f64 * 0.7).cos())
+            .collect();
+        let u: Vec<f64> = (0..n).map(|k| (k as f64 * 0.01).sin()).collect();
+        (net, u, y, r)
+    }
+
+    /// Dense residual and Jacobian by brute force, for checking the chunked sums.
+    fn dense(obj: &Objective, params: &[f64]) -> (Vec<f64>, Vec<Vec<f64>>) {
+        let net = obj.net;
+        let mut ws = net.workspace();
+        let mut window = vec![0.0; net.lags + 1];
+        let mut e = Vec::new();
+        let mut jf = Vec::new();
+        for k in obj.samples() {
+            fill_window(obj.y, k, &mut window);
+            let f = net.forward_with(params, &window, &mut ws);
+            let mut g = vec![0.0; net.n_params()];
+            net.backprop(params, &mut ws, &mut g);
+            e.push(obj.u[k] - f);
+            jf.push(g);
+        }
+        match &obj.criterion {
+            Criterion::Ls => (
+                e,
+                jf.iter().map(|g| g.iter().map(|v| -v).collect()).collect(),
+            ),
+            Criterion::Iv(ins) => {
+                let l = ins.len();
+                let mut zws = net.workspace();
+                let mut res = vec![0.0; l];
+                let mut jac = vec![vec![0.0; net.n_params()]; l];
+                let mut z = vec![0.0; l];
+                for (s, k) in obj.samples().enumerate() {
+                    ins.fill(net, k..k + 1, &mut z, &mut zws);
+                    for i in 0..l {
+                        res[i] += z[i] * e[s];
+                        for (jj, g) in jac[i].iter_mut().zip(&jf[s]) {
+                            *jj -= z[i] * g;
+                        }
+                    }
+                }
+                (res, jac)
+            }
+        }
+    }
+
+    fn check_against_dense(obj: &Objective, params: &[f64]) {
+        let lin = obj.linearize(params);
+        let (res, jac) = dense(obj, params);
+        let cost: f64 = res.iter().map(|v| v * v).sum();
+        assert!((lin.cost - cost).abs() <= 1e-10 * cost.max(1e-300));
+        assert!((obj.cost(params) - cost).abs() <= 1e-10 * cost);
+        let p = obj.n_params();
+        let gmax = lin.gradient.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        for j in 0..p {
+            let g: f64 = jac.iter().zip(&res).map(|(row, r)| row[j] * r).sum();
+            assert!((lin.gradient[j] - g).abs() <= 1e-9 * gmax, "g[{j}]");
+        }
+        let nmax = (0..p).map(|j| lin.normal[(j, j)]).fold(0.0f64, f64::max);
+        for i in 0..p {
+            for j in 0..p {
+                let v: f64 = jac.iter().map(|row| row[i] * row[j]).sum();
+                assert!((lin.normal[(i, j)] - v).abs() <= 1e-9 * nmax, "G[{i},{j}]");
+            }
+        }
+    }
+
+    #[test]
+    fn ls_chunked_sums_equal_dense_products() {
+        let (net, u, y, _) = setup();
+        for threads in [1, 2] {
+            let obj = Objective::new(&net, &u, &y, Criterion::Ls, threads).unwrap();
+            assert_eq!(obj.residual_len(), 2498);
+            check_against_dense(&obj, &net.params);
+        }
+    }
+
+    #[test]
+    fn iv_chunked_sums_equal_dense_products() {
+        let (net, u, y, r) = setup();
+        for (source, constant) in [
+            (
+                InstrumentSource::Lags {
+                    signal: r.clone(),
+                    count: 30,
+                },
+                true,
+            ),
+            (
+                InstrumentSource::Jacobian {
+                    reference: r.clone(),
+                    params: net.params.clone(),
+                },
+                false,
+            ),
+        ] {
+            let ins = Instruments { source, constant };
+            let obj = Objective::new(&net, &u, &y, Criterion::Iv(ins), 2).unwrap();
+            check_against_dense(&obj, &net.params);
+        }
+    }
+
+    #[test]
+    fn gradient_is_half_the_cost_derivative() {
+        // d cost / d phi = 2 J^T res: checked by central differences on the cost itself.
+        let (net, u, y, r) = setup();
+        let ins = Instruments {
+            source: InstrumentSource::Lags {
+                signal: r,
+                count: 12,
+            },
+            constant: false,
+        };
+        for crit in [Criterion::Ls, Criterion::Iv(ins)] {
+            let obj = Objective::new(&net, &u, &y, crit, 1).unwrap();
+            let lin = obj.linearize(&net.params);
+            for j in [0, 17, 40, net.n_params() - 1] {
+                // Step large enough that cancellation in the cost difference stays far
+                // below the tolerance; the truncation error is O(h^2).
+                let h = 1e-4;
+                let mut pp = net.params.clone();
+                pp[j] += h;
+                let cp = obj.cost(&pp);
+                pp[j] -= 2.0 * h;
+                let cm = obj.cost(&pp);
+                let fd = (cp - cm) / (2.0 * h);
+                let an = 2.0 * lin.gradient[j];
+                assert!(
+                    (fd - an).abs() <= 1e-5 * an.abs().max(1e-6 * lin.cost),
+                    "{j}: {fd} vs {an}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn lag_instruments_pad_with_first_value() {
+        let (net, _, _, _) = setup();
+        let ins = Instruments {
+            source: InstrumentSource::Lags {
+                signal: vec![5.0, 6.0, 7.0, 8.0],
+                count: 4,
+            },
+            constant: true,
+        };
+        let mut z = vec![0.0; 5 * 2];
+        let mut ws = net.workspace();
+        ins.fill(&net, 2..4, &mut z, &mut ws);
+        assert_eq!(z, vec![7.0, 6.0, 5.0, 5.0, 1.0, 8.0, 7.0, 6.0, 5.0, 1.0]);
+    }
+
+    #[test]
+    fn setup_errors_are_specific() {
+        let (net, u, y, r) = setup();
+        assert!(matches!(
+            Objective::new(&net, &u[..10], &y, Criterion::Ls, 1),
+            Err(CriterionError::Length { field: "y", .. })
+        ));
+        assert!(matches!(
+            Objective::new(&net, &u[..2], &y[..2], Criterion::Ls, 1),
+            Err(CriterionError::TooFewSamples { n: 2, lags: 2 })
+        ));
+        let mut bad = y.clone();
+        bad[7] = f64::NAN;
+        assert!(matches!(
+            Objective::new(&net, &u, &bad, Criterion::Ls, 1),
+            Err(CriterionError::NonFinite {
+                field: "y",
+                index: 7
+            })
+        ));
+        let ins = Instruments {
+            source: InstrumentSource::Lags {
+                signal: r[..100].to_vec(),
+                count: 3,
+            },
+            constant: false,
+        };
+        assert!(matches!(
+            Objective::new(&net, &u, &y, Criterion::Iv(ins), 1),
+            Err(CriterionError::Length {
+                field: "instruments",
+                ..
+            })
+        ));
+    }
+}

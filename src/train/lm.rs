@@ -1,0 +1,281 @@
+//! Levenberg–Marquardt on faer, MINPACK-style: scaled damping `(G + lambda D^2) delta = -g`
+//! with `D` the running maximum of the column norms of the residual Jacobian, gain-ratio
+//! accept/reject with Nielsen's damping update, and MINPACK's stopping tests.
+//!
+//! The damped system is solved by Cholesky on the small `N_phi x N_phi` matrix. `Z^T J` of
+//! the paper's instruments is nearly singular (condition ~1e23): when the factorization
+//! fails or the step is useless, the damping grows, so the iteration never blows up; it
+//! just moves in the directions the data determine.
+
+use std::ops::ControlFlow;
+
+use faer::linalg::solvers::Solve;
+use faer::{Mat, Side};
+use serde::{Deserialize, Serialize};
+
+use super::criteria::{Linearization, Objective};
+
+/// Stopping rules of the optimizer. All tolerances are relative.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LmOptions {
+    /// Most Jacobian evaluations (iterations).
+    pub max_iterations: usize,
+    /// Stop when both the actual and the predicted relative cost decrease are below this.
+    pub ftol: f64,
+    /// Stop when the scaled step is below `xtol` times the scaled parameter norm.
+    pub xtol: f64,
+    /// Stop when the largest cosine between the residual and a Jacobian column is below this.
+    pub gtol: f64,
+}
+
+/// Largest `max_iterations` a request may ask for.
+pub const MAX_ITERATIONS_LIMIT: usize = 100_000;
+
+impl Default for LmOptions {
+    fn default() -> Self {
+        Self {
+            max_iterations: 1000,
+            ftol: 1e-12,
+            xtol: 1e-12,
+            gtol: 1e-12,
+        }
+    }
+}
+
+impl LmOptions {
+    /// Names the first option out of range.
+    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+        if self.max_iterations > MAX_ITERATIONS_LIMIT {
+            return Err(("max_iterations", format!("at most {MAX_ITERATIONS_LIMIT}")));
+        }
+        for (name, v) in [
+            ("ftol", self.ftol),
+            ("xtol", self.xtol),
+            ("gtol", self.gtol),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err((name, "must be finite and >= 0".into()));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Why the optimizer stopped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Termination {
+    /// Relative cost decrease below `ftol`.
+    Ftol,
+    /// Relative step below `xtol`.
+    Xtol,
+    /// Scaled gradient below `gtol`.
+    Gtol,
+    /// Cost is exactly zero.
+    ZeroCost,
+    /// `max_iterations` reached.
+    MaxIterations,
+    /// The damping grew past any useful value: no step decreases the cost.
+    NoProgress,
+    /// The progress hook asked to stop.
+    Cancelled,
+}
+
+/// What the per-iteration hook is told.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Progress {
+    /// Iterations done (Jacobian evaluations).
+    pub iteration: usize,
+    /// The limit.
+    pub max_iterations: usize,
+    /// Cost after this iteration.
+    pub cost: f64,
+    /// Current damping lambda.
+    pub lambda: f64,
+}
+
+/// What a run returns.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LmReport {
+    /// Final parameters (the best point visited).
+    pub params: Vec<f64>,
+    /// Iterations done.
+    pub iterations: usize,
+    /// Why it stopped.
+    pub termination: Termination,
+    /// Cost at the start.
+    pub cost_initial: f64,
+    /// Cost at the end.
+    pub cost_final: f64,
+    /// Cost after each iteration (index 0 = after the first).
+    pub cost_history: Vec<f64>,
+}
+
+/// Damping past which a step is hopeless (relative to D^2).
+const LAMBDA_MAX: f64 = 1e32;
+/// Rejected trials allowed in one iteration before it is counted as no progress.
+const MAX_REJECTS: usize = 60;
+
+/// Minimizes the objective from `params`, calling `hook` after every iteration; the hook
+/// returns `Break` to stop the run (cancellation).
+pub fn levenberg_marquardt(
+    obj: &Objective,
+    params: Vec<f64>,
+    opts: &LmOptions,
+    mut hook: impl FnMut(&Progress) -> ControlFlow<()>,
+) -> LmReport {
+    let p = obj.n_params();
+    let mut x = params;
+    let mut lin = obj.linearize(&x);
+    let cost_initial = lin.cost;
+    let mut cost = lin.cost;
+    let mut diag = vec![0.0; p];
+    let mut lambda = 1e-3;
+    let mut nu = 2.0;
+    let mut history = Vec::new();
+    let mut iterations = 0;
+    let mut fresh = true;
+    let termination = loop {
+        if cost == 0.0 {
+            break Termination::ZeroCost;
+        }
+        if iterations >= opts.max_iterations {
+            break Termination::MaxIterations;
+        }
+        if !fresh {
+            lin = obj.linearize(&x);
+        }
+        fresh = false;
+        iterations += 1;
+        update_scaling(&lin, &mut diag);
+        if scaled_gradient(&lin, cost) <= opts.gtol {
+            history.push(cost);
+            break Termination::Gtol;
+        }
+        let mut stop = None;
+        let mut rejects = 0;
+        loop {
+            let Some(step) = damped_step(&lin, &diag, lambda) else {
+                lambda *= nu;
+                nu *= 2.0;
+                rejects += 1;
+                if lambda > LAMBDA_MAX || rejects > MAX_REJECTS {
+                    stop = Some(Termination::NoProgress);
+                    break;
+                }
+                continue;
+            };
+            let trial: Vec<f64> = x.iter().zip(&step).map(|(a, b)| a + b).collect();
+            let trial_cost = obj.cost(&trial);
+            let dg: f64 = step.iter().zip(&lin.gradient).map(|(s, g)| s * g).sum();
+            let dd: f64 = step.iter().zip(&diag).map(|(s, d)| (s * d).powi(2)).sum();
+            let predicted = (-dg + lambda * dd).max(0.0);
+            let actual = cost - trial_cost;
+            let rho = if predicted > 0.0 {
+                actual / predicted
+            } else {
+                -1.0
+            };
+            let xnorm = x
+                .iter()
+                .zip(&diag)
+                .map(|(a, d)| (a * d).powi(2))
+                .sum::<f64>()
+                .sqrt();
+            let accepted = trial_cost.is_finite() && rho > 1e-4;
+            if accepted {
+                x = trial;
+                cost = trial_cost;
+                lambda *= (1.0f64 / 3.0).max(1.0 - (2.0 * rho - 1.0).powi(3));
+                nu = 2.0;
+            } else {
+                lambda *= nu;
+                nu *= 2.0;
+                rejects += 1;
+            }
+            // MINPACK's tests, on this trial whether or not it was taken.
+            let rel_actual = if trial_cost.is_finite() {
+                actual.abs() / cost.max(trial_cost)
+            } else {
+                f64::INFINITY
+            };
+            let rel_pred = predicted / cost.max(f64::MIN_POSITIVE);
+            if rel_actual <= opts.ftol && rel_pred <= opts.ftol && rho <= 2.0 {
+                stop = Some(Termination::Ftol);
+            } else if dd.sqrt() <= opts.xtol * xnorm {
+                stop = Some(Termination::Xtol);
+            }
+            if accepted || stop.is_some() {
+                break;
+            }
+            if lambda > LAMBDA_MAX || rejects > MAX_REJECTS {
+                stop = Some(Termination::NoProgress);
+                break;
+            }
+        }
+        history.push(cost);
+        let flow = hook(&Progress {
+            iteration: iterations,
+            max_iterations: opts.max_iterations,
+            cost,
+            lambda,
+        });
+        if let Some(t) = stop {
+            break t;
+        }
+        if flow.is_break() {
+            break Termination::Cancelled;
+        }
+    };
+    LmReport {
+        params: x,
+        iterations,
+        termination,
+        cost_initial,
+        cost_final: cost,
+        cost_history: history,
+    }
+}
+
+/// D_j = max(D_j, |column j of the residual Jacobian|), floored so that columns the data
+/// do not excite still get some damping.
+fn update_scaling(lin: &Linearization, diag: &mut [f64]) {
+    let mut dmax = 0.0f64;
+    for (j, d) in diag.iter_mut().enumerate() {
+        *d = d.max(lin.normal[(j, j)].max(0.0).sqrt());
+        dmax = dmax.max(*d);
+    }
+    let floor = if dmax > 0.0 { dmax * 1e-12 } else { 1.0 };
+    for d in diag.iter_mut() {
+        *d = d.max(floor);
+    }
+}
+
+/// max_j |g_j| / (|res| |J_j|): the largest cosine between the residual and a column.
+fn scaled_gradient(lin: &Linearization, cost: f64) -> f64 {
+    let rnorm = cost.sqrt();
+    let mut best = 0.0f64;
+    for (j, g) in lin.gradient.iter().enumerate() {
+        let cn = lin.normal[(j, j)].max(0.0).sqrt();
+        if cn > 0.0 {
+            best = best.max(g.abs() / (rnorm * cn));
+        }
+    }
+    best
+}
+
+/// Solves `(G + lambda D^2) delta = -g`; `None` when the matrix is not numerically
+/// positive definite at this damping.
+fn damped_step(lin: &Linearization, diag: &[f64], lambda: f64) -> Option<Vec<f64>> {
+    let p = diag.len();
+    let mut a = lin.normal.clone();
+    for j in 0..p {
+        a[(j, j)] += lambda * diag[j] * diag[j];
+    }
+    let llt = a.llt(Side::Lower).ok()?;
+    let rhs = Mat::from_fn(p, 1, |i, _| -lin.gradient[i]);
+    let sol = llt.solve(&rhs);
+    let step: Vec<f64> = (0..p).map(|i| sol[(i, 0)]).collect();
+    step.iter().all(|v| v.is_finite()).then_some(step)
+}

@@ -1,0 +1,10 @@
+//! Training: the LS and IV criteria, instruments, Levenberg–Marquardt, and the metrics a
+//! finished job reports.
+
+pub mod criteria;
+pub mod lm;
+
+pub use criteria::{
+    Criterion, CriterionError, InstrumentKind, InstrumentSource, Instruments, Objective,
+};
+pub use lm::{LmOptions, LmReport, Progress, Termination, levenberg_marquardt};
