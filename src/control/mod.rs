@@ -3,6 +3,8 @@
 
 pub mod closed_loop;
 pub mod plant;
+pub mod reference;
+pub mod simulation;
 pub mod tf;
 
 pub use closed_loop::{ClosedLoop, LoopError, LoopSignals, paper_controller, paper_disturbance};

@@ -3,6 +3,7 @@
 
 pub mod criteria;
 pub mod lm;
+pub mod metrics;
 
 pub use criteria::{
     Criterion, CriterionError, InstrumentKind, InstrumentSource, Instruments, Objective,
