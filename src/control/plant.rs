@@ -172,7 +172,7 @@ impl StribeckPlant {
         for _ in 0..100 {
             let d = dg(v);
             let mut next = v - gv / d;
-            if !(next > lo && next < hi) || !next.is_finite() {
+            if !(next > lo && next < hi && next.is_finite()) {
                 next = 0.5 * (lo + hi);
             }
             let g_next = g(next);
@@ -242,14 +242,18 @@ mod tests {
 
     #[test]
     fn rejects_nonphysical_parameters() {
-        let mut pp = PlantParams::default();
-        pp.m = 0.0;
+        let pp = PlantParams {
+            m: 0.0,
+            ..PlantParams::default()
+        };
         assert!(matches!(
             StribeckPlant::new(pp, 1e-3),
             Err(PlantError::Invalid { field: "m", .. })
         ));
-        pp = PlantParams::default();
-        pp.c2 = f64::NAN;
+        let pp = PlantParams {
+            c2: f64::NAN,
+            ..PlantParams::default()
+        };
         assert!(matches!(
             StribeckPlant::new(pp, 1e-3),
             Err(PlantError::Invalid { field: "c2", .. })

@@ -21,7 +21,7 @@ impl Activation {
     #[inline]
     fn apply(self, z: f64) -> f64 {
         match self {
-            Activation::Tanh => z.tanh(),
+            Activation::Tanh => tanh(z),
             Activation::Linear => z,
         }
     }
@@ -295,9 +295,8 @@ impl Network {
         let nl = self.layers.len();
         {
             let last = &self.layers[nl - 1];
-            let a = &ws.acts[nl];
-            for i in 0..last.n_out {
-                ws.deltas[nl][i] = last.activation.slope_from_output(a[i]);
+            for (d, &a) in ws.deltas[nl].iter_mut().zip(&ws.acts[nl]) {
+                *d = last.activation.slope_from_output(a);
             }
         }
         for l in (0..nl).rev() {
@@ -368,6 +367,70 @@ impl Network {
     }
 }
 
+/// Hyperbolic tangent to within a few ulps of libm's, several times faster in the hot loop
+/// (libm's `tanh` and `exp` dominated training time). Cephes' rational form
+/// `x + x^3 P(x^2)/Q(x^2)` for |x| < 0.625, `1 - 2/(e^{2|x|} + 1)` above, with an inlined
+/// `exp`.
+#[inline]
+#[allow(clippy::excessive_precision)] // Cephes' coefficients, as published.
+pub fn tanh(x: f64) -> f64 {
+    let ax = x.abs();
+    if ax < 0.625 {
+        const P: [f64; 3] = [
+            -9.643_991_794_250_522_386_28e-1,
+            -9.928_772_310_019_185_865_64e1,
+            -1.614_687_684_417_084_479_52e3,
+        ];
+        const Q: [f64; 3] = [
+            1.128_116_784_916_329_314_02e2,
+            2.235_488_390_601_004_485_83e3,
+            4.844_063_053_251_254_860_48e3,
+        ];
+        let s = x * x;
+        let p = (P[0] * s + P[1]) * s + P[2];
+        let q = ((s + Q[0]) * s + Q[1]) * s + Q[2];
+        x + x * s * (p / q)
+    } else if ax > 22.0 {
+        x.signum()
+    } else {
+        let e = exp_small(2.0 * ax);
+        (1.0 - 2.0 / (e + 1.0)).copysign(x)
+    }
+}
+
+/// `e^x` for `0 <= x <= 44`: `x = k ln2 + r` with |r| <= ln2/2 (Cody–Waite split of ln2),
+/// a degree-12 Taylor polynomial for `e^r` (truncation below 2e-16 relative), and `2^k`
+/// put into the exponent bits.
+#[inline]
+#[allow(clippy::excessive_precision)] // fdlibm's ln2 split, as published.
+fn exp_small(x: f64) -> f64 {
+    const LN2_HI: f64 = 6.931_471_803_691_238_164_9e-1;
+    const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+    // x >= 0, so truncating x log2(e) + 1/2 rounds to nearest without a libm call.
+    let k = (x * std::f64::consts::LOG2_E + 0.5) as i64 as f64;
+    let r = (x - k * LN2_HI) - k * LN2_LO;
+    // Horner on 1 + r + r^2/2! + ... + r^12/12!.
+    let mut p = 1.0 / 479_001_600.0;
+    for c in [
+        1.0 / 39_916_800.0,
+        1.0 / 3_628_800.0,
+        1.0 / 362_880.0,
+        1.0 / 40_320.0,
+        1.0 / 5_040.0,
+        1.0 / 720.0,
+        1.0 / 120.0,
+        1.0 / 24.0,
+        1.0 / 6.0,
+        0.5,
+        1.0,
+        1.0,
+    ] {
+        p = p * r + c;
+    }
+    let scale = f64::from_bits(((k as i64 + 1023) as u64) << 52);
+    p * scale
+}
+
 /// Fills `window = [x(k), x(k-1), ..., x(k-p)]`.
 #[inline]
 pub fn fill_window(signal: &[f64], k: usize, window: &mut [f64]) {
@@ -389,6 +452,36 @@ mod tests {
         let mut net = Network::new(1e-3, 2, &InputTransform::Derivative, &[10, 10]).unwrap();
         net.randomize(seed);
         net
+    }
+
+    #[test]
+    fn fast_exp_matches_libm() {
+        let mut worst = 0.0f64;
+        for i in 0..=440_000 {
+            let x = i as f64 * 1e-4;
+            let (a, b) = (exp_small(x), x.exp());
+            worst = worst.max(((a - b) / b).abs());
+        }
+        assert!(worst < 4.0 * f64::EPSILON, "worst relative error {worst:e}");
+    }
+
+    #[test]
+    fn fast_tanh_matches_libm() {
+        let mut worst = 0.0f64;
+        for i in -300_000..=300_000 {
+            let x = i as f64 * 1e-4;
+            let (a, b) = (tanh(x), x.tanh());
+            let rel = if b == 0.0 {
+                a.abs()
+            } else {
+                ((a - b) / b).abs()
+            };
+            worst = worst.max(rel);
+        }
+        assert!(worst < 4.0 * f64::EPSILON, "worst relative error {worst:e}");
+        assert_eq!(tanh(0.0), 0.0);
+        assert_eq!(tanh(40.0), 1.0);
+        assert_eq!(tanh(-40.0), -1.0);
     }
 
     #[test]

@@ -21,7 +21,7 @@ use crate::nn::network::fill_window;
 /// Samples per chunk: large enough for the matrix product to run near peak, small enough
 /// that the chunk's Jacobian (N_phi x CHUNK doubles, 1.3 MB for 161 parameters) stays in
 /// cache.
-pub const CHUNK: usize = 1024;
+pub const CHUNK: usize = 512;
 
 /// Which instrumental variables z(k) to use (SPEC section 2).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -280,11 +280,6 @@ impl<'a> Objective<'a> {
         })
     }
 
-    /// Number of parameters.
-    pub fn n_params(&self) -> usize {
-        self.net.n_params()
-    }
-
     /// The samples the criterion sums over: 0-based `p .. N`.
     pub fn samples(&self) -> Range<usize> {
         self.net.lags..self.u.len()
@@ -297,9 +292,14 @@ impl<'a> Objective<'a> {
             Criterion::Iv(ins) => ins.len(),
         }
     }
+}
 
-    /// The criterion's value `|res|^2` at `params`.
-    pub fn cost(&self, params: &[f64]) -> f64 {
+impl crate::train::lm::LeastSquares for Objective<'_> {
+    fn n_params(&self) -> usize {
+        self.net.n_params()
+    }
+
+    fn cost(&self, params: &[f64]) -> f64 {
         let part = self.pass(params, false);
         match self.criterion {
             Criterion::Ls => part.sse,
@@ -307,10 +307,9 @@ impl<'a> Objective<'a> {
         }
     }
 
-    /// Cost, gradient and Gauss–Newton matrix at `params`.
-    pub fn linearize(&self, params: &[f64]) -> Linearization {
+    fn linearize(&self, params: &[f64]) -> Linearization {
         let part = self.pass(params, true);
-        let p = self.n_params();
+        let p = self.net.n_params();
         match self.criterion {
             Criterion::Ls => {
                 // res = u - F: J = -J_F, so g = -J_F^T e and G = J_F^T J_F.
@@ -349,7 +348,9 @@ impl<'a> Objective<'a> {
             }
         }
     }
+}
 
+impl Objective<'_> {
     fn pass(&self, params: &[f64], jacobian: bool) -> Partial {
         let range = self.samples();
         let blocks = split(range, self.threads);
@@ -479,6 +480,7 @@ fn split(range: Range<usize>, parts: usize) -> Vec<Range<usize>> {
 mod tests {
     use super::*;
     use crate::nn::InputTransform;
+    use crate::train::lm::LeastSquares;
 
     fn setup() -> (Network, Vec<f64>, Vec<f64>, Vec<f64>) {
         let mut net = Network::new(1e-3, 2, &InputTransform::Derivative, &[6, 5]).unwrap();

@@ -13,7 +13,18 @@ use faer::linalg::solvers::Solve;
 use faer::{Mat, Side};
 use serde::{Deserialize, Serialize};
 
-use super::criteria::{Linearization, Objective};
+use super::criteria::Linearization;
+
+/// A nonlinear least-squares problem `min |res(phi)|^2` as the optimizer sees it: the cost
+/// at a point, and the linearization (cost, `J^T res`, `J^T J`) at a point.
+pub trait LeastSquares {
+    /// Number of parameters.
+    fn n_params(&self) -> usize;
+    /// `|res(phi)|^2`.
+    fn cost(&self, params: &[f64]) -> f64;
+    /// Cost, gradient `J^T res` and Gauss–Newton matrix `J^T J` at `params`.
+    fn linearize(&self, params: &[f64]) -> Linearization;
+}
 
 /// Stopping rules of the optimizer. All tolerances are relative.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -110,6 +121,8 @@ pub struct LmReport {
     pub cost_final: f64,
     /// Cost after each iteration (index 0 = after the first).
     pub cost_history: Vec<f64>,
+    /// Trial points whose cost was evaluated (accepted and rejected), one pass each.
+    pub evaluations: usize,
 }
 
 /// Damping past which a step is hopeless (relative to D^2).
@@ -120,13 +133,18 @@ const MAX_REJECTS: usize = 60;
 /// Minimizes the objective from `params`, calling `hook` after every iteration; the hook
 /// returns `Break` to stop the run (cancellation).
 pub fn levenberg_marquardt(
-    obj: &Objective,
+    obj: &impl LeastSquares,
     params: Vec<f64>,
     opts: &LmOptions,
     mut hook: impl FnMut(&Progress) -> ControlFlow<()>,
 ) -> LmReport {
-    let p = obj.n_params();
     let mut x = params;
+    let p = x.len();
+    assert_eq!(
+        p,
+        obj.n_params(),
+        "initial parameters have the wrong length"
+    );
     let mut lin = obj.linearize(&x);
     let cost_initial = lin.cost;
     let mut cost = lin.cost;
@@ -136,6 +154,7 @@ pub fn levenberg_marquardt(
     let mut history = Vec::new();
     let mut iterations = 0;
     let mut fresh = true;
+    let mut evaluations = 0;
     let termination = loop {
         if cost == 0.0 {
             break Termination::ZeroCost;
@@ -168,6 +187,7 @@ pub fn levenberg_marquardt(
             };
             let trial: Vec<f64> = x.iter().zip(&step).map(|(a, b)| a + b).collect();
             let trial_cost = obj.cost(&trial);
+            evaluations += 1;
             let dg: f64 = step.iter().zip(&lin.gradient).map(|(s, g)| s * g).sum();
             let dd: f64 = step.iter().zip(&diag).map(|(s, d)| (s * d).powi(2)).sum();
             let predicted = (-dg + lambda * dd).max(0.0);
@@ -235,6 +255,7 @@ pub fn levenberg_marquardt(
         cost_initial,
         cost_final: cost,
         cost_history: history,
+        evaluations,
     }
 }
 
@@ -278,4 +299,150 @@ fn damped_step(lin: &Linearization, diag: &[f64], lambda: f64) -> Option<Vec<f64
     let sol = llt.solve(&rhs);
     let step: Vec<f64> = (0..p).map(|i| sol[(i, 0)]).collect();
     step.iter().all(|v| v.is_finite()).then_some(step)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Rosenbrock as residuals `[10 (x2 - x1^2), 1 - x1]`: minimum 0 at (1, 1).
+    struct Rosenbrock;
+    impl LeastSquares for Rosenbrock {
+        fn n_params(&self) -> usize {
+            2
+        }
+        fn cost(&self, x: &[f64]) -> f64 {
+            (10.0 * (x[1] - x[0] * x[0])).powi(2) + (1.0 - x[0]).powi(2)
+        }
+        fn linearize(&self, x: &[f64]) -> Linearization {
+            let r = [10.0 * (x[1] - x[0] * x[0]), 1.0 - x[0]];
+            let j = [[-20.0 * x[0], 10.0], [-1.0, 0.0]];
+            let mut normal = Mat::zeros(2, 2);
+            let mut gradient = vec![0.0; 2];
+            for a in 0..2 {
+                gradient[a] = j[0][a] * r[0] + j[1][a] * r[1];
+                for b in 0..2 {
+                    normal[(a, b)] = j[0][a] * j[0][b] + j[1][a] * j[1][b];
+                }
+            }
+            Linearization {
+                cost: r[0] * r[0] + r[1] * r[1],
+                gradient,
+                normal,
+            }
+        }
+    }
+
+    #[test]
+    fn solves_rosenbrock_from_the_classic_start() {
+        let mut costs = Vec::new();
+        let rep = levenberg_marquardt(&Rosenbrock, vec![-1.2, 1.0], &LmOptions::default(), |p| {
+            costs.push(p.cost);
+            ControlFlow::Continue(())
+        });
+        assert!(
+            (rep.params[0] - 1.0).abs() < 1e-8 && (rep.params[1] - 1.0).abs() < 1e-8,
+            "{:?}",
+            rep.params
+        );
+        assert!(rep.cost_final < 1e-20);
+        assert!(rep.iterations < 100);
+        // The accepted cost never increases.
+        assert!(costs.windows(2).all(|w| w[1] <= w[0]));
+        assert_eq!(costs, rep.cost_history);
+    }
+
+    #[test]
+    fn hook_can_cancel() {
+        let rep = levenberg_marquardt(&Rosenbrock, vec![-1.2, 1.0], &LmOptions::default(), |p| {
+            if p.iteration == 3 {
+                ControlFlow::Break(())
+            } else {
+                ControlFlow::Continue(())
+            }
+        });
+        assert_eq!(rep.termination, Termination::Cancelled);
+        assert_eq!(rep.iterations, 3);
+    }
+
+    #[test]
+    fn max_iterations_and_tolerances_stop_the_run() {
+        let opts = LmOptions {
+            max_iterations: 2,
+            ftol: 0.0,
+            xtol: 0.0,
+            gtol: 0.0,
+        };
+        let rep = levenberg_marquardt(&Rosenbrock, vec![-1.2, 1.0], &opts, |_| {
+            ControlFlow::Continue(())
+        });
+        assert_eq!(rep.termination, Termination::MaxIterations);
+        assert_eq!(rep.iterations, 2);
+        let loose = LmOptions {
+            ftol: 1e-2,
+            ..LmOptions::default()
+        };
+        let rep = levenberg_marquardt(&Rosenbrock, vec![-1.2, 1.0], &loose, |_| {
+            ControlFlow::Continue(())
+        });
+        assert!(matches!(
+            rep.termination,
+            Termination::Ftol | Termination::ZeroCost | Termination::Xtol | Termination::Gtol
+        ));
+        assert!(
+            LmOptions {
+                ftol: -1.0,
+                ..LmOptions::default()
+            }
+            .validate()
+            .is_err()
+        );
+    }
+
+    /// A linear problem whose Jacobian has condition ~1e16: LM must stay finite and not
+    /// increase the cost.
+    struct IllConditioned;
+    impl LeastSquares for IllConditioned {
+        fn n_params(&self) -> usize {
+            3
+        }
+        fn cost(&self, x: &[f64]) -> f64 {
+            self.linearize(x).cost
+        }
+        fn linearize(&self, x: &[f64]) -> Linearization {
+            // Rows nearly collinear: J = [[1,1,1],[1,1+1e-8,1],[1,1,1+1e-8]].
+            let j = [
+                [1.0, 1.0, 1.0],
+                [1.0, 1.0 + 1e-8, 1.0],
+                [1.0, 1.0, 1.0 + 1e-8],
+            ];
+            let b = [1.0, 2.0, 3.0];
+            let r: Vec<f64> = (0..3)
+                .map(|i| (0..3).map(|k| j[i][k] * x[k]).sum::<f64>() - b[i])
+                .collect();
+            let mut normal = Mat::zeros(3, 3);
+            let mut gradient = vec![0.0; 3];
+            for a in 0..3 {
+                gradient[a] = (0..3).map(|i| j[i][a] * r[i]).sum();
+                for c in 0..3 {
+                    normal[(a, c)] = (0..3).map(|i| j[i][a] * j[i][c]).sum();
+                }
+            }
+            Linearization {
+                cost: r.iter().map(|v| v * v).sum(),
+                gradient,
+                normal,
+            }
+        }
+    }
+
+    #[test]
+    fn survives_a_nearly_singular_jacobian() {
+        let rep = levenberg_marquardt(&IllConditioned, vec![0.0; 3], &LmOptions::default(), |_| {
+            ControlFlow::Continue(())
+        });
+        assert!(rep.params.iter().all(|v| v.is_finite()));
+        assert!(rep.cost_final <= rep.cost_initial);
+        assert!(rep.cost_history.windows(2).all(|w| w[1] <= w[0]));
+    }
 }
