@@ -4,8 +4,13 @@
 //! The science lives in [`control`] (plant, planner, closed loop), [`nn`] (the network and
 //! its JSON form) and [`train`] (criteria, Levenberg–Marquardt, metrics).
 
+pub mod config;
 pub mod control;
+pub mod http;
+pub mod jobs;
 pub mod nn;
+pub mod store;
+pub mod telemetry;
 pub mod train;
 
 /// Sets faer's global parallelism to sequential. ivnn parallelizes at the level of

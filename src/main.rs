@@ -1,6 +1,10 @@
-//! The `ivnn` command line.
+//! The `ivnn` command line: `serve` (the default), `healthcheck`, `simulate`.
+
+use std::process::ExitCode;
+use std::sync::Arc;
 
 use clap::{Parser, Subcommand};
+use ivnn::config::Config;
 
 /// ivnn: neural-network feedforward from closed-loop data, by least squares or
 /// instrumental variables (IVNN).
@@ -9,10 +13,16 @@ use clap::{Parser, Subcommand};
 struct Cli {
     #[command(subcommand)]
     command: Option<Command>,
+    #[command(flatten)]
+    config: Config,
 }
 
 #[derive(Subcommand)]
 enum Command {
+    /// Serve the HTTP API (the default).
+    Serve,
+    /// Probe a running server's /healthz (exit 0 when healthy); for container health checks.
+    Healthcheck,
     /// Simulate the paper's closed loop and print the dataset size and tracking error.
     Simulate {
         /// Standard deviation of the disturbance noise nu, N.
@@ -24,11 +34,13 @@ enum Command {
     },
 }
 
-fn main() -> std::process::ExitCode {
+fn main() -> ExitCode {
     ivnn::init_numerics();
     let cli = Cli::parse();
-    match cli.command {
-        Some(Command::Simulate { sigma, seed }) => {
+    match cli.command.unwrap_or(Command::Serve) {
+        Command::Serve => serve(cli.config),
+        Command::Healthcheck => healthcheck(&cli.config),
+        Command::Simulate { sigma, seed } => {
             let mut spec = ivnn::control::simulation::SimulationSpec::default();
             spec.disturbance.sigma = sigma;
             spec.seed = seed;
@@ -36,18 +48,117 @@ fn main() -> std::process::ExitCode {
                 Ok(sig) => {
                     let e: f64 = sig.r.iter().zip(&sig.y).map(|(r, y)| (r - y).powi(2)).sum();
                     println!("N = {}, ||r - y|| = {:.6e} m", sig.r.len(), e.sqrt());
-                    std::process::ExitCode::SUCCESS
+                    ExitCode::SUCCESS
                 }
                 Err(e) => {
                     eprintln!("error: {e}");
-                    std::process::ExitCode::from(2)
+                    ExitCode::from(2)
                 }
             }
         }
-        None => {
-            use clap::CommandFactory;
-            Cli::command().print_help().ok();
-            std::process::ExitCode::SUCCESS
+    }
+}
+
+fn healthcheck(config: &Config) -> ExitCode {
+    let mut addr = config.bind;
+    if addr.ip().is_unspecified() {
+        addr.set_ip(std::net::Ipv4Addr::LOCALHOST.into());
+    }
+    let url = format!("http://{addr}/healthz");
+    match ureq::get(&url).call() {
+        Ok(r) if r.status() == 200 => ExitCode::SUCCESS,
+        Ok(r) => {
+            eprintln!("{url}: status {}", r.status());
+            ExitCode::FAILURE
         }
+        Err(e) => {
+            eprintln!("{url}: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn serve(config: Config) -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| "info,tower_http=info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let runtime = match tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+    {
+        Ok(rt) => rt,
+        Err(e) => {
+            eprintln!("error: cannot start the runtime: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    match runtime.block_on(run(config)) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+async fn run(config: Config) -> Result<(), String> {
+    let store = ivnn::store::sqlite::SqliteStore::open(&config.data_dir).map_err(|e| {
+        format!(
+            "cannot open the store in {}: {e}",
+            config.data_dir.display()
+        )
+    })?;
+    let store: Arc<dyn ivnn::store::Store> = Arc::new(store);
+    let listener = tokio::net::TcpListener::bind(config.bind)
+        .await
+        .map_err(|e| format!("cannot listen on {}: {e}", config.bind))?;
+    let addr = listener.local_addr().map_err(|e| e.to_string())?;
+    let workers = config.worker_count();
+    let pool = ivnn::jobs::WorkerPool::start(Arc::clone(&store), workers);
+    let (tx, rx) = tokio::sync::watch::channel(false);
+    let state = ivnn::http::AppState {
+        store,
+        pool: Arc::clone(&pool),
+        config: Arc::new(config),
+        shutdown: rx,
+    };
+    let app = ivnn::http::app(state);
+    // Tests and operators read this line to learn the port (with --bind 127.0.0.1:0).
+    println!("ivnn listening on http://{addr}");
+    tracing::info!(%addr, workers, "serving");
+    let served = axum::serve(listener, app)
+        .with_graceful_shutdown(async move {
+            shutdown_signal().await;
+            tracing::info!("shutting down: no new requests, ending event streams");
+            let _ = tx.send(true);
+        })
+        .await;
+    tracing::info!("giving running jobs back to the queue");
+    let _ = tokio::task::spawn_blocking(move || pool.shutdown()).await;
+    served.map_err(|e| e.to_string())
+}
+
+async fn shutdown_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! {
+        _ = ctrl_c => {},
+        _ = term => {},
     }
 }

@@ -1,0 +1,38 @@
+//! Service configuration: command-line flags, each with an `IVNN_*` environment fallback.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+
+/// How the service runs (SPEC section 6).
+#[derive(Debug, Clone, clap::Args)]
+pub struct Config {
+    /// Address to listen on.
+    #[arg(long, env = "IVNN_BIND", default_value = "127.0.0.1:8080")]
+    pub bind: SocketAddr,
+    /// Folder of the embedded store.
+    #[arg(long, env = "IVNN_DATA_DIR", default_value = "./ivnn-data")]
+    pub data_dir: PathBuf,
+    /// Training worker threads (default: the number of cores).
+    #[arg(long, env = "IVNN_WORKERS")]
+    pub workers: Option<usize>,
+    /// Most queued jobs; beyond it job submission answers 429.
+    #[arg(long, env = "IVNN_MAX_QUEUE", default_value_t = 1000)]
+    pub max_queue: usize,
+    /// Largest request body, bytes (64 MiB default: ~1e6 samples of JSON).
+    #[arg(long, env = "IVNN_MAX_BODY_BYTES", default_value_t = 64 * 1024 * 1024)]
+    pub max_body_bytes: usize,
+    /// Bearer token required on every /v1 route (health, readiness and metrics stay open).
+    #[arg(long, env = "IVNN_API_TOKEN", hide_env_values = true)]
+    pub api_token: Option<String>,
+    /// Seconds a request may take before it is answered 408 (event streams excepted).
+    #[arg(long, env = "IVNN_REQUEST_TIMEOUT", default_value_t = 60)]
+    pub request_timeout: u64,
+}
+
+impl Config {
+    /// The worker count in effect.
+    pub fn worker_count(&self) -> usize {
+        self.workers
+            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+    }
+}

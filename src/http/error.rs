@@ -1,0 +1,179 @@
+//! Errors as RFC 9457 `application/problem+json`, with a field-level list for validation
+//! errors. Internal errors are logged with their cause and answered without it.
+
+use axum::http::{HeaderValue, StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use serde::Serialize;
+
+/// One invalid field: a JSON pointer into the request and the reason.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FieldError {
+    /// JSON pointer, e.g. `/u/17`; empty for the whole body.
+    pub field: String,
+    /// What is wrong, in words a user can act on.
+    pub reason: String,
+}
+
+/// Everything a handler can answer besides success.
+#[derive(Debug, thiserror::Error)]
+pub enum ApiError {
+    /// The body is not valid JSON/CSV syntax (400).
+    #[error("malformed request")]
+    Malformed(FieldError),
+    /// Fields with wrong types, values or combinations (422).
+    #[error("validation failed")]
+    Validation(Vec<FieldError>),
+    /// No such resource (404).
+    #[error("{0} not found")]
+    NotFound(String),
+    /// The resource is in a state that does not allow this (409).
+    #[error("{0}")]
+    Conflict(String),
+    /// Body over the limit (413).
+    #[error("request body over {0} bytes")]
+    TooLarge(usize),
+    /// Wrong content type (415).
+    #[error("unsupported media type")]
+    MediaType(String),
+    /// The queue is full (429).
+    #[error("queue full")]
+    QueueFull {
+        /// Seconds to wait.
+        retry_after: u64,
+        /// The limit.
+        max_queue: usize,
+    },
+    /// Missing or wrong bearer token (401).
+    #[error("unauthorized")]
+    Unauthorized,
+    /// A bug or an infrastructure failure (500); the cause is logged, not sent.
+    #[error("internal: {0}")]
+    Internal(String),
+}
+
+impl ApiError {
+    /// A single-field validation error.
+    pub fn field(field: impl Into<String>, reason: impl Into<String>) -> Self {
+        ApiError::Validation(vec![FieldError {
+            field: field.into(),
+            reason: reason.into(),
+        }])
+    }
+}
+
+impl From<crate::store::StoreError> for ApiError {
+    fn from(e: crate::store::StoreError) -> Self {
+        ApiError::Internal(e.to_string())
+    }
+}
+
+#[derive(Serialize)]
+struct Problem<'a> {
+    #[serde(rename = "type")]
+    kind: &'a str,
+    title: &'a str,
+    status: u16,
+    detail: String,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    errors: Option<&'a [FieldError]>,
+}
+
+impl IntoResponse for ApiError {
+    fn into_response(self) -> Response {
+        let (status, kind, title) = match &self {
+            ApiError::Malformed(_) => (StatusCode::BAD_REQUEST, "malformed", "Malformed request"),
+            ApiError::Validation(_) => (
+                StatusCode::UNPROCESSABLE_ENTITY,
+                "validation",
+                "Invalid request",
+            ),
+            ApiError::NotFound(_) => (StatusCode::NOT_FOUND, "not-found", "Not found"),
+            ApiError::Conflict(_) => (StatusCode::CONFLICT, "conflict", "Conflict"),
+            ApiError::TooLarge(_) => (
+                StatusCode::PAYLOAD_TOO_LARGE,
+                "too-large",
+                "Request body too large",
+            ),
+            ApiError::MediaType(_) => (
+                StatusCode::UNSUPPORTED_MEDIA_TYPE,
+                "media-type",
+                "Unsupported media type",
+            ),
+            ApiError::QueueFull { .. } => (
+                StatusCode::TOO_MANY_REQUESTS,
+                "queue-full",
+                "Too many queued jobs",
+            ),
+            ApiError::Unauthorized => (StatusCode::UNAUTHORIZED, "unauthorized", "Unauthorized"),
+            ApiError::Internal(_) => (
+                StatusCode::INTERNAL_SERVER_ERROR,
+                "internal",
+                "Internal server error",
+            ),
+        };
+        let one;
+        let (detail, errors): (String, Option<&[FieldError]>) = match &self {
+            ApiError::Malformed(f) => {
+                one = [f.clone()];
+                (
+                    format!("{}: {}", pointer_or_body(&f.field), f.reason),
+                    Some(&one),
+                )
+            }
+            ApiError::Validation(list) => (
+                list.iter()
+                    .map(|f| format!("{}: {}", pointer_or_body(&f.field), f.reason))
+                    .collect::<Vec<_>>()
+                    .join("; "),
+                Some(list.as_slice()),
+            ),
+            ApiError::NotFound(what) => (format!("{what} not found"), None),
+            ApiError::Conflict(d) => (d.clone(), None),
+            ApiError::TooLarge(limit) => (
+                format!("the request body exceeds the limit of {limit} bytes (--max-body-bytes)"),
+                None,
+            ),
+            ApiError::MediaType(d) => (d.clone(), None),
+            ApiError::QueueFull {
+                retry_after,
+                max_queue,
+            } => (
+                format!("{max_queue} jobs are queued already; retry in {retry_after} s"),
+                None,
+            ),
+            ApiError::Unauthorized => (
+                "a valid `Authorization: Bearer <token>` header is required".into(),
+                None,
+            ),
+            ApiError::Internal(cause) => {
+                tracing::error!(%cause, "internal error");
+                ("the server failed; the cause is in its log".into(), None)
+            }
+        };
+        let body = Problem {
+            kind: &format!("https://ivnn.dev/problems/{kind}"),
+            title,
+            status: status.as_u16(),
+            detail,
+            errors,
+        };
+        let mut resp = (status, axum::Json(body)).into_response();
+        resp.headers_mut().insert(
+            header::CONTENT_TYPE,
+            HeaderValue::from_static("application/problem+json"),
+        );
+        if let ApiError::QueueFull { retry_after, .. } = self {
+            resp.headers_mut()
+                .insert(header::RETRY_AFTER, HeaderValue::from(retry_after));
+        }
+        if matches!(self, ApiError::Unauthorized) {
+            resp.headers_mut()
+                .insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
+        }
+        resp
+    }
+}
+
+fn pointer_or_body(p: &str) -> &str {
+    if p.is_empty() { "body" } else { p }
+}

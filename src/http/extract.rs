@@ -1,0 +1,154 @@
+//! Request-body extraction with errors that name the field: JSON is decoded through
+//! `serde_path_to_error`, so a wrong type deep inside a request answers with its JSON
+//! pointer.
+
+use axum::body::Bytes;
+use axum::extract::{FromRequest, Request};
+use axum::http::header;
+use serde::de::DeserializeOwned;
+
+use super::error::{ApiError, FieldError};
+
+/// A JSON body decoded into `T`.
+pub struct JsonBody<T>(pub T);
+
+/// Reads the whole body, mapping the size limit to 413.
+pub async fn body_bytes(req: Request, limit: usize) -> Result<Bytes, ApiError> {
+    Bytes::from_request(req, &()).await.map_err(|e| {
+        if e.status() == axum::http::StatusCode::PAYLOAD_TOO_LARGE {
+            ApiError::TooLarge(limit)
+        } else {
+            ApiError::Malformed(FieldError {
+                field: String::new(),
+                reason: format!("could not read the body: {e}"),
+            })
+        }
+    })
+}
+
+/// The media type of a request without parameters, lowercased.
+pub fn media_type(req: &Request) -> Option<String> {
+    req.headers()
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .map(|v| {
+            v.split(';')
+                .next()
+                .unwrap_or("")
+                .trim()
+                .to_ascii_lowercase()
+        })
+}
+
+/// Decodes JSON, naming the failing field by JSON pointer.
+pub fn decode_json<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
+    let de = &mut serde_json::Deserializer::from_slice(bytes);
+    match serde_path_to_error::deserialize::<_, T>(de) {
+        Ok(v) => Ok(v),
+        Err(err) => {
+            let mut field = pointer(err.path());
+            let inner = err.into_inner();
+            let msg = inner.to_string();
+            // serde reports an unknown field at its parent; point at the field itself.
+            if let Some(rest) = msg.strip_prefix("unknown field `")
+                && let Some(name) = rest.split('`').next()
+            {
+                field = format!("{field}/{}", escape(name));
+            }
+            let reason = strip_position(&msg);
+            let fe = FieldError { field, reason };
+            Err(match inner.classify() {
+                serde_json::error::Category::Data => ApiError::Validation(vec![fe]),
+                _ => ApiError::Malformed(fe),
+            })
+        }
+    }
+}
+
+fn escape(s: &str) -> String {
+    s.replace('~', "~0").replace('/', "~1")
+}
+
+fn pointer(path: &serde_path_to_error::Path) -> String {
+    use serde_path_to_error::Segment;
+    let mut out = String::new();
+    for seg in path.iter() {
+        match seg {
+            Segment::Seq { index } => out.push_str(&format!("/{index}")),
+            Segment::Map { key } => out.push_str(&format!("/{}", escape(key))),
+            Segment::Enum { .. } | Segment::Unknown => {}
+        }
+    }
+    out
+}
+
+fn strip_position(msg: &str) -> String {
+    match msg.rfind(" at line ") {
+        Some(i) => msg[..i].to_string(),
+        None => msg.to_string(),
+    }
+}
+
+impl<S, T> FromRequest<S> for JsonBody<T>
+where
+    S: Send + Sync,
+    T: DeserializeOwned,
+{
+    type Rejection = ApiError;
+
+    async fn from_request(req: Request, _state: &S) -> Result<Self, Self::Rejection> {
+        match media_type(&req).as_deref() {
+            Some("application/json") => {}
+            Some(other) => {
+                return Err(ApiError::MediaType(format!(
+                    "expected application/json, got {other}"
+                )));
+            }
+            None => {
+                return Err(ApiError::MediaType(
+                    "expected Content-Type: application/json".into(),
+                ));
+            }
+        }
+        let limit = req
+            .extensions()
+            .get::<BodyLimit>()
+            .map_or(usize::MAX, |l| l.0);
+        let bytes = body_bytes(req, limit).await?;
+        decode_json(&bytes).map(JsonBody)
+    }
+}
+
+/// The configured body limit, put into request extensions so extractors can report it.
+#[derive(Debug, Clone, Copy)]
+pub struct BodyLimit(pub usize);
+
+/// Query-string parameters decoded into `T`, with problem+json errors naming the parameter.
+pub struct QueryParams<T>(pub T);
+
+impl<S, T> axum::extract::FromRequestParts<S> for QueryParams<T>
+where
+    S: Send + Sync,
+    T: DeserializeOwned,
+{
+    type Rejection = ApiError;
+
+    async fn from_request_parts(
+        parts: &mut axum::http::request::Parts,
+        _state: &S,
+    ) -> Result<Self, Self::Rejection> {
+        let q = parts.uri.query().unwrap_or("");
+        serde_urlencoded::from_str(q).map(QueryParams).map_err(|e| {
+            let msg = e.to_string();
+            let field = msg
+                .strip_prefix("unknown field `")
+                .and_then(|r| r.split('`').next())
+                .map(|f| format!("/{f}"))
+                .unwrap_or_default();
+            ApiError::Validation(vec![FieldError {
+                field,
+                reason: format!("query string: {msg}"),
+            }])
+        })
+    }
+}

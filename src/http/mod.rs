@@ -1,0 +1,216 @@
+//! The HTTP API (SPEC section 5): one module per resource, problem+json errors, and the
+//! middleware stack (tracing, request ids, body limit, timeouts, auth, request metrics).
+
+pub mod datasets;
+pub mod error;
+pub mod extract;
+pub mod jobs;
+pub mod models;
+pub mod simulations;
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use axum::extract::{DefaultBodyLimit, MatchedPath, Request, State};
+use axum::http::{HeaderName, StatusCode, header};
+use axum::middleware::{self, Next};
+use axum::response::{IntoResponse, Response};
+use axum::routing::get;
+use axum::{Json, Router};
+use serde::{Deserialize, Serialize};
+use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
+use tower_http::timeout::TimeoutLayer;
+use tower_http::trace::TraceLayer;
+
+use crate::config::Config;
+use crate::jobs::WorkerPool;
+use crate::store::Store;
+use error::ApiError;
+use extract::BodyLimit;
+
+/// The hand-written OpenAPI document, served at `/openapi.yaml`.
+pub const OPENAPI_YAML: &str = include_str!("../../openapi/openapi.yaml");
+
+/// What every handler can reach.
+#[derive(Clone)]
+pub struct AppState {
+    /// Persistence.
+    pub store: Arc<dyn Store>,
+    /// Training workers.
+    pub pool: Arc<WorkerPool>,
+    /// Settings.
+    pub config: Arc<Config>,
+    /// Turns true when the server starts shutting down (ends event streams).
+    pub shutdown: tokio::sync::watch::Receiver<bool>,
+}
+
+/// Runs a blocking store or compute call off the async runtime's threads.
+pub async fn blocking<T, E>(
+    f: impl FnOnce() -> Result<T, E> + Send + 'static,
+) -> Result<T, ApiError>
+where
+    T: Send + 'static,
+    E: Send + 'static,
+    ApiError: From<E>,
+{
+    match tokio::task::spawn_blocking(f).await {
+        Ok(r) => r.map_err(ApiError::from),
+        Err(e) => Err(ApiError::Internal(format!("blocking task failed: {e}"))),
+    }
+}
+
+/// Cursor pagination: `?limit=N&after=ID`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PageQuery {
+    /// Page size, 1..=500, default 50.
+    #[serde(default)]
+    pub limit: Option<usize>,
+    /// Id of the last item of the previous page.
+    #[serde(default)]
+    pub after: Option<String>,
+}
+
+impl PageQuery {
+    /// The checked page size.
+    pub fn limit(&self) -> Result<usize, ApiError> {
+        match self.limit {
+            None => Ok(50),
+            Some(n) if (1..=500).contains(&n) => Ok(n),
+            Some(_) => Err(ApiError::field("/limit", "must be between 1 and 500")),
+        }
+    }
+}
+
+/// One page of a listing.
+#[derive(Debug, Serialize)]
+pub struct Page<T> {
+    /// The items, oldest first.
+    pub items: Vec<T>,
+    /// Cursor for the next page (`?after=`), null on the last page.
+    pub next_after: Option<String>,
+}
+
+impl<T> Page<T> {
+    /// From `limit + 1` fetched items: the extra one tells whether there is a next page.
+    pub fn new(mut items: Vec<T>, limit: usize, id: impl Fn(&T) -> String) -> Self {
+        let more = items.len() > limit;
+        items.truncate(limit);
+        let next_after = if more { items.last().map(id) } else { None };
+        Self { items, next_after }
+    }
+
+    /// Converts the items.
+    pub fn map<U>(self, f: impl FnMut(T) -> U) -> Page<U> {
+        Page {
+            items: self.items.into_iter().map(f).collect(),
+            next_after: self.next_after,
+        }
+    }
+}
+
+/// The whole application: routes and middleware.
+pub fn app(state: AppState) -> Router {
+    let limit = state.config.max_body_bytes;
+    let timeout = Duration::from_secs(state.config.request_timeout);
+    let api = Router::new()
+        .merge(datasets::router())
+        .merge(simulations::router())
+        .merge(jobs::router())
+        .merge(models::router())
+        .layer(TimeoutLayer::with_status_code(
+            StatusCode::REQUEST_TIMEOUT,
+            timeout,
+        ))
+        .merge(jobs::stream_router())
+        .route_layer(middleware::from_fn_with_state(state.clone(), require_token));
+    let open = Router::new()
+        .route("/healthz", get(healthz))
+        .route("/readyz", get(readyz))
+        .route("/metrics", get(metrics))
+        .route("/openapi.yaml", get(openapi));
+    let request_id = HeaderName::from_static("x-request-id");
+    Router::new()
+        .merge(api)
+        .merge(open)
+        .fallback(not_found)
+        .with_state(state)
+        .layer(middleware::from_fn(count_requests))
+        .layer(middleware::from_fn(
+            move |mut req: Request, next: Next| async move {
+                req.extensions_mut().insert(BodyLimit(limit));
+                next.run(req).await
+            },
+        ))
+        .layer(DefaultBodyLimit::max(limit))
+        .layer(PropagateRequestIdLayer::new(request_id.clone()))
+        .layer(TraceLayer::new_for_http())
+        .layer(SetRequestIdLayer::new(request_id, MakeRequestUuid))
+}
+
+async fn not_found(req: Request) -> ApiError {
+    ApiError::NotFound(format!("route {} {}", req.method(), req.uri().path()))
+}
+
+async fn require_token(State(app): State<AppState>, req: Request, next: Next) -> Response {
+    if let Some(token) = &app.config.api_token {
+        let given = req
+            .headers()
+            .get(header::AUTHORIZATION)
+            .and_then(|v| v.to_str().ok())
+            .and_then(|v| v.strip_prefix("Bearer "))
+            .unwrap_or("");
+        use subtle::ConstantTimeEq;
+        let ok: bool = given.as_bytes().ct_eq(token.as_bytes()).into();
+        if !ok {
+            return ApiError::Unauthorized.into_response();
+        }
+    }
+    next.run(req).await
+}
+
+async fn count_requests(req: Request, next: Next) -> Response {
+    let route = req
+        .extensions()
+        .get::<MatchedPath>()
+        .map_or_else(|| "unmatched".to_string(), |m| m.as_str().to_string());
+    let method = req.method().to_string();
+    let resp = next.run(req).await;
+    crate::telemetry::METRICS.count_request(&method, &route, resp.status().as_u16());
+    resp
+}
+
+async fn healthz() -> Json<serde_json::Value> {
+    Json(serde_json::json!({ "status": "ok" }))
+}
+
+async fn readyz(State(app): State<AppState>) -> Response {
+    let down = *app.shutdown.borrow();
+    let store_ok = app.store.count_jobs().is_ok();
+    let body = serde_json::json!({
+        "status": if store_ok && !down { "ready" } else { "not ready" },
+        "store": store_ok,
+        "shutting_down": down,
+        "workers": app.config.worker_count(),
+        "busy_workers": app.pool.busy(),
+    });
+    let code = if store_ok && !down {
+        StatusCode::OK
+    } else {
+        StatusCode::SERVICE_UNAVAILABLE
+    };
+    (code, Json(body)).into_response()
+}
+
+async fn metrics(State(app): State<AppState>) -> Result<Response, ApiError> {
+    let counts = app.store.count_jobs()?;
+    Ok((
+        [(header::CONTENT_TYPE, "text/plain; version=0.0.4")],
+        crate::telemetry::METRICS.render(&counts),
+    )
+        .into_response())
+}
+
+async fn openapi() -> Response {
+    ([(header::CONTENT_TYPE, "application/yaml")], OPENAPI_YAML).into_response()
+}

@@ -1,0 +1,174 @@
+//! The job queue's workers: dedicated OS threads (never the async runtime's) that claim
+//! queued jobs from the store, train them, and write progress and results back, with
+//! cancellation by flag and a clean hand-back of running jobs at shutdown.
+
+pub mod runner;
+pub mod spec;
+
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Condvar, Mutex};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use crate::store::{JobRecord, JobStatus, Store};
+use runner::RunOutcome;
+use spec::JobSpec;
+
+/// How often a running job's progress is written to the store.
+pub const PROGRESS_INTERVAL: Duration = Duration::from_millis(250);
+
+/// The worker pool and the cancellation flags of running jobs.
+pub struct WorkerPool {
+    store: Arc<dyn Store>,
+    running: Mutex<HashMap<String, Arc<AtomicBool>>>,
+    wake: (Mutex<u64>, Condvar),
+    shutdown: AtomicBool,
+    handles: Mutex<Vec<JoinHandle<()>>>,
+}
+
+impl WorkerPool {
+    /// Starts `workers` threads. Jobs left running by a process that died are queued again
+    /// first, so they run (with the next attempt number).
+    pub fn start(store: Arc<dyn Store>, workers: usize) -> Arc<Self> {
+        match store.requeue_running() {
+            Ok(0) => {}
+            Ok(n) => tracing::warn!(jobs = n, "requeued jobs left running by an earlier process"),
+            Err(e) => tracing::error!(error = %e, "could not requeue running jobs"),
+        }
+        let pool = Arc::new(Self {
+            store,
+            running: Mutex::new(HashMap::new()),
+            wake: (Mutex::new(0), Condvar::new()),
+            shutdown: AtomicBool::new(false),
+            handles: Mutex::new(Vec::new()),
+        });
+        let mut handles = pool.handles.lock().expect("fresh mutex");
+        for i in 0..workers.max(1) {
+            let p = Arc::clone(&pool);
+            handles.push(
+                std::thread::Builder::new()
+                    .name(format!("ivnn-worker-{i}"))
+                    .spawn(move || p.work())
+                    .expect("spawn worker thread"),
+            );
+        }
+        drop(handles);
+        pool
+    }
+
+    /// Wakes an idle worker: a job was queued.
+    pub fn notify(&self) {
+        let (lock, cv) = &self.wake;
+        *lock.lock().unwrap_or_else(|p| p.into_inner()) += 1;
+        cv.notify_all();
+    }
+
+    /// Asks a running job to stop at its next iteration.
+    pub fn cancel(&self, id: &str) {
+        if let Some(flag) = self.lock_running().get(id) {
+            flag.store(true, Ordering::Relaxed);
+        }
+    }
+
+    /// Number of jobs training right now.
+    pub fn busy(&self) -> usize {
+        self.lock_running().len()
+    }
+
+    /// Stops the workers: running jobs stop at their next iteration and go back to the
+    /// queue; returns when every worker thread has ended.
+    pub fn shutdown(&self) {
+        self.shutdown.store(true, Ordering::SeqCst);
+        self.notify();
+        let handles: Vec<_> =
+            std::mem::take(&mut *self.handles.lock().unwrap_or_else(|p| p.into_inner()));
+        for h in handles {
+            let _ = h.join();
+        }
+    }
+
+    fn lock_running(&self) -> std::sync::MutexGuard<'_, HashMap<String, Arc<AtomicBool>>> {
+        self.running.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    fn work(&self) {
+        while !self.shutdown.load(Ordering::SeqCst) {
+            let seen = *self.wake.0.lock().unwrap_or_else(|p| p.into_inner());
+            match self.store.claim_next() {
+                Ok(Some(job)) => self.run_one(job),
+                Ok(None) => {
+                    let (lock, cv) = &self.wake;
+                    let guard = lock.lock().unwrap_or_else(|p| p.into_inner());
+                    if *guard == seen && !self.shutdown.load(Ordering::SeqCst) {
+                        let _ = cv.wait_timeout(guard, Duration::from_secs(1));
+                    }
+                }
+                Err(e) => {
+                    tracing::error!(error = %e, "claiming a job failed");
+                    std::thread::sleep(Duration::from_secs(1));
+                }
+            }
+        }
+    }
+
+    fn run_one(&self, job: JobRecord) {
+        let span = tracing::info_span!("job", id = %job.id, attempt = job.attempt);
+        let _enter = span.enter();
+        let flag = Arc::new(AtomicBool::new(job.cancel_requested));
+        self.lock_running()
+            .insert(job.id.clone(), Arc::clone(&flag));
+        tracing::info!("training started");
+        let outcome = match serde_json::from_value::<JobSpec>(job.spec.clone()) {
+            Ok(spec) => runner::run(
+                self.store.as_ref(),
+                &spec,
+                &flag,
+                &self.shutdown,
+                PROGRESS_INTERVAL,
+                |p| match self.store.update_progress(&job.id, job.attempt, p) {
+                    Ok(ok) => ok,
+                    Err(e) => {
+                        tracing::error!(error = %e, "writing progress failed");
+                        true
+                    }
+                },
+            ),
+            Err(e) => RunOutcome::Failed(format!("stored job spec does not parse: {e}")),
+        };
+        self.lock_running().remove(&job.id);
+        let written = match &outcome {
+            RunOutcome::Succeeded(result) => self.store.finish_job(
+                &job.id,
+                job.attempt,
+                JobStatus::Succeeded,
+                Some(result),
+                None,
+            ),
+            RunOutcome::Failed(reason) => {
+                tracing::warn!(%reason, "training failed");
+                self.store
+                    .finish_job(&job.id, job.attempt, JobStatus::Failed, None, Some(reason))
+            }
+            RunOutcome::Cancelled => {
+                self.store
+                    .finish_job(&job.id, job.attempt, JobStatus::Cancelled, None, None)
+            }
+            RunOutcome::Interrupted => self.store.release_job(&job.id, job.attempt),
+        };
+        match written {
+            Ok(true) => tracing::info!(outcome = outcome_name(&outcome), "training ended"),
+            Ok(false) => tracing::warn!("job was taken over; result discarded"),
+            Err(e) => tracing::error!(error = %e, "writing the job's end failed"),
+        }
+    }
+}
+
+fn outcome_name(o: &RunOutcome) -> &'static str {
+    match o {
+        RunOutcome::Succeeded(_) => "succeeded",
+        RunOutcome::Failed(_) => "failed",
+        RunOutcome::Cancelled => "cancelled",
+        RunOutcome::Interrupted => "requeued",
+    }
+}

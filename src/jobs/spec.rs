@@ -1,0 +1,159 @@
+//! What a training job is, once the HTTP layer has resolved every reference in the request:
+//! the stored, self-contained specification a worker runs from.
+
+use serde::{Deserialize, Serialize};
+
+use crate::nn::ModelDocument;
+use crate::train::{InstrumentKind, LmOptions};
+
+/// LS or IV.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CriterionKind {
+    /// Least squares (paper's eq. 10).
+    Ls,
+    /// Instrumental variables (paper's eq. 20).
+    Iv,
+}
+
+impl CriterionKind {
+    /// `"ls"` or `"iv"`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            CriterionKind::Ls => "ls",
+            CriterionKind::Iv => "iv",
+        }
+    }
+}
+
+/// Instrument choice of an IV job (SPEC section 2).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InstrumentSpec {
+    /// Which instruments.
+    #[serde(default = "default_kind")]
+    pub kind: InstrumentKind,
+    /// For `dataset_output_lags`: the other realization's dataset.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dataset_id: Option<String>,
+    /// Number of lags L; default the number of parameters.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lags: Option<usize>,
+    /// Adds a column of ones.
+    #[serde(default)]
+    pub constant: bool,
+}
+
+fn default_kind() -> InstrumentKind {
+    InstrumentKind::ReferenceLags
+}
+
+impl Default for InstrumentSpec {
+    fn default() -> Self {
+        Self {
+            kind: default_kind(),
+            dataset_id: None,
+            lags: None,
+            constant: false,
+        }
+    }
+}
+
+/// Where training starts.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase", deny_unknown_fields)]
+pub enum InitSpec {
+    /// Glorot-uniform from a seed.
+    Random {
+        /// Seed of the ChaCha20 stream.
+        #[serde(default)]
+        seed: u64,
+    },
+    /// Given weights (an earlier job's result is resolved into this at submission).
+    Weights {
+        /// The model document.
+        model: Box<ModelDocument>,
+    },
+}
+
+/// The resolved job: everything a worker needs besides the stored datasets.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct JobSpec {
+    /// LS or IV.
+    pub criterion: CriterionKind,
+    /// Training dataset.
+    pub dataset_id: String,
+    /// IV instruments (None for LS).
+    pub instruments: Option<InstrumentSpec>,
+    /// Delay-line lags p (when init is random).
+    pub lags: usize,
+    /// Hidden layer sizes (when init is random).
+    pub hidden: Vec<usize>,
+    /// Input transform, row-major rows (when init is random; the derivative basis by default).
+    pub input_transform: Option<Vec<Vec<f64>>>,
+    /// Starting point.
+    pub init: InitSpec,
+    /// Optimizer settings.
+    pub optimizer: LmOptions,
+    /// Dataset for `test_residual_norm`.
+    pub test_dataset_id: Option<String>,
+    /// Model for `parameter_distance`.
+    pub reference_model: Option<Box<ModelDocument>>,
+    /// The earlier job the init came from, for the record.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub init_job_id: Option<String>,
+}
+
+impl JobSpec {
+    /// Every dataset the job reads (kept from deletion while it is unfinished).
+    pub fn datasets(&self) -> Vec<String> {
+        let mut v = vec![self.dataset_id.clone()];
+        if let Some(t) = &self.test_dataset_id {
+            v.push(t.clone());
+        }
+        if let Some(InstrumentSpec {
+            dataset_id: Some(d),
+            ..
+        }) = &self.instruments
+        {
+            v.push(d.clone());
+        }
+        v
+    }
+}
+
+/// What a finished job reports (SPEC section 3).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct JobMetrics {
+    /// `ls` or `iv`.
+    pub criterion: CriterionKind,
+    /// LM iterations.
+    pub iterations: usize,
+    /// Why LM stopped.
+    pub termination: crate::train::Termination,
+    /// Criterion value at the start.
+    pub cost_initial: f64,
+    /// Criterion value at the end.
+    pub cost_final: f64,
+    /// `sum (u - F(y))^2` at the final parameters, N^2.
+    pub j_ls: f64,
+    /// `sqrt(J_LS / (N - p))`, N.
+    pub train_residual_rms: f64,
+    /// `|Z^T (u - F(y))|^2` with the job's instruments (reference lags for LS jobs), when
+    /// the dataset has r.
+    pub j_iv: Option<f64>,
+    /// `|u_test - F(y_test)|`, N, with a test dataset.
+    pub test_residual_norm: Option<f64>,
+    /// `|phi - phi_ref|` with a reference model.
+    pub parameter_distance: Option<f64>,
+    /// Noiseless closed-loop `|r - y|` (m) with the learned feedforward, for simulated data.
+    pub tracking_error_norm: Option<f64>,
+    /// The same without feedforward, m.
+    pub tracking_error_norm_without_feedforward: Option<f64>,
+    /// First-layer weight W0(3,1) (the paper's Fig. 4), when the layer has 3 neurons.
+    pub w0_31: Option<f64>,
+    /// Cost after each iteration.
+    pub cost_history: Vec<f64>,
+    /// Wall-clock training time, s.
+    pub training_seconds: f64,
+}

@@ -1,0 +1,255 @@
+//! Persistence: datasets (as compact binary columns) and jobs (spec, status, progress,
+//! attempt, timestamps, result), behind a [`Store`] trait so a second backend can come
+//! later. [`sqlite::SqliteStore`] is the embedded default.
+
+pub mod sqlite;
+
+use serde::{Deserialize, Serialize};
+
+/// Where a dataset came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DatasetSource {
+    /// Uploaded by a user (JSON or CSV).
+    Upload,
+    /// Made by `/v1/simulations` (or an inline job simulation); the plant is known.
+    Simulation,
+}
+
+impl DatasetSource {
+    fn as_str(self) -> &'static str {
+        match self {
+            DatasetSource::Upload => "upload",
+            DatasetSource::Simulation => "simulation",
+        }
+    }
+}
+
+/// Dataset metadata: what a listing shows.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DatasetMeta {
+    /// Opaque id, `ds_...`.
+    pub id: String,
+    /// User's name for it, if any.
+    pub name: Option<String>,
+    /// Samples per column.
+    pub n: usize,
+    /// Sample time, s.
+    pub ts: f64,
+    /// Column names, e.g. `["u", "y", "r"]`.
+    pub columns: Vec<String>,
+    /// Upload or simulation.
+    pub source: DatasetSource,
+    /// The simulation settings used, for simulated datasets.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub simulation: Option<serde_json::Value>,
+    /// RFC 3339 UTC.
+    pub created_at: String,
+}
+
+/// A dataset to store: metadata without id/timestamp, and its columns.
+#[derive(Debug, Clone)]
+pub struct NewDataset {
+    /// Optional name.
+    pub name: Option<String>,
+    /// Sample time, s.
+    pub ts: f64,
+    /// Upload or simulation.
+    pub source: DatasetSource,
+    /// Simulation settings.
+    pub simulation: Option<serde_json::Value>,
+    /// Named columns, all of the same length.
+    pub columns: Vec<(String, Vec<f64>)>,
+}
+
+/// Life cycle of a job.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum JobStatus {
+    /// Waiting for a worker.
+    Queued,
+    /// A worker is training it.
+    Running,
+    /// Finished with a result.
+    Succeeded,
+    /// Finished with an error.
+    Failed,
+    /// Cancelled by a user.
+    Cancelled,
+}
+
+impl JobStatus {
+    /// All states, for metrics.
+    pub const ALL: [JobStatus; 5] = [
+        JobStatus::Queued,
+        JobStatus::Running,
+        JobStatus::Succeeded,
+        JobStatus::Failed,
+        JobStatus::Cancelled,
+    ];
+
+    /// The lowercase name used in JSON and SQL.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            JobStatus::Queued => "queued",
+            JobStatus::Running => "running",
+            JobStatus::Succeeded => "succeeded",
+            JobStatus::Failed => "failed",
+            JobStatus::Cancelled => "cancelled",
+        }
+    }
+
+    /// Parses the lowercase name.
+    pub fn parse(s: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|j| j.as_str() == s)
+    }
+
+    /// Whether the job will not change any more.
+    pub fn is_final(self) -> bool {
+        matches!(
+            self,
+            JobStatus::Succeeded | JobStatus::Failed | JobStatus::Cancelled
+        )
+    }
+}
+
+/// Training progress as the status shows it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+pub struct JobProgress {
+    /// LM iterations done.
+    pub iteration: usize,
+    /// The iteration limit.
+    pub max_iterations: usize,
+    /// Current cost, when known.
+    pub cost: Option<f64>,
+}
+
+/// A job as stored.
+#[derive(Debug, Clone, PartialEq)]
+pub struct JobRecord {
+    /// Opaque id, `job_...`.
+    pub id: String,
+    /// Current state.
+    pub status: JobStatus,
+    /// `ls` or `iv`.
+    pub criterion: String,
+    /// Training dataset.
+    pub dataset_id: String,
+    /// The resolved job specification (JSON).
+    pub spec: serde_json::Value,
+    /// How many times a worker has started it.
+    pub attempt: u32,
+    /// RFC 3339 UTC.
+    pub created_at: String,
+    /// When the current attempt started.
+    pub started_at: Option<String>,
+    /// When it reached a final state.
+    pub finished_at: Option<String>,
+    /// Training progress.
+    pub progress: JobProgress,
+    /// Why it failed.
+    pub error: Option<String>,
+    /// A user asked to cancel it while it ran.
+    pub cancel_requested: bool,
+}
+
+/// A job to enqueue.
+#[derive(Debug, Clone)]
+pub struct NewJob {
+    /// `ls` or `iv`.
+    pub criterion: String,
+    /// Training dataset.
+    pub dataset_id: String,
+    /// Datasets the job reads besides the training set (kept from deletion while it runs).
+    pub uses: Vec<String>,
+    /// Resolved specification.
+    pub spec: serde_json::Value,
+    /// Iteration limit, for the initial progress.
+    pub max_iterations: usize,
+}
+
+/// What deleting a dataset did.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum DeleteOutcome {
+    /// Gone.
+    Deleted,
+    /// No such dataset.
+    NotFound,
+    /// An unfinished job still needs it.
+    InUse(String),
+}
+
+/// What a cancel request did.
+#[derive(Debug, Clone, PartialEq)]
+pub enum CancelOutcome {
+    /// No such job.
+    NotFound,
+    /// It was queued and is now cancelled, or it was running and will stop at its next
+    /// iteration; the record as it is now.
+    Accepted(JobRecord),
+    /// It had already finished.
+    AlreadyFinal(JobRecord),
+}
+
+/// Errors of the storage layer: always a server-side problem (logged, answered 500).
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    /// SQLite said no.
+    #[error("sqlite: {0}")]
+    Sqlite(#[from] rusqlite::Error),
+    /// A stored JSON document did not parse.
+    #[error("stored json: {0}")]
+    Json(#[from] serde_json::Error),
+    /// A stored value is not what the schema promises.
+    #[error("corrupt record: {0}")]
+    Corrupt(String),
+}
+
+/// Result of a store call.
+pub type StoreResult<T> = Result<T, StoreError>;
+
+/// The persistence operations the service needs. Implementations must be safe to call
+/// from many threads; every write is one transaction.
+pub trait Store: Send + Sync + 'static {
+    /// Stores a dataset and its columns atomically.
+    fn insert_dataset(&self, ds: NewDataset) -> StoreResult<DatasetMeta>;
+    /// Metadata of one dataset.
+    fn get_dataset(&self, id: &str) -> StoreResult<Option<DatasetMeta>>;
+    /// All columns of one dataset, in the stored order.
+    fn get_columns(&self, id: &str) -> StoreResult<Option<Vec<(String, Vec<f64>)>>>;
+    /// Datasets in creation order, after the dataset `after` (cursor), at most `limit`.
+    fn list_datasets(&self, after: Option<&str>, limit: usize) -> StoreResult<Vec<DatasetMeta>>;
+    /// Deletes a dataset unless an unfinished job uses it.
+    fn delete_dataset(&self, id: &str) -> StoreResult<DeleteOutcome>;
+    /// Enqueues a job.
+    fn insert_job(&self, job: NewJob) -> StoreResult<JobRecord>;
+    /// One job.
+    fn get_job(&self, id: &str) -> StoreResult<Option<JobRecord>>;
+    /// Jobs in creation order after the cursor.
+    fn list_jobs(&self, after: Option<&str>, limit: usize) -> StoreResult<Vec<JobRecord>>;
+    /// The stored result document of a finished job.
+    fn get_result(&self, id: &str) -> StoreResult<Option<serde_json::Value>>;
+    /// Takes the oldest queued job: marks it running, bumps its attempt, stamps started_at.
+    fn claim_next(&self) -> StoreResult<Option<JobRecord>>;
+    /// Records progress of a running job; false when the job is no longer this attempt's
+    /// (it was taken over, cancelled or finished), so the worker must not write.
+    fn update_progress(&self, id: &str, attempt: u32, progress: JobProgress) -> StoreResult<bool>;
+    /// Moves a running job to a final state with its result or error; false when fenced
+    /// out as in [`Store::update_progress`].
+    fn finish_job(
+        &self,
+        id: &str,
+        attempt: u32,
+        status: JobStatus,
+        result: Option<&serde_json::Value>,
+        error: Option<&str>,
+    ) -> StoreResult<bool>;
+    /// Gives a running job back to the queue (shutdown); false when fenced out.
+    fn release_job(&self, id: &str, attempt: u32) -> StoreResult<bool>;
+    /// Cancels a queued job at once, flags a running one.
+    fn request_cancel(&self, id: &str) -> StoreResult<CancelOutcome>;
+    /// At start-up: jobs left running by a process that died go back to the queue.
+    fn requeue_running(&self) -> StoreResult<usize>;
+    /// Number of jobs in each state.
+    fn count_jobs(&self) -> StoreResult<Vec<(JobStatus, u64)>>;
+}

@@ -1,0 +1,565 @@
+//! The embedded store: one SQLite file in the data folder, WAL journal, full fsync.
+//! Dataset columns are little-endian f64 blobs, one row per column.
+
+use std::path::Path;
+use std::sync::Mutex;
+
+use rusqlite::{Connection, OptionalExtension, params};
+
+use super::{
+    CancelOutcome, DatasetMeta, DatasetSource, DeleteOutcome, JobProgress, JobRecord, JobStatus,
+    NewDataset, NewJob, Store, StoreError, StoreResult,
+};
+
+/// SQLite-backed [`Store`]. One connection behind a mutex: every call is short (a point
+/// query or one transaction), so contention stays low at the request rates of this service.
+pub struct SqliteStore {
+    conn: Mutex<Connection>,
+}
+
+const SCHEMA: &str = r#"
+CREATE TABLE IF NOT EXISTS datasets (
+    seq INTEGER PRIMARY KEY AUTOINCREMENT,
+    id TEXT NOT NULL UNIQUE,
+    name TEXT,
+    n INTEGER NOT NULL,
+    ts REAL NOT NULL,
+    columns TEXT NOT NULL,
+    source TEXT NOT NULL,
+    simulation TEXT,
+    created_at TEXT NOT NULL
+);
+CREATE TABLE IF NOT EXISTS dataset_columns (
+    dataset_id TEXT NOT NULL REFERENCES datasets(id) ON DELETE CASCADE,
+    position INTEGER NOT NULL,
+    name TEXT NOT NULL,
+    data BLOB NOT NULL,
+    PRIMARY KEY (dataset_id, name)
+);
+CREATE TABLE IF NOT EXISTS jobs (
+    seq INTEGER PRIMARY KEY AUTOINCREMENT,
+    id TEXT NOT NULL UNIQUE,
+    status TEXT NOT NULL,
+    criterion TEXT NOT NULL,
+    dataset_id TEXT NOT NULL,
+    uses TEXT NOT NULL,
+    spec TEXT NOT NULL,
+    attempt INTEGER NOT NULL DEFAULT 0,
+    created_at TEXT NOT NULL,
+    started_at TEXT,
+    finished_at TEXT,
+    iteration INTEGER NOT NULL DEFAULT 0,
+    max_iterations INTEGER NOT NULL DEFAULT 0,
+    cost REAL,
+    error TEXT,
+    cancel_requested INTEGER NOT NULL DEFAULT 0,
+    result TEXT
+);
+CREATE INDEX IF NOT EXISTS jobs_status ON jobs(status, seq);
+"#;
+
+/// Current time, RFC 3339 UTC with milliseconds.
+pub fn now() -> String {
+    chrono::Utc::now().to_rfc3339_opts(chrono::SecondsFormat::Millis, true)
+}
+
+fn new_id(prefix: &str) -> String {
+    format!("{prefix}_{}", uuid::Uuid::new_v4().simple())
+}
+
+fn encode(x: &[f64]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(x.len() * 8);
+    for v in x {
+        out.extend_from_slice(&v.to_le_bytes());
+    }
+    out
+}
+
+fn decode(b: &[u8]) -> StoreResult<Vec<f64>> {
+    if b.len() % 8 != 0 {
+        return Err(StoreError::Corrupt(format!(
+            "column blob of {} bytes",
+            b.len()
+        )));
+    }
+    Ok(b.chunks_exact(8)
+        .map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes")))
+        .collect())
+}
+
+const JOB_COLUMNS: &str = "id, status, criterion, dataset_id, spec, attempt, created_at, started_at, finished_at, iteration, max_iterations, cost, error, cancel_requested";
+
+fn job_from_row(row: &rusqlite::Row<'_>) -> rusqlite::Result<(JobRecord, String, String)> {
+    let status: String = row.get(1)?;
+    let spec: String = row.get(4)?;
+    Ok((
+        JobRecord {
+            id: row.get(0)?,
+            status: JobStatus::Queued,
+            criterion: row.get(2)?,
+            dataset_id: row.get(3)?,
+            spec: serde_json::Value::Null,
+            attempt: row.get(5)?,
+            created_at: row.get(6)?,
+            started_at: row.get(7)?,
+            finished_at: row.get(8)?,
+            progress: JobProgress {
+                iteration: row.get::<_, i64>(9)? as usize,
+                max_iterations: row.get::<_, i64>(10)? as usize,
+                cost: row.get(11)?,
+            },
+            error: row.get(12)?,
+            cancel_requested: row.get::<_, i64>(13)? != 0,
+        },
+        status,
+        spec,
+    ))
+}
+
+fn finish_row(parts: (JobRecord, String, String)) -> StoreResult<JobRecord> {
+    let (mut job, status, spec) = parts;
+    job.status = JobStatus::parse(&status)
+        .ok_or_else(|| StoreError::Corrupt(format!("job status {status:?}")))?;
+    job.spec = serde_json::from_str(&spec)?;
+    Ok(job)
+}
+
+fn meta_from_row(
+    row: &rusqlite::Row<'_>,
+) -> rusqlite::Result<(DatasetMeta, String, String, Option<String>)> {
+    Ok((
+        DatasetMeta {
+            id: row.get(0)?,
+            name: row.get(1)?,
+            n: row.get::<_, i64>(2)? as usize,
+            ts: row.get(3)?,
+            columns: Vec::new(),
+            source: DatasetSource::Upload,
+            simulation: None,
+            created_at: row.get(7)?,
+        },
+        row.get(4)?,
+        row.get(5)?,
+        row.get(6)?,
+    ))
+}
+
+fn finish_meta(parts: (DatasetMeta, String, String, Option<String>)) -> StoreResult<DatasetMeta> {
+    let (mut m, columns, source, simulation) = parts;
+    m.columns = serde_json::from_str(&columns)?;
+    m.source = match source.as_str() {
+        "upload" => DatasetSource::Upload,
+        "simulation" => DatasetSource::Simulation,
+        other => return Err(StoreError::Corrupt(format!("dataset source {other:?}"))),
+    };
+    m.simulation = simulation.map(|s| serde_json::from_str(&s)).transpose()?;
+    Ok(m)
+}
+
+const META_COLUMNS: &str = "id, name, n, ts, columns, source, simulation, created_at";
+
+impl SqliteStore {
+    /// Opens (creating if needed) `ivnn.sqlite3` in `dir`, in WAL mode with full fsync and
+    /// a busy timeout.
+    pub fn open(dir: &Path) -> StoreResult<Self> {
+        std::fs::create_dir_all(dir)
+            .map_err(|e| StoreError::Corrupt(format!("cannot create {}: {e}", dir.display())))?;
+        let conn = Connection::open(dir.join("ivnn.sqlite3"))?;
+        conn.busy_timeout(std::time::Duration::from_secs(5))?;
+        conn.pragma_update(None, "journal_mode", "WAL")?;
+        conn.pragma_update(None, "synchronous", "FULL")?;
+        conn.pragma_update(None, "foreign_keys", "ON")?;
+        conn.execute_batch(SCHEMA)?;
+        Ok(Self {
+            conn: Mutex::new(conn),
+        })
+    }
+
+    fn conn(&self) -> std::sync::MutexGuard<'_, Connection> {
+        // A panic while holding the lock leaves SQLite consistent (transactions roll back).
+        self.conn.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    fn job_where(conn: &Connection, id: &str) -> StoreResult<Option<JobRecord>> {
+        let sql = format!("SELECT {JOB_COLUMNS} FROM jobs WHERE id = ?1");
+        conn.query_row(&sql, [id], job_from_row)
+            .optional()?
+            .map(finish_row)
+            .transpose()
+    }
+}
+
+impl Store for SqliteStore {
+    fn insert_dataset(&self, ds: NewDataset) -> StoreResult<DatasetMeta> {
+        let n = ds.columns.first().map_or(0, |c| c.1.len());
+        let meta = DatasetMeta {
+            id: new_id("ds"),
+            name: ds.name,
+            n,
+            ts: ds.ts,
+            columns: ds.columns.iter().map(|c| c.0.clone()).collect(),
+            source: ds.source,
+            simulation: ds.simulation,
+            created_at: now(),
+        };
+        let mut conn = self.conn();
+        let tx = conn.transaction()?;
+        tx.execute(
+            "INSERT INTO datasets (id, name, n, ts, columns, source, simulation, created_at) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)",
+            params![
+                meta.id,
+                meta.name,
+                n as i64,
+                meta.ts,
+                serde_json::to_string(&meta.columns)?,
+                meta.source.as_str(),
+                meta.simulation.as_ref().map(serde_json::to_string).transpose()?,
+                meta.created_at
+            ],
+        )?;
+        for (position, (name, data)) in ds.columns.iter().enumerate() {
+            tx.execute(
+                "INSERT INTO dataset_columns (dataset_id, position, name, data) VALUES (?1, ?2, ?3, ?4)",
+                params![meta.id, position as i64, name, encode(data)],
+            )?;
+        }
+        tx.commit()?;
+        Ok(meta)
+    }
+
+    fn get_dataset(&self, id: &str) -> StoreResult<Option<DatasetMeta>> {
+        let conn = self.conn();
+        let sql = format!("SELECT {META_COLUMNS} FROM datasets WHERE id = ?1");
+        conn.query_row(&sql, [id], meta_from_row)
+            .optional()?
+            .map(finish_meta)
+            .transpose()
+    }
+
+    fn get_columns(&self, id: &str) -> StoreResult<Option<Vec<(String, Vec<f64>)>>> {
+        let conn = self.conn();
+        let exists: Option<i64> = conn
+            .query_row("SELECT 1 FROM datasets WHERE id = ?1", [id], |r| r.get(0))
+            .optional()?;
+        if exists.is_none() {
+            return Ok(None);
+        }
+        let mut stmt = conn.prepare(
+            "SELECT name, data FROM dataset_columns WHERE dataset_id = ?1 ORDER BY position",
+        )?;
+        let rows = stmt.query_map([id], |r| {
+            Ok((r.get::<_, String>(0)?, r.get::<_, Vec<u8>>(1)?))
+        })?;
+        let mut out = Vec::new();
+        for row in rows {
+            let (name, blob) = row?;
+            out.push((name, decode(&blob)?));
+        }
+        Ok(Some(out))
+    }
+
+    fn list_datasets(&self, after: Option<&str>, limit: usize) -> StoreResult<Vec<DatasetMeta>> {
+        let conn = self.conn();
+        let sql = format!(
+            "SELECT {META_COLUMNS} FROM datasets WHERE seq > COALESCE((SELECT seq FROM datasets WHERE id = ?1), 0) ORDER BY seq LIMIT ?2"
+        );
+        let mut stmt = conn.prepare(&sql)?;
+        let rows = stmt.query_map(params![after.unwrap_or(""), limit as i64], meta_from_row)?;
+        rows.map(|r| finish_meta(r?)).collect()
+    }
+
+    fn delete_dataset(&self, id: &str) -> StoreResult<DeleteOutcome> {
+        let mut conn = self.conn();
+        let tx = conn.transaction()?;
+        let exists: Option<i64> = tx
+            .query_row("SELECT 1 FROM datasets WHERE id = ?1", [id], |r| r.get(0))
+            .optional()?;
+        if exists.is_none() {
+            return Ok(DeleteOutcome::NotFound);
+        }
+        let user: Option<String> = tx
+            .query_row(
+                "SELECT id FROM jobs WHERE status IN ('queued', 'running') AND EXISTS (SELECT 1 FROM json_each(jobs.uses) WHERE value = ?1) LIMIT 1",
+                [id],
+                |r| r.get(0),
+            )
+            .optional()?;
+        if let Some(job) = user {
+            return Ok(DeleteOutcome::InUse(job));
+        }
+        tx.execute("DELETE FROM dataset_columns WHERE dataset_id = ?1", [id])?;
+        tx.execute("DELETE FROM datasets WHERE id = ?1", [id])?;
+        tx.commit()?;
+        Ok(DeleteOutcome::Deleted)
+    }
+
+    fn insert_job(&self, job: NewJob) -> StoreResult<JobRecord> {
+        let id = new_id("job");
+        let created_at = now();
+        let mut uses = job.uses.clone();
+        uses.push(job.dataset_id.clone());
+        {
+            let conn = self.conn();
+            conn.execute(
+                "INSERT INTO jobs (id, status, criterion, dataset_id, uses, spec, created_at, max_iterations) VALUES (?1, 'queued', ?2, ?3, ?4, ?5, ?6, ?7)",
+                params![
+                    id,
+                    job.criterion,
+                    job.dataset_id,
+                    serde_json::to_string(&uses)?,
+                    serde_json::to_string(&job.spec)?,
+                    created_at,
+                    job.max_iterations as i64
+                ],
+            )?;
+        }
+        Ok(JobRecord {
+            id,
+            status: JobStatus::Queued,
+            criterion: job.criterion,
+            dataset_id: job.dataset_id,
+            spec: job.spec,
+            attempt: 0,
+            created_at,
+            started_at: None,
+            finished_at: None,
+            progress: JobProgress {
+                iteration: 0,
+                max_iterations: job.max_iterations,
+                cost: None,
+            },
+            error: None,
+            cancel_requested: false,
+        })
+    }
+
+    fn get_job(&self, id: &str) -> StoreResult<Option<JobRecord>> {
+        Self::job_where(&self.conn(), id)
+    }
+
+    fn list_jobs(&self, after: Option<&str>, limit: usize) -> StoreResult<Vec<JobRecord>> {
+        let conn = self.conn();
+        let sql = format!(
+            "SELECT {JOB_COLUMNS} FROM jobs WHERE seq > COALESCE((SELECT seq FROM jobs WHERE id = ?1), 0) ORDER BY seq LIMIT ?2"
+        );
+        let mut stmt = conn.prepare(&sql)?;
+        let rows = stmt.query_map(params![after.unwrap_or(""), limit as i64], job_from_row)?;
+        rows.map(|r| finish_row(r?)).collect()
+    }
+
+    fn get_result(&self, id: &str) -> StoreResult<Option<serde_json::Value>> {
+        let conn = self.conn();
+        let text: Option<Option<String>> = conn
+            .query_row("SELECT result FROM jobs WHERE id = ?1", [id], |r| r.get(0))
+            .optional()?;
+        Ok(text
+            .flatten()
+            .map(|t| serde_json::from_str(&t))
+            .transpose()?)
+    }
+
+    fn claim_next(&self) -> StoreResult<Option<JobRecord>> {
+        let mut conn = self.conn();
+        let tx = conn.transaction_with_behavior(rusqlite::TransactionBehavior::Immediate)?;
+        let id: Option<String> = tx
+            .query_row(
+                "SELECT id FROM jobs WHERE status = 'queued' ORDER BY seq LIMIT 1",
+                [],
+                |r| r.get(0),
+            )
+            .optional()?;
+        let Some(id) = id else {
+            return Ok(None);
+        };
+        tx.execute(
+            "UPDATE jobs SET status = 'running', attempt = attempt + 1, started_at = ?2, iteration = 0, cost = NULL WHERE id = ?1",
+            params![id, now()],
+        )?;
+        let job = Self::job_where(&tx, &id)?;
+        tx.commit()?;
+        Ok(job)
+    }
+
+    fn update_progress(&self, id: &str, attempt: u32, p: JobProgress) -> StoreResult<bool> {
+        let conn = self.conn();
+        let n = conn.execute(
+            "UPDATE jobs SET iteration = ?3, max_iterations = ?4, cost = ?5 WHERE id = ?1 AND attempt = ?2 AND status = 'running'",
+            params![id, attempt, p.iteration as i64, p.max_iterations as i64, p.cost],
+        )?;
+        Ok(n == 1)
+    }
+
+    fn finish_job(
+        &self,
+        id: &str,
+        attempt: u32,
+        status: JobStatus,
+        result: Option<&serde_json::Value>,
+        error: Option<&str>,
+    ) -> StoreResult<bool> {
+        let conn = self.conn();
+        let n = conn.execute(
+            "UPDATE jobs SET status = ?3, result = ?4, error = ?5, finished_at = ?6 WHERE id = ?1 AND attempt = ?2 AND status = 'running'",
+            params![
+                id,
+                attempt,
+                status.as_str(),
+                result.map(serde_json::to_string).transpose()?,
+                error,
+                now()
+            ],
+        )?;
+        Ok(n == 1)
+    }
+
+    fn release_job(&self, id: &str, attempt: u32) -> StoreResult<bool> {
+        let conn = self.conn();
+        let n = conn.execute(
+            "UPDATE jobs SET status = 'queued', started_at = NULL WHERE id = ?1 AND attempt = ?2 AND status = 'running'",
+            params![id, attempt],
+        )?;
+        Ok(n == 1)
+    }
+
+    fn request_cancel(&self, id: &str) -> StoreResult<CancelOutcome> {
+        let mut conn = self.conn();
+        let tx = conn.transaction_with_behavior(rusqlite::TransactionBehavior::Immediate)?;
+        let Some(job) = Self::job_where(&tx, id)? else {
+            return Ok(CancelOutcome::NotFound);
+        };
+        match job.status {
+            JobStatus::Queued => {
+                tx.execute(
+                    "UPDATE jobs SET status = 'cancelled', finished_at = ?2, cancel_requested = 1 WHERE id = ?1",
+                    params![id, now()],
+                )?;
+            }
+            JobStatus::Running => {
+                tx.execute("UPDATE jobs SET cancel_requested = 1 WHERE id = ?1", [id])?;
+            }
+            _ => return Ok(CancelOutcome::AlreadyFinal(job)),
+        }
+        let job = Self::job_where(&tx, id)?.expect("job exists in this transaction");
+        tx.commit()?;
+        Ok(CancelOutcome::Accepted(job))
+    }
+
+    fn requeue_running(&self) -> StoreResult<usize> {
+        let conn = self.conn();
+        Ok(conn.execute(
+            "UPDATE jobs SET status = 'queued', started_at = NULL WHERE status = 'running'",
+            [],
+        )?)
+    }
+
+    fn count_jobs(&self) -> StoreResult<Vec<(JobStatus, u64)>> {
+        let conn = self.conn();
+        let mut stmt = conn.prepare("SELECT status, COUNT(*) FROM jobs GROUP BY status")?;
+        let rows = stmt.query_map([], |r| Ok((r.get::<_, String>(0)?, r.get::<_, i64>(1)?)))?;
+        let mut counts: Vec<(JobStatus, u64)> = JobStatus::ALL.iter().map(|s| (*s, 0)).collect();
+        for row in rows {
+            let (s, c) = row?;
+            if let Some(slot) = counts.iter_mut().find(|(st, _)| st.as_str() == s) {
+                slot.1 = c as u64;
+            }
+        }
+        Ok(counts)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn store() -> (SqliteStore, std::path::PathBuf) {
+        let dir =
+            std::env::temp_dir().join(format!("ivnn-store-{}", uuid::Uuid::new_v4().simple()));
+        (SqliteStore::open(&dir).unwrap(), dir)
+    }
+
+    fn job(ds: &str) -> NewJob {
+        NewJob {
+            criterion: "ls".into(),
+            dataset_id: ds.into(),
+            uses: vec![],
+            spec: serde_json::json!({"criterion": "ls"}),
+            max_iterations: 10,
+        }
+    }
+
+    #[test]
+    fn dataset_columns_round_trip_bit_exact_and_delete() {
+        let (s, dir) = store();
+        let u = vec![1.0 / 3.0, -0.0, f64::MIN_POSITIVE, 1e300];
+        let meta = s
+            .insert_dataset(NewDataset {
+                name: Some("a".into()),
+                ts: 1e-3,
+                source: DatasetSource::Upload,
+                simulation: None,
+                columns: vec![("u".into(), u.clone()), ("y".into(), vec![0.0; 4])],
+            })
+            .unwrap();
+        assert_eq!(meta.n, 4);
+        let cols = s.get_columns(&meta.id).unwrap().unwrap();
+        assert_eq!(cols[0].0, "u");
+        for (a, b) in cols[0].1.iter().zip(&u) {
+            assert_eq!(a.to_bits(), b.to_bits());
+        }
+        assert_eq!(s.get_dataset(&meta.id).unwrap().unwrap(), meta);
+        let j = s.insert_job(job(&meta.id)).unwrap();
+        assert!(
+            matches!(s.delete_dataset(&meta.id).unwrap(), DeleteOutcome::InUse(id) if id == j.id)
+        );
+        assert!(
+            matches!(s.request_cancel(&j.id).unwrap(), CancelOutcome::Accepted(r) if r.status == JobStatus::Cancelled)
+        );
+        assert_eq!(s.delete_dataset(&meta.id).unwrap(), DeleteOutcome::Deleted);
+        assert_eq!(s.delete_dataset(&meta.id).unwrap(), DeleteOutcome::NotFound);
+        assert!(s.get_columns(&meta.id).unwrap().is_none());
+        std::fs::remove_dir_all(dir).ok();
+    }
+
+    #[test]
+    fn claim_is_fifo_and_fenced_by_attempt() {
+        let (s, dir) = store();
+        let a = s.insert_job(job("ds_x")).unwrap();
+        let b = s.insert_job(job("ds_x")).unwrap();
+        let first = s.claim_next().unwrap().unwrap();
+        assert_eq!(first.id, a.id);
+        assert_eq!(first.attempt, 1);
+        assert_eq!(first.status, JobStatus::Running);
+        // A restart gives it back; the next claim is attempt 2 and the old attempt is fenced.
+        assert_eq!(s.requeue_running().unwrap(), 1);
+        let again = s.claim_next().unwrap().unwrap();
+        assert_eq!((again.id.as_str(), again.attempt), (a.id.as_str(), 2));
+        let p = JobProgress {
+            iteration: 3,
+            max_iterations: 10,
+            cost: Some(1.5),
+        };
+        assert!(!s.update_progress(&a.id, 1, p).unwrap());
+        assert!(
+            !s.finish_job(&a.id, 1, JobStatus::Succeeded, None, None)
+                .unwrap()
+        );
+        assert!(s.update_progress(&a.id, 2, p).unwrap());
+        assert_eq!(s.get_job(&a.id).unwrap().unwrap().progress, p);
+        let result = serde_json::json!({"ok": true});
+        assert!(
+            s.finish_job(&a.id, 2, JobStatus::Succeeded, Some(&result), None)
+                .unwrap()
+        );
+        assert_eq!(s.get_result(&a.id).unwrap(), Some(result));
+        assert_eq!(s.claim_next().unwrap().unwrap().id, b.id);
+        assert!(s.claim_next().unwrap().is_none());
+        let counts: std::collections::HashMap<_, _> = s.count_jobs().unwrap().into_iter().collect();
+        assert_eq!(counts[&JobStatus::Succeeded], 1);
+        assert_eq!(counts[&JobStatus::Running], 1);
+        // Listing with a cursor.
+        let all = s.list_jobs(None, 10).unwrap();
+        assert_eq!(all.len(), 2);
+        assert_eq!(s.list_jobs(Some(&a.id), 10).unwrap()[0].id, b.id);
+        std::fs::remove_dir_all(dir).ok();
+    }
+}
