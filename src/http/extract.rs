@@ -49,9 +49,10 @@ pub fn decode_json<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
             let mut field = pointer(err.path());
             let inner = err.into_inner();
             let msg = inner.to_string();
-            // serde reports an unknown field at its parent; point at the field itself.
+            // Point at an unknown field itself, whichever way the path reports it.
             if let Some(rest) = msg.strip_prefix("unknown field `")
                 && let Some(name) = rest.split('`').next()
+                && !field.ends_with(&format!("/{}", escape(name)))
             {
                 field = format!("{field}/{}", escape(name));
             }
