@@ -431,6 +431,75 @@ fn exp_small(x: f64) -> f64 {
     p * scale
 }
 
+/// [`tanh`] without branches, bit for bit the same: both branches are computed and one is
+/// selected, so a loop over many values vectorizes. The two branches' divisions share one
+/// division of selected operands.
+#[inline(always)]
+#[allow(clippy::excessive_precision)] // Cephes' coefficients, as published.
+pub(crate) fn tanh_select(x: f64) -> f64 {
+    const P: [f64; 3] = [
+        -9.643_991_794_250_522_386_28e-1,
+        -9.928_772_310_019_185_865_64e1,
+        -1.614_687_684_417_084_479_52e3,
+    ];
+    const Q: [f64; 3] = [
+        1.128_116_784_916_329_314_02e2,
+        2.235_488_390_601_004_485_83e3,
+        4.844_063_053_251_254_860_48e3,
+    ];
+    let ax = x.abs();
+    let small = ax < 0.625;
+    let saturated = ax > 22.0;
+    let s = x * x;
+    let p = (P[0] * s + P[1]) * s + P[2];
+    let q = ((s + Q[0]) * s + Q[1]) * s + Q[2];
+    // Lanes past 22 do not use the exp branch; clamping keeps them in exp_small's range.
+    let e = exp_small_select(2.0 * if saturated { 22.0 } else { ax });
+    // Blended through the bits: as a `select`, LLVM would split the division in two.
+    let mask = 0u64.wrapping_sub(u64::from(small));
+    let blend = |a: f64, b: f64| f64::from_bits((a.to_bits() & mask) | (b.to_bits() & !mask));
+    let ratio = blend(p, 2.0) / blend(q, e + 1.0);
+    if small {
+        x + x * s * ratio
+    } else if saturated {
+        1.0f64.copysign(x)
+    } else {
+        (1.0 - ratio).copysign(x)
+    }
+}
+
+/// [`exp_small`] with operations that vectorize: `floor` for the truncation (the same for
+/// the non-negative argument) and `2^k` from the bits of `k + 2^52 + 1023`.
+#[inline(always)]
+#[allow(clippy::excessive_precision)] // fdlibm's ln2 split, as published.
+fn exp_small_select(x: f64) -> f64 {
+    const LN2_HI: f64 = 6.931_471_803_691_238_164_9e-1;
+    const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+    // 2^52 + 1023: adding an integer k in 0..=64 leaves k + 1023 in the low mantissa bits.
+    const BIAS: f64 = 4_503_599_627_371_519.0;
+    let k = (x * std::f64::consts::LOG2_E + 0.5).floor();
+    let r = (x - k * LN2_HI) - k * LN2_LO;
+    let mut p = 1.0 / 479_001_600.0;
+    for c in [
+        1.0 / 39_916_800.0,
+        1.0 / 3_628_800.0,
+        1.0 / 362_880.0,
+        1.0 / 40_320.0,
+        1.0 / 5_040.0,
+        1.0 / 720.0,
+        1.0 / 120.0,
+        1.0 / 24.0,
+        1.0 / 6.0,
+        0.5,
+        1.0,
+        1.0,
+    ] {
+        p = p * r + c;
+    }
+    let scale = f64::from_bits((k + BIAS).to_bits() << 52);
+    p * scale
+}
+
 /// Fills `window = [x(k), x(k-1), ..., x(k-p)]`.
 #[inline]
 pub fn fill_window(signal: &[f64], k: usize, window: &mut [f64]) {
@@ -482,6 +551,39 @@ mod tests {
         assert_eq!(tanh(0.0), 0.0);
         assert_eq!(tanh(40.0), 1.0);
         assert_eq!(tanh(-40.0), -1.0);
+    }
+
+    #[test]
+    fn branch_free_tanh_is_bitwise_the_same() {
+        let special = [
+            0.0,
+            -0.0,
+            0.625,
+            -0.625,
+            0.624_999_999_999_999_9,
+            22.0,
+            -22.0,
+            22.000_000_000_000_004,
+            1e300,
+            -1e300,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::MIN_POSITIVE,
+            1e-310,
+        ];
+        let grid = (-300_000..=300_000).map(|i| i as f64 * 1e-4 + 1.3e-9);
+        for x in special.into_iter().chain(grid) {
+            assert_eq!(tanh_select(x).to_bits(), tanh(x).to_bits(), "x = {x:e}");
+        }
+        assert!(tanh_select(f64::NAN).is_nan());
+        for i in 0..=440_000 {
+            let x = i as f64 * 1e-4;
+            assert_eq!(
+                exp_small_select(x).to_bits(),
+                exp_small(x).to_bits(),
+                "x = {x}"
+            );
+        }
     }
 
     #[test]

@@ -15,8 +15,9 @@ use faer::linalg::matmul::triangular::{BlockStructure, matmul as tri_matmul};
 use faer::{Accum, Mat, MatMut, MatRef, Par};
 use serde::{Deserialize, Serialize};
 
-use crate::nn::Network;
+#[cfg(test)]
 use crate::nn::network::fill_window;
+use crate::nn::{BatchWorkspace, Network};
 
 /// Samples per chunk: large enough for the matrix product to run near peak, small enough
 /// that the chunk's Jacobian (N_phi x CHUNK doubles, 1.3 MB for 161 parameters) stays in
@@ -81,7 +82,9 @@ impl Instruments {
         self.len() == 0
     }
 
-    /// Writes z(k) for k in `range` as the columns of `zt` (L x range.len(), column-major).
+    /// Writes z(k) for k in `range` as the columns of `zt` (L x range.len(), column-major):
+    /// the reference for [`Instruments::fill_rows`].
+    #[cfg(test)]
     fn fill(
         &self,
         net: &Network,
@@ -115,6 +118,42 @@ impl Instruments {
             for col in zt.chunks_exact_mut(l) {
                 col[l - 1] = 1.0;
             }
+        }
+    }
+
+    /// Writes z(k) for k in `range` as the columns of a row-major `L x range.len()`
+    /// matrix with row stride `stride`: instrument j of sample `range.start + s` goes to
+    /// `zt[j * stride + s]`. The same values as [`Instruments::fill`].
+    fn fill_rows(
+        &self,
+        net: &Network,
+        range: Range<usize>,
+        zt: &mut [f64],
+        stride: usize,
+        ws: &mut BatchWorkspace,
+    ) {
+        let l = self.len();
+        let b = range.len();
+        match &self.source {
+            InstrumentSource::Lags { signal, count } => {
+                for j in 0..*count {
+                    let row = &mut zt[j * stride..j * stride + b];
+                    // z_j(k) = signal[k - j], the first sample before the start.
+                    let pad = j.saturating_sub(range.start).min(b);
+                    row[..pad].fill(signal[0]);
+                    if pad < b {
+                        row[pad..].copy_from_slice(&signal[range.start + pad - j..range.end - j]);
+                    }
+                }
+            }
+            InstrumentSource::Jacobian { reference, params } => {
+                let mut f = vec![0.0; b];
+                net.forward_batch(params, reference, range, ws, &mut f);
+                net.jacobian_batch(params, ws, zt, stride);
+            }
+        }
+        if self.constant {
+            zt[(l - 1) * stride..(l - 1) * stride + b].fill(1.0);
         }
     }
 }
@@ -384,10 +423,11 @@ impl Objective<'_> {
     fn block(&self, params: &[f64], range: Range<usize>, jacobian: bool) -> Partial {
         let net = self.net;
         let p = net.n_params();
-        let mut ws = net.workspace();
-        let mut zws = net.workspace();
-        let mut window = vec![0.0; net.lags + 1];
+        let mut ws = net.batch_workspace(CHUNK);
+        let mut zws = net.batch_workspace(CHUNK);
+        let mut f = vec![0.0; CHUNK];
         let mut e = vec![0.0; CHUNK];
+        // Transposed Jacobian of a chunk, row-major: row m = dF/dphi_m over the samples.
         let mut jt = if jacobian {
             vec![0.0; p * CHUNK]
         } else {
@@ -411,20 +451,21 @@ impl Objective<'_> {
         while start < range.end {
             let end = (start + CHUNK).min(range.end);
             let b = end - start;
-            for (s, k) in (start..end).enumerate() {
-                fill_window(self.y, k, &mut window);
-                let f = net.forward_with(params, &window, &mut ws);
-                e[s] = self.u[k] - f;
-                if jacobian {
-                    net.backprop(params, &mut ws, &mut jt[s * p..(s + 1) * p]);
-                }
+            net.forward_batch(params, self.y, start..end, &mut ws, &mut f);
+            for ((e, f), u) in e.iter_mut().zip(&f[..b]).zip(&self.u[start..end]) {
+                *e = u - f;
+            }
+            if jacobian {
+                net.jacobian_batch(params, &mut ws, &mut jt, CHUNK);
             }
             let ev = MatRef::from_column_major_slice(&e[..b], b, 1);
+            let j = jacobian.then(|| {
+                MatRef::from_row_major_slice_with_stride(&jt[..(p - 1) * CHUNK + b], p, b, CHUNK)
+            });
             match &self.criterion {
                 Criterion::Ls => {
                     part.sse += e[..b].iter().map(|v| v * v).sum::<f64>();
-                    if jacobian {
-                        let j = MatRef::from_column_major_slice(&jt[..p * b], p, b);
+                    if let Some(j) = j {
                         tri_matmul(
                             part.mat.as_mut(),
                             BlockStructure::TriangularLower,
@@ -440,11 +481,15 @@ impl Objective<'_> {
                     }
                 }
                 Criterion::Iv(ins) => {
-                    ins.fill(net, start..end, &mut zt[..l * b], &mut zws);
-                    let z = MatRef::from_column_major_slice(&zt[..l * b], l, b);
+                    ins.fill_rows(net, start..end, &mut zt, CHUNK, &mut zws);
+                    let z = MatRef::from_row_major_slice_with_stride(
+                        &zt[..(l - 1) * CHUNK + b],
+                        l,
+                        b,
+                        CHUNK,
+                    );
                     matmul(col_mut(&mut part.vec), Accum::Add, z, ev, 1.0, Par::Seq);
-                    if jacobian {
-                        let j = MatRef::from_column_major_slice(&jt[..p * b], p, b);
+                    if let Some(j) = j {
                         matmul(
                             part.mat.as_mut(),
                             Accum::Add,
@@ -480,6 +525,7 @@ fn split(range: Range<usize>, parts: usize) -> Vec<Range<usize>> {
 mod tests {
     use super::*;
     use crate::nn::InputTransform;
+    use crate::nn::network::fill_window;
     use crate::train::lm::LeastSquares;
 
     fn setup() -> (Network, Vec<f64>, Vec<f64>, Vec<f64>) {
@@ -639,6 +685,48 @@ mod tests {
         let mut ws = net.workspace();
         ins.fill(&net, 2..4, &mut z, &mut ws);
         assert_eq!(z, vec![7.0, 6.0, 5.0, 5.0, 1.0, 8.0, 7.0, 6.0, 5.0, 1.0]);
+    }
+
+    #[test]
+    fn row_major_instruments_equal_columns() {
+        let (net, _, _, r) = setup();
+        for (source, constant) in [
+            (
+                InstrumentSource::Lags {
+                    signal: r.clone(),
+                    count: 40,
+                },
+                true,
+            ),
+            (
+                InstrumentSource::Jacobian {
+                    reference: r.clone(),
+                    params: net.params.clone(),
+                },
+                false,
+            ),
+        ] {
+            let ins = Instruments { source, constant };
+            let l = ins.len();
+            for range in [2..3, 2..30, 10..100, 35..47, 600..1112] {
+                let b = range.len();
+                let stride = b + 5;
+                let mut cols = vec![0.0; l * b];
+                let mut rows = vec![f64::NAN; l * stride];
+                ins.fill(&net, range.clone(), &mut cols, &mut net.workspace());
+                let mut bws = net.batch_workspace(b);
+                ins.fill_rows(&net, range.clone(), &mut rows, stride, &mut bws);
+                for s in 0..b {
+                    for j in 0..l {
+                        assert_eq!(
+                            rows[j * stride + s].to_bits(),
+                            cols[s * l + j].to_bits(),
+                            "{range:?} z_{j} of sample {s}"
+                        );
+                    }
+                }
+            }
+        }
     }
 
     #[test]
