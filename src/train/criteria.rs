@@ -9,6 +9,7 @@
 //! bit-for-bit repeatable for a given seed and thread count.
 
 use std::ops::Range;
+use std::sync::Mutex;
 
 use faer::linalg::matmul::matmul;
 use faer::linalg::matmul::triangular::{BlockStructure, matmul as tri_matmul};
@@ -23,6 +24,10 @@ use crate::nn::{BatchWorkspace, Network};
 /// that the chunk's Jacobian (N_phi x CHUNK doubles, 1.3 MB for 161 parameters) stays in
 /// cache.
 pub const CHUNK: usize = 512;
+
+/// Row stride of the chunk's row-major Jacobian and instruments: padded past `CHUNK` so
+/// that rows are not 4 KiB apart (which maps them all to the same cache sets).
+const STRIDE: usize = CHUNK + 8;
 
 /// Which instrumental variables z(k) to use (SPEC section 2).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -118,6 +123,33 @@ impl Instruments {
             for col in zt.chunks_exact_mut(l) {
                 col[l - 1] = 1.0;
             }
+        }
+    }
+
+    /// The lag rows of Z for the samples `range` (`count x range.len()`, entry (j, s) =
+    /// `signal[range.start + s - j]`) as a view into the signal itself, when no sample in
+    /// the range reaches before the start; `None` otherwise and for other sources. The
+    /// constant row, if any, is not part of the view.
+    fn lag_view(&self, range: Range<usize>) -> Option<MatRef<'_, f64>> {
+        match &self.source {
+            InstrumentSource::Lags { signal, count }
+                if range.start + 1 >= *count && range.end <= signal.len() =>
+            {
+                // SAFETY: entry (j, s) is at offset range.start + s - j from the start of
+                // `signal`, within 0 ..= range.end - 1 < signal.len() for j < count,
+                // s < range.len(); the view only reads, and borrows `signal` (overlapping
+                // entries are fine for a shared view).
+                Some(unsafe {
+                    MatRef::from_raw_parts(
+                        signal.as_ptr().add(range.start),
+                        *count,
+                        range.len(),
+                        -1,
+                        1,
+                    )
+                })
+            }
+            _ => None,
         }
     }
 
@@ -232,6 +264,23 @@ pub struct Linearization {
     pub normal: Mat<f64>,
 }
 
+/// Buffers one block of a pass works in, kept between passes (one set per block, so the
+/// size does not depend on N).
+struct Scratch {
+    ws: BatchWorkspace,
+    zws: BatchWorkspace,
+    /// Network outputs of a chunk.
+    f: Vec<f64>,
+    /// Residuals `u - F` of a chunk.
+    e: Vec<f64>,
+    /// Transposed Jacobian of a chunk, row-major: row m = dF/dphi_m over the samples.
+    jt: Vec<f64>,
+    /// Instruments of a chunk, row-major (IV only).
+    zt: Vec<f64>,
+    /// `CHUNK` ones (IV only), the constant instrument.
+    ones: Vec<f64>,
+}
+
 /// One criterion on one dataset: the closed-loop signals u (N) and y (m), the network
 /// architecture, and the thread count used for a pass.
 pub struct Objective<'a> {
@@ -241,6 +290,8 @@ pub struct Objective<'a> {
     criterion: Criterion,
     pool: Option<rayon::ThreadPool>,
     threads: usize,
+    /// One per block of [`split`].
+    scratch: Vec<Mutex<Scratch>>,
 }
 
 impl<'a> Objective<'a> {
@@ -309,6 +360,24 @@ impl<'a> Objective<'a> {
         } else {
             None
         };
+        let l = match &criterion {
+            Criterion::Ls => 0,
+            Criterion::Iv(ins) => ins.len(),
+        };
+        let blocks = split(net.lags..n, threads).len();
+        let scratch = (0..blocks)
+            .map(|_| {
+                Mutex::new(Scratch {
+                    ws: net.batch_workspace(CHUNK),
+                    zws: net.batch_workspace(CHUNK),
+                    f: vec![0.0; CHUNK],
+                    e: vec![0.0; CHUNK],
+                    jt: vec![0.0; net.n_params() * STRIDE],
+                    zt: vec![0.0; l * STRIDE],
+                    ones: if l > 0 { vec![1.0; CHUNK] } else { Vec::new() },
+                })
+            })
+            .collect();
         Ok(Self {
             net,
             u,
@@ -316,6 +385,7 @@ impl<'a> Objective<'a> {
             criterion,
             pool,
             threads,
+            scratch,
         })
     }
 
@@ -398,12 +468,14 @@ impl Objective<'_> {
                 use rayon::prelude::*;
                 blocks
                     .par_iter()
-                    .map(|b| self.block(params, b.clone(), jacobian))
+                    .enumerate()
+                    .map(|(i, b)| self.block(i, params, b.clone(), jacobian))
                     .collect()
             }),
             None => blocks
                 .iter()
-                .map(|b| self.block(params, b.clone(), jacobian))
+                .enumerate()
+                .map(|(i, b)| self.block(i, params, b.clone(), jacobian))
                 .collect(),
         };
         let mut iter = parts.into_iter();
@@ -420,22 +492,24 @@ impl Objective<'_> {
         total
     }
 
-    fn block(&self, params: &[f64], range: Range<usize>, jacobian: bool) -> Partial {
+    fn block(&self, index: usize, params: &[f64], range: Range<usize>, jacobian: bool) -> Partial {
         let net = self.net;
         let p = net.n_params();
-        let mut ws = net.batch_workspace(CHUNK);
-        let mut zws = net.batch_workspace(CHUNK);
-        let mut f = vec![0.0; CHUNK];
-        let mut e = vec![0.0; CHUNK];
-        // Transposed Jacobian of a chunk, row-major: row m = dF/dphi_m over the samples.
-        let mut jt = if jacobian {
-            vec![0.0; p * CHUNK]
-        } else {
-            Vec::new()
-        };
-        let (l, mut zt) = match &self.criterion {
-            Criterion::Ls => (0, Vec::new()),
-            Criterion::Iv(ins) => (ins.len(), vec![0.0; ins.len() * CHUNK]),
+        let mut guard = self.scratch[index]
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner());
+        let Scratch {
+            ws,
+            zws,
+            f,
+            e,
+            jt,
+            zt,
+            ones,
+        } = &mut *guard;
+        let l = match &self.criterion {
+            Criterion::Ls => 0,
+            Criterion::Iv(ins) => ins.len(),
         };
         let vec_len = if l == 0 { p } else { l };
         let mut part = Partial {
@@ -451,16 +525,16 @@ impl Objective<'_> {
         while start < range.end {
             let end = (start + CHUNK).min(range.end);
             let b = end - start;
-            net.forward_batch(params, self.y, start..end, &mut ws, &mut f);
+            net.forward_batch(params, self.y, start..end, ws, f);
             for ((e, f), u) in e.iter_mut().zip(&f[..b]).zip(&self.u[start..end]) {
                 *e = u - f;
             }
             if jacobian {
-                net.jacobian_batch(params, &mut ws, &mut jt, CHUNK);
+                net.jacobian_batch(params, ws, jt, STRIDE);
             }
             let ev = MatRef::from_column_major_slice(&e[..b], b, 1);
             let j = jacobian.then(|| {
-                MatRef::from_row_major_slice_with_stride(&jt[..(p - 1) * CHUNK + b], p, b, CHUNK)
+                MatRef::from_row_major_slice_with_stride(&jt[..(p - 1) * STRIDE + b], p, b, STRIDE)
             });
             match &self.criterion {
                 Criterion::Ls => {
@@ -481,23 +555,33 @@ impl Objective<'_> {
                     }
                 }
                 Criterion::Iv(ins) => {
-                    ins.fill_rows(net, start..end, &mut zt, CHUNK, &mut zws);
-                    let z = MatRef::from_row_major_slice_with_stride(
-                        &zt[..(l - 1) * CHUNK + b],
-                        l,
-                        b,
-                        CHUNK,
-                    );
-                    matmul(col_mut(&mut part.vec), Accum::Add, z, ev, 1.0, Par::Seq);
+                    // Lag instruments are read in place where they can be; the constant
+                    // row is then a separate row of ones.
+                    let z = match ins.lag_view(start..end) {
+                        Some(z) => z,
+                        None => {
+                            ins.fill_rows(net, start..end, zt, STRIDE, zws);
+                            MatRef::from_row_major_slice_with_stride(
+                                &zt[..(l - 1) * STRIDE + b],
+                                l,
+                                b,
+                                STRIDE,
+                            )
+                        }
+                    };
+                    let rows = z.nrows();
+                    let ones = MatRef::from_row_major_slice(&ones[..b], 1, b);
+                    let (s_lags, s_const) = part.vec.split_at_mut(rows);
+                    matmul(col_mut(s_lags), Accum::Add, z, ev, 1.0, Par::Seq);
+                    if rows < l {
+                        matmul(col_mut(s_const), Accum::Add, ones, ev, 1.0, Par::Seq);
+                    }
                     if let Some(j) = j {
-                        matmul(
-                            part.mat.as_mut(),
-                            Accum::Add,
-                            z,
-                            j.transpose(),
-                            1.0,
-                            Par::Seq,
-                        );
+                        let (a_lags, a_const) = part.mat.as_mut().split_at_row_mut(rows);
+                        matmul(a_lags, Accum::Add, z, j.transpose(), 1.0, Par::Seq);
+                        if rows < l {
+                            matmul(a_const, Accum::Add, ones, j.transpose(), 1.0, Par::Seq);
+                        }
                     }
                 }
             }
