@@ -9,7 +9,7 @@
 
 use std::ops::Range;
 
-use super::network::{Activation, Network, tanh_select};
+use super::network::{Activation, Network, tanh_select, tanh_select_with};
 
 /// Samples processed through all layers at a time, so that a sub-block's activations stay
 /// in L1 cache.
@@ -225,11 +225,7 @@ impl Network {
                     }
                     let bi = bias[i];
                     match layer.activation {
-                        Activation::Tanh => {
-                            for o in o.iter_mut() {
-                                *o = tanh_select(bi + *o);
-                            }
-                        }
+                        Activation::Tanh => tanh_row(bi, o),
                         Activation::Linear => {
                             for o in o.iter_mut() {
                                 *o += bi;
@@ -309,6 +305,31 @@ impl Network {
     }
 }
 
+/// `o = tanh(bias + o)`, bit for bit [`super::network::tanh`]. A row whose values all fall
+/// in some of tanh's branches (typical, as consecutive samples are alike) skips the other
+/// branch's work.
+#[inline(always)]
+fn tanh_row(bias: f64, o: &mut [f64]) {
+    let (mut rational, mut exp) = (false, false);
+    for v in o.iter_mut() {
+        let z = bias + *v;
+        *v = z;
+        let (small, saturated) = (z.abs() < 0.625, z.abs() > 22.0);
+        rational |= small;
+        // NaN counts here: neither small nor saturated.
+        exp |= !small & !saturated;
+    }
+    match (rational, exp) {
+        (_, false) => o
+            .iter_mut()
+            .for_each(|v| *v = tanh_select_with::<true, false>(*v)),
+        (false, true) => o
+            .iter_mut()
+            .for_each(|v| *v = tanh_select_with::<false, true>(*v)),
+        (true, true) => o.iter_mut().for_each(|v| *v = tanh_select(*v)),
+    }
+}
+
 /// `d = f'(z)` from the activation's output `a`.
 #[inline(always)]
 fn slope_into(act: Activation, a: &[f64], d: &mut [f64]) {
@@ -376,6 +397,31 @@ mod tests {
                 check(&net, &sig, lags..lags + 1, 1);
                 check(&net, &sig, 4..300, 300);
                 check(&net, &sig, 5..700, 1000);
+            }
+        }
+    }
+
+    #[test]
+    fn grouped_tanh_is_bitwise_tanh() {
+        // Groups of one branch, of two, of all three, and a remainder.
+        let mut vals = Vec::new();
+        for pattern in [
+            [0.1, -0.3, 0.6, 0.0, -0.0, 0.2, 0.4, -0.6],
+            [0.7, -3.0, 21.0, -1.0, 5.0, 0.625, 2.0, -0.9],
+            [30.0, -40.0, 1e300, 23.0, -22.5, 100.0, 25.0, -30.0],
+            [0.1, 30.0, -0.2, 40.0, 0.3, -50.0, 0.0, 23.0],
+            [1.0, 30.0, -2.0, 40.0, 3.0, -50.0, 4.0, 23.0],
+            [0.1, 1.0, 30.0, -0.5, -2.0, -30.0, 0.62, 0.63],
+        ] {
+            vals.extend(pattern);
+        }
+        vals.extend([0.1, 2.0, 40.0]);
+        for bias in [0.0, 0.3, -1.7] {
+            let mut o = vals.clone();
+            tanh_row(bias, &mut o);
+            for (got, &v) in o.iter().zip(&vals) {
+                let want = super::super::network::tanh(bias + v);
+                assert_eq!(got.to_bits(), want.to_bits(), "tanh({bias} + {v})");
             }
         }
     }

@@ -435,8 +435,17 @@ fn exp_small(x: f64) -> f64 {
 /// selected, so a loop over many values vectorizes. The two branches' divisions share one
 /// division of selected operands.
 #[inline(always)]
-#[allow(clippy::excessive_precision)] // Cephes' coefficients, as published.
 pub(crate) fn tanh_select(x: f64) -> f64 {
+    tanh_select_with::<true, true>(x)
+}
+
+/// [`tanh_select`] restricted to some of [`tanh`]'s branches, for a group of values known
+/// to need only those: `RATIONAL` for |x| < 0.625, `EXP` for 0.625 <= |x| <= 22 (and
+/// NaN); |x| > 22 is always handled. With both, any x. On the values it is meant for, bit
+/// for bit [`tanh`].
+#[inline(always)]
+#[allow(clippy::excessive_precision)] // Cephes' coefficients, as published.
+pub(crate) fn tanh_select_with<const RATIONAL: bool, const EXP: bool>(x: f64) -> f64 {
     const P: [f64; 3] = [
         -9.643_991_794_250_522_386_28e-1,
         -9.928_772_310_019_185_865_64e1,
@@ -450,21 +459,44 @@ pub(crate) fn tanh_select(x: f64) -> f64 {
     let ax = x.abs();
     let small = ax < 0.625;
     let saturated = ax > 22.0;
-    let s = x * x;
-    let p = (P[0] * s + P[1]) * s + P[2];
-    let q = ((s + Q[0]) * s + Q[1]) * s + Q[2];
+    let rational = |s: f64| {
+        let p = (P[0] * s + P[1]) * s + P[2];
+        let q = ((s + Q[0]) * s + Q[1]) * s + Q[2];
+        (p, q)
+    };
     // Lanes past 22 do not use the exp branch; clamping keeps them in exp_small's range.
-    let e = exp_small_select(2.0 * if saturated { 22.0 } else { ax });
-    // Blended through the bits: as a `select`, LLVM would split the division in two.
-    let mask = 0u64.wrapping_sub(u64::from(small));
-    let blend = |a: f64, b: f64| f64::from_bits((a.to_bits() & mask) | (b.to_bits() & !mask));
-    let ratio = blend(p, 2.0) / blend(q, e + 1.0);
-    if small {
-        x + x * s * ratio
-    } else if saturated {
-        1.0f64.copysign(x)
-    } else {
-        (1.0 - ratio).copysign(x)
+    let exp = || exp_small_select(2.0 * if saturated { 22.0 } else { ax });
+    let s = x * x;
+    let sat = 1.0f64.copysign(x);
+    match (RATIONAL, EXP) {
+        (true, true) => {
+            let (p, q) = rational(s);
+            let e = exp();
+            // Blended through the bits: as a `select`, LLVM would split the division in two.
+            let mask = 0u64.wrapping_sub(u64::from(small));
+            let blend =
+                |a: f64, b: f64| f64::from_bits((a.to_bits() & mask) | (b.to_bits() & !mask));
+            let ratio = blend(p, 2.0) / blend(q, e + 1.0);
+            if small {
+                x + x * s * ratio
+            } else if saturated {
+                sat
+            } else {
+                (1.0 - ratio).copysign(x)
+            }
+        }
+        (true, false) => {
+            let (p, q) = rational(s);
+            if small { x + x * s * (p / q) } else { sat }
+        }
+        _ => {
+            let e = exp();
+            if saturated {
+                sat
+            } else {
+                (1.0 - 2.0 / (e + 1.0)).copysign(x)
+            }
+        }
     }
 }
 
@@ -576,6 +608,17 @@ mod tests {
             assert_eq!(tanh_select(x).to_bits(), tanh(x).to_bits(), "x = {x:e}");
         }
         assert!(tanh_select(f64::NAN).is_nan());
+        assert!(tanh_select_with::<false, true>(f64::NAN).is_nan());
+        let grid = (-300_000..=300_000).map(|i| i as f64 * 1e-4 + 1.3e-9);
+        for x in special.into_iter().chain(grid) {
+            let t = tanh(x).to_bits();
+            if !(x.abs() >= 0.625 && x.abs() <= 22.0) {
+                assert_eq!(tanh_select_with::<true, false>(x).to_bits(), t, "x = {x:e}");
+            }
+            if x.abs() >= 0.625 {
+                assert_eq!(tanh_select_with::<false, true>(x).to_bits(), t, "x = {x:e}");
+            }
+        }
         for i in 0..=440_000 {
             let x = i as f64 * 1e-4;
             assert_eq!(
