@@ -9,19 +9,25 @@
 //! bit-for-bit repeatable for a given seed and thread count.
 
 use std::ops::Range;
+use std::sync::Mutex;
 
 use faer::linalg::matmul::matmul;
 use faer::linalg::matmul::triangular::{BlockStructure, matmul as tri_matmul};
 use faer::{Accum, Mat, MatMut, MatRef, Par};
 use serde::{Deserialize, Serialize};
 
-use crate::nn::Network;
+#[cfg(test)]
 use crate::nn::network::fill_window;
+use crate::nn::{BatchWorkspace, Network};
 
 /// Samples per chunk: large enough for the matrix product to run near peak, small enough
 /// that the chunk's Jacobian (N_phi x CHUNK doubles, 1.3 MB for 161 parameters) stays in
 /// cache.
 pub const CHUNK: usize = 512;
+
+/// Row stride of the chunk's row-major Jacobian and instruments: padded past `CHUNK` so
+/// that rows are not 4 KiB apart (which maps them all to the same cache sets).
+const STRIDE: usize = CHUNK + 8;
 
 /// Which instrumental variables z(k) to use (SPEC section 2).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -81,7 +87,9 @@ impl Instruments {
         self.len() == 0
     }
 
-    /// Writes z(k) for k in `range` as the columns of `zt` (L x range.len(), column-major).
+    /// Writes z(k) for k in `range` as the columns of `zt` (L x range.len(), column-major):
+    /// the reference for [`Instruments::fill_rows`].
+    #[cfg(test)]
     fn fill(
         &self,
         net: &Network,
@@ -115,6 +123,69 @@ impl Instruments {
             for col in zt.chunks_exact_mut(l) {
                 col[l - 1] = 1.0;
             }
+        }
+    }
+
+    /// The lag rows of Z for the samples `range` (`count x range.len()`, entry (j, s) =
+    /// `signal[range.start + s - j]`) as a view into the signal itself, when no sample in
+    /// the range reaches before the start; `None` otherwise and for other sources. The
+    /// constant row, if any, is not part of the view.
+    fn lag_view(&self, range: Range<usize>) -> Option<MatRef<'_, f64>> {
+        match &self.source {
+            InstrumentSource::Lags { signal, count }
+                if range.start + 1 >= *count && range.end <= signal.len() =>
+            {
+                // SAFETY: entry (j, s) is at offset range.start + s - j from the start of
+                // `signal`, within 0 ..= range.end - 1 < signal.len() for j < count,
+                // s < range.len(); the view only reads, and borrows `signal` (overlapping
+                // entries are fine for a shared view).
+                Some(unsafe {
+                    MatRef::from_raw_parts(
+                        signal.as_ptr().add(range.start),
+                        *count,
+                        range.len(),
+                        -1,
+                        1,
+                    )
+                })
+            }
+            _ => None,
+        }
+    }
+
+    /// Writes z(k) for k in `range` as the columns of a row-major `L x range.len()`
+    /// matrix with row stride `stride`: instrument j of sample `range.start + s` goes to
+    /// `zt[j * stride + s]`. The same values as [`Instruments::fill`].
+    fn fill_rows(
+        &self,
+        net: &Network,
+        range: Range<usize>,
+        zt: &mut [f64],
+        stride: usize,
+        ws: &mut BatchWorkspace,
+    ) {
+        let l = self.len();
+        let b = range.len();
+        match &self.source {
+            InstrumentSource::Lags { signal, count } => {
+                for j in 0..*count {
+                    let row = &mut zt[j * stride..j * stride + b];
+                    // z_j(k) = signal[k - j], the first sample before the start.
+                    let pad = j.saturating_sub(range.start).min(b);
+                    row[..pad].fill(signal[0]);
+                    if pad < b {
+                        row[pad..].copy_from_slice(&signal[range.start + pad - j..range.end - j]);
+                    }
+                }
+            }
+            InstrumentSource::Jacobian { reference, params } => {
+                let mut f = vec![0.0; b];
+                net.forward_batch(params, reference, range, ws, &mut f);
+                net.jacobian_batch(params, ws, zt, stride);
+            }
+        }
+        if self.constant {
+            zt[(l - 1) * stride..(l - 1) * stride + b].fill(1.0);
         }
     }
 }
@@ -193,6 +264,23 @@ pub struct Linearization {
     pub normal: Mat<f64>,
 }
 
+/// Buffers one block of a pass works in, kept between passes (one set per block, so the
+/// size does not depend on N).
+struct Scratch {
+    ws: BatchWorkspace,
+    zws: BatchWorkspace,
+    /// Network outputs of a chunk.
+    f: Vec<f64>,
+    /// Residuals `u - F` of a chunk.
+    e: Vec<f64>,
+    /// Transposed Jacobian of a chunk, row-major: row m = dF/dphi_m over the samples.
+    jt: Vec<f64>,
+    /// Instruments of a chunk, row-major (IV only).
+    zt: Vec<f64>,
+    /// `CHUNK` ones (IV only), the constant instrument.
+    ones: Vec<f64>,
+}
+
 /// One criterion on one dataset: the closed-loop signals u (N) and y (m), the network
 /// architecture, and the thread count used for a pass.
 pub struct Objective<'a> {
@@ -202,6 +290,8 @@ pub struct Objective<'a> {
     criterion: Criterion,
     pool: Option<rayon::ThreadPool>,
     threads: usize,
+    /// One per block of [`split`].
+    scratch: Vec<Mutex<Scratch>>,
 }
 
 impl<'a> Objective<'a> {
@@ -270,6 +360,24 @@ impl<'a> Objective<'a> {
         } else {
             None
         };
+        let l = match &criterion {
+            Criterion::Ls => 0,
+            Criterion::Iv(ins) => ins.len(),
+        };
+        let blocks = split(net.lags..n, threads).len();
+        let scratch = (0..blocks)
+            .map(|_| {
+                Mutex::new(Scratch {
+                    ws: net.batch_workspace(CHUNK),
+                    zws: net.batch_workspace(CHUNK),
+                    f: vec![0.0; CHUNK],
+                    e: vec![0.0; CHUNK],
+                    jt: vec![0.0; net.n_params() * STRIDE],
+                    zt: vec![0.0; l * STRIDE],
+                    ones: if l > 0 { vec![1.0; CHUNK] } else { Vec::new() },
+                })
+            })
+            .collect();
         Ok(Self {
             net,
             u,
@@ -277,6 +385,7 @@ impl<'a> Objective<'a> {
             criterion,
             pool,
             threads,
+            scratch,
         })
     }
 
@@ -359,12 +468,14 @@ impl Objective<'_> {
                 use rayon::prelude::*;
                 blocks
                     .par_iter()
-                    .map(|b| self.block(params, b.clone(), jacobian))
+                    .enumerate()
+                    .map(|(i, b)| self.block(i, params, b.clone(), jacobian))
                     .collect()
             }),
             None => blocks
                 .iter()
-                .map(|b| self.block(params, b.clone(), jacobian))
+                .enumerate()
+                .map(|(i, b)| self.block(i, params, b.clone(), jacobian))
                 .collect(),
         };
         let mut iter = parts.into_iter();
@@ -381,21 +492,24 @@ impl Objective<'_> {
         total
     }
 
-    fn block(&self, params: &[f64], range: Range<usize>, jacobian: bool) -> Partial {
+    fn block(&self, index: usize, params: &[f64], range: Range<usize>, jacobian: bool) -> Partial {
         let net = self.net;
         let p = net.n_params();
-        let mut ws = net.workspace();
-        let mut zws = net.workspace();
-        let mut window = vec![0.0; net.lags + 1];
-        let mut e = vec![0.0; CHUNK];
-        let mut jt = if jacobian {
-            vec![0.0; p * CHUNK]
-        } else {
-            Vec::new()
-        };
-        let (l, mut zt) = match &self.criterion {
-            Criterion::Ls => (0, Vec::new()),
-            Criterion::Iv(ins) => (ins.len(), vec![0.0; ins.len() * CHUNK]),
+        let mut guard = self.scratch[index]
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner());
+        let Scratch {
+            ws,
+            zws,
+            f,
+            e,
+            jt,
+            zt,
+            ones,
+        } = &mut *guard;
+        let l = match &self.criterion {
+            Criterion::Ls => 0,
+            Criterion::Iv(ins) => ins.len(),
         };
         let vec_len = if l == 0 { p } else { l };
         let mut part = Partial {
@@ -411,20 +525,21 @@ impl Objective<'_> {
         while start < range.end {
             let end = (start + CHUNK).min(range.end);
             let b = end - start;
-            for (s, k) in (start..end).enumerate() {
-                fill_window(self.y, k, &mut window);
-                let f = net.forward_with(params, &window, &mut ws);
-                e[s] = self.u[k] - f;
-                if jacobian {
-                    net.backprop(params, &mut ws, &mut jt[s * p..(s + 1) * p]);
-                }
+            net.forward_batch(params, self.y, start..end, ws, f);
+            for ((e, f), u) in e.iter_mut().zip(&f[..b]).zip(&self.u[start..end]) {
+                *e = u - f;
+            }
+            if jacobian {
+                net.jacobian_batch(params, ws, jt, STRIDE);
             }
             let ev = MatRef::from_column_major_slice(&e[..b], b, 1);
+            let j = jacobian.then(|| {
+                MatRef::from_row_major_slice_with_stride(&jt[..(p - 1) * STRIDE + b], p, b, STRIDE)
+            });
             match &self.criterion {
                 Criterion::Ls => {
                     part.sse += e[..b].iter().map(|v| v * v).sum::<f64>();
-                    if jacobian {
-                        let j = MatRef::from_column_major_slice(&jt[..p * b], p, b);
+                    if let Some(j) = j {
                         tri_matmul(
                             part.mat.as_mut(),
                             BlockStructure::TriangularLower,
@@ -440,19 +555,33 @@ impl Objective<'_> {
                     }
                 }
                 Criterion::Iv(ins) => {
-                    ins.fill(net, start..end, &mut zt[..l * b], &mut zws);
-                    let z = MatRef::from_column_major_slice(&zt[..l * b], l, b);
-                    matmul(col_mut(&mut part.vec), Accum::Add, z, ev, 1.0, Par::Seq);
-                    if jacobian {
-                        let j = MatRef::from_column_major_slice(&jt[..p * b], p, b);
-                        matmul(
-                            part.mat.as_mut(),
-                            Accum::Add,
-                            z,
-                            j.transpose(),
-                            1.0,
-                            Par::Seq,
-                        );
+                    // Lag instruments are read in place where they can be; the constant
+                    // row is then a separate row of ones.
+                    let z = match ins.lag_view(start..end) {
+                        Some(z) => z,
+                        None => {
+                            ins.fill_rows(net, start..end, zt, STRIDE, zws);
+                            MatRef::from_row_major_slice_with_stride(
+                                &zt[..(l - 1) * STRIDE + b],
+                                l,
+                                b,
+                                STRIDE,
+                            )
+                        }
+                    };
+                    let rows = z.nrows();
+                    let ones = MatRef::from_row_major_slice(&ones[..b], 1, b);
+                    let (s_lags, s_const) = part.vec.split_at_mut(rows);
+                    matmul(col_mut(s_lags), Accum::Add, z, ev, 1.0, Par::Seq);
+                    if rows < l {
+                        matmul(col_mut(s_const), Accum::Add, ones, ev, 1.0, Par::Seq);
+                    }
+                    if let Some(j) = j {
+                        let (a_lags, a_const) = part.mat.as_mut().split_at_row_mut(rows);
+                        matmul(a_lags, Accum::Add, z, j.transpose(), 1.0, Par::Seq);
+                        if rows < l {
+                            matmul(a_const, Accum::Add, ones, j.transpose(), 1.0, Par::Seq);
+                        }
                     }
                 }
             }
@@ -480,6 +609,7 @@ fn split(range: Range<usize>, parts: usize) -> Vec<Range<usize>> {
 mod tests {
     use super::*;
     use crate::nn::InputTransform;
+    use crate::nn::network::fill_window;
     use crate::train::lm::LeastSquares;
 
     fn setup() -> (Network, Vec<f64>, Vec<f64>, Vec<f64>) {
@@ -639,6 +769,48 @@ mod tests {
         let mut ws = net.workspace();
         ins.fill(&net, 2..4, &mut z, &mut ws);
         assert_eq!(z, vec![7.0, 6.0, 5.0, 5.0, 1.0, 8.0, 7.0, 6.0, 5.0, 1.0]);
+    }
+
+    #[test]
+    fn row_major_instruments_equal_columns() {
+        let (net, _, _, r) = setup();
+        for (source, constant) in [
+            (
+                InstrumentSource::Lags {
+                    signal: r.clone(),
+                    count: 40,
+                },
+                true,
+            ),
+            (
+                InstrumentSource::Jacobian {
+                    reference: r.clone(),
+                    params: net.params.clone(),
+                },
+                false,
+            ),
+        ] {
+            let ins = Instruments { source, constant };
+            let l = ins.len();
+            for range in [2..3, 2..30, 10..100, 35..47, 600..1112] {
+                let b = range.len();
+                let stride = b + 5;
+                let mut cols = vec![0.0; l * b];
+                let mut rows = vec![f64::NAN; l * stride];
+                ins.fill(&net, range.clone(), &mut cols, &mut net.workspace());
+                let mut bws = net.batch_workspace(b);
+                ins.fill_rows(&net, range.clone(), &mut rows, stride, &mut bws);
+                for s in 0..b {
+                    for j in 0..l {
+                        assert_eq!(
+                            rows[j * stride + s].to_bits(),
+                            cols[s * l + j].to_bits(),
+                            "{range:?} z_{j} of sample {s}"
+                        );
+                    }
+                }
+            }
+        }
     }
 
     #[test]
