@@ -1,0 +1,1810 @@
+openapi: 3.1.0
+jsonSchemaDialect: https://spec.openapis.org/oas/3.1/dialect/base
+info:
+  title: ivnn
+  version: 0.1.0
+  summary: Neural-network feedforward controllers learned from closed-loop data (LS or IVNN).
+  description: |
+    `ivnn` learns neural-network feedforward controllers from closed-loop data, by least
+    squares (LS) or by the instrumental-variable criterion (IV) of Kon, Heertjes and Oomen,
+    "Neural Network Training Using Closed-Loop Data: Hazards and an Instrumental Variable
+    (IVNN) Solution".
+
+    A typical session: upload a closed-loop dataset (`POST /v1/datasets`) or simulate one
+    (`POST /v1/simulations`), submit a training job (`POST /v1/jobs`), follow it
+    (`GET /v1/jobs/{id}` or the event stream `GET /v1/jobs/{id}/events`), fetch the trained
+    model (`GET /v1/jobs/{id}/result`) and evaluate it on a new reference
+    (`POST /v1/models/evaluate`).
+
+    **Units.** Signals are sampled with sample time `ts` in seconds (s). The controller
+    output `u`, the disturbance `d` and the feedforward `f` are forces in newtons (N); the
+    measured plant output `y` and the reference `r` are positions in metres (m). Costs of
+    the LS criterion are in N². All numbers are JSON numbers (IEEE-754 doubles); NaN and
+    infinities are rejected in requests.
+
+    **Conventions.**
+    - Request bodies are `application/json` (a dataset upload may also be `text/csv`).
+      Unknown fields are rejected with `422` wherever a schema below says
+      `additionalProperties: false`. In requests, an optional field given as `null` is
+      treated as absent.
+    - Errors are RFC 9457 `application/problem+json` documents (`Problem`); validation
+      errors (`400`, `422`) carry a list of `{field, reason}` where `field` is a JSON pointer
+      into the request body (or `/name` of a query parameter; empty for the whole body).
+      Bad input changes nothing.
+    - Exceptions to problem+json: a request that exceeds the request timeout
+      (`--request-timeout`, default 60 s) is answered `408` with an empty body; an
+      undocumented method on a documented path is answered `405` with an empty body and an
+      `Allow` header. Any undocumented path is answered `404` problem+json.
+    - Lists are paginated with an opaque cursor: `?limit=N&after=ID`, the response's
+      `next_after` is the cursor of the next page and `null` on the last one.
+    - IDs are opaque strings (currently `ds_...` for datasets and `job_...` for jobs).
+    - Every response carries an `x-request-id` header: the one the client sent, or a fresh
+      UUID.
+    - Timestamps are RFC 3339 UTC strings with millisecond precision.
+
+    **Authentication.** When the service is started with `--api-token T` (or
+    `IVNN_API_TOKEN`), every `/v1` route requires `Authorization: Bearer T` and answers `401`
+    otherwise. Without a token configured, no authentication is required. `/healthz`,
+    `/readyz`, `/metrics` and `/openapi.yaml` never require it.
+servers:
+  - url: http://127.0.0.1:8080
+    description: Default bind address of `ivnn serve`.
+tags:
+  - name: datasets
+    description: Closed-loop datasets (u, y, optionally r), uploaded or simulated.
+  - name: simulations
+    description: Closed-loop simulations of the paper's Stribeck plant, stored as datasets.
+  - name: jobs
+    description: Training jobs (Levenberg–Marquardt on the LS or IV criterion) run by the worker pool.
+  - name: models
+    description: Evaluation of trained feedforward models.
+  - name: operations
+    description: Liveness, readiness, metrics and this document.
+security:
+  - bearerAuth: []
+  - {}
+paths:
+  /v1/datasets:
+    parameters:
+      - $ref: '#/components/parameters/RequestId'
+    get:
+      tags: [datasets]
+      operationId: listDatasets
+      summary: List datasets
+      description: Dataset metadata in creation order (oldest first), paginated. Arrays are never included here.
+      parameters:
+        - $ref: '#/components/parameters/Limit'
+        - $ref: '#/components/parameters/After'
+      responses:
+        '200':
+          description: One page of dataset metadata.
+          headers:
+            x-request-id:
+              $ref: '#/components/headers/RequestId'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/DatasetPage'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '408':
+          $ref: '#/components/responses/RequestTimeout'
+        '422':
+          $ref: '#/components/responses/ValidationFailed'
+        '500':
+          $ref: '#/components/responses/Internal'
+    post:
+      tags: [datasets]
+      operationId: uploadDataset
+      summary: Upload a closed-loop dataset
+      description: |
+        Uploads a closed-loop dataset as JSON (`{ts, u, y, r?, name?}`) or as CSV with a
+        header row. All columns must have the same length (at least 3, at most 10 000 000
+        samples) and finite values. `u` is the controller output (N), `y` the measured plant
+        output (m), `r` the reference (m, needed for IV training with reference
+        instruments).
+
+        CSV: the header names the columns `u`, `y`, `r` and optionally `t` (time, s), in any
+        order, case-insensitive, surrounding whitespace trimmed; `u` and `y` are required.
+        The sample time comes from `?ts=` or, without it, from the mean step of the `t`
+        column, which must be uniform to 1e-6 relative. The name comes from `?name=`.
+        The query parameters `ts` and `name` are used for CSV uploads only.
+      parameters:
+        - $ref: '#/components/parameters/UploadTs'
+        - $ref: '#/components/parameters/UploadName'
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/DatasetUpload'
+            example:
+              ts: 0.001
+              name: run 1
+              u: [0.0, 0.12, 0.31, 0.4]
+              y: [0.0, 0.0, 0.00001, 0.00004]
+              r: [0.0, 0.00001, 0.00004, 0.0001]
+          text/csv:
+            schema:
+              type: string
+              description: |
+                Comma-separated values with a header row naming the columns (`u`, `y`,
+                optional `r` and `t`), one row per sample.
+            example: |
+              t,u,y,r
+              0.000,0.0,0.0,0.0
+              0.001,0.12,0.0,0.00001
+              0.002,0.31,0.00001,0.00004
+      responses:
+        '201':
+          description: The stored dataset's metadata.
+          headers:
+            Location:
+              $ref: '#/components/headers/DatasetLocation'
+            x-request-id:
+              $ref: '#/components/headers/RequestId'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Dataset'
+        '400':
+          $ref: '#/components/responses/Malformed'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '408':
+          $ref: '#/components/responses/RequestTimeout'
+        '413':
+          $ref: '#/components/responses/TooLarge'
+        '415':
+          $ref: '#/components/responses/UnsupportedMediaType'
+        '422':
+          $ref: '#/components/responses/ValidationFailed'
+        '500':
+          $ref: '#/components/responses/Internal'
+  /v1/datasets/{id}:
+    parameters:
+      - $ref: '#/components/parameters/Id'
+      - $ref: '#/components/parameters/RequestId'
+    get:
+      tags: [datasets]
+      operationId: getDataset
+      summary: Get a dataset's metadata (and its signals on request)
+      description: The dataset's metadata; with `?include=data` also every stored column as an array in `data`.
+      parameters:
+        - $ref: '#/components/parameters/Include'
+      responses:
+        '200':
+          description: The dataset.
+          headers:
+            x-request-id:
+              $ref: '#/components/headers/RequestId'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/DatasetDetail'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '404':
+          $ref: '#/components/responses/NotFound'
+        '408':
+          $ref: '#/components/responses/RequestTimeout'
+        '422':
+          $ref: '#/components/responses/ValidationFailed'
+        '500':
+          $ref: '#/components/responses/Internal'
+    delete:
+      tags: [datasets]
+      operationId: deleteDataset
+      summary: Delete a dataset
+      description: Deletes the dataset and its signals, unless an unfinished (queued or running) job uses it (`409`).
+      responses:
+        '204':
+          description: Deleted.
+          headers:
+            x-request-id:
+              $ref: '#/components/headers/RequestId'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '404':
+          $ref: '#/components/responses/NotFound'
+        '408':
+          $ref: '#/components/responses/RequestTimeout'
+        '409':
+          $ref: '#/components/responses/Conflict'
+        '500':
+          $ref: '#/components/responses/Internal'
+  /v1/simulations:
+    parameters:
+      - $ref: '#/components/parameters/RequestId'
+    post:
+      tags: [simulations]
+      operationId: simulate
+      summary: Simulate a closed-loop experiment into a new dataset
+      description: |
+        Runs the closed loop `e = r - y`, `u = C(z) e`, plant input `u + f + d` with
+        `d = H(z) nu`, `nu` white Gaussian with standard deviation `sigma` (N), on the
+        Stribeck plant of the paper, and stores the result as a dataset with the columns
+        `u` (N), `y` (m), `r` (m), the true disturbance `d` (N) and, with a feedforward,
+        `f` (N). Every field is optional and defaults to the paper's setting (an empty
+        object `{}` simulates the paper's noiseless experiment, N = 5435 samples at
+        ts = 1 ms). The settings used are stored in the dataset's `simulation`.
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/SimulationRequest'
+            example:
+              seed: 7
+              disturbance:
+                sigma: 0.005
+      responses:
+        '201':
+          description: The stored dataset's metadata, including the settings used.
+          headers:
+            Location:
+              $ref: '#/components/headers/DatasetLocation'
+            x-request-id:
+              $ref: '#/components/headers/RequestId'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Dataset'
+        '400':
+          $ref: '#/components/responses/Malformed'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '408':
+          $ref: '#/components/responses/RequestTimeout'
+        '413':
+          $ref: '#/components/responses/TooLarge'
+        '415':
+          $ref: '#/components/responses/UnsupportedMediaType'
+        '422':
+          $ref: '#/components/responses/ValidationFailed'
+        '500':
+          $ref: '#/components/responses/Internal'
+  /v1/jobs:
+    parameters:
+      - $ref: '#/components/parameters/RequestId'
+    get:
+      tags: [jobs]
+      operationId: listJobs
+      summary: List jobs
+      description: Jobs in creation order (oldest first), paginated.
+      parameters:
+        - $ref: '#/components/parameters/Limit'
+        - $ref: '#/components/parameters/After'
+      responses:
+        '200':
+          description: One page of jobs.
+          headers:
+            x-request-id:
+              $ref: '#/components/headers/RequestId'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/JobPage'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '408':
+          $ref: '#/components/responses/RequestTimeout'
+        '422':
+          $ref: '#/components/responses/ValidationFailed'
+        '500':
+          $ref: '#/components/responses/Internal'
+    post:
+      tags: [jobs]
+      operationId: submitJob
+      summary: Submit a training job
+      description: |
+        Validates the request completely (datasets exist, lengths, the reference `r` for IV
+        with reference instruments, model shapes, optimizer settings), stores the job and
+        queues it; nothing is stored when the request is invalid. The training data is a
+        stored dataset (`dataset_id`) or an inline `simulation`, which is run and stored as
+        a dataset first (exactly one of the two). Answers `429` with `Retry-After` when
+        `--max-queue` jobs are queued already.
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/JobRequest'
+            example:
+              dataset_id: ds_5f0c6f1f6a2b4c5d8e9f0a1b2c3d4e5f
+              criterion: iv
+              instruments:
+                kind: reference_lags
+              init:
+                kind: random
+                seed: 1
+              optimizer:
+                max_iterations: 200
+      responses:
+        '202':
+          description: Accepted and queued; the job as it is now.
+          headers:
+            Location:
+              $ref: '#/components/headers/JobLocation'
+            x-request-id:
+              $ref: '#/components/headers/RequestId'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Job'
+        '400':
+          $ref: '#/components/responses/Malformed'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '408':
+          $ref: '#/components/responses/RequestTimeout'
+        '413':
+          $ref: '#/components/responses/TooLarge'
+        '415':
+          $ref: '#/components/responses/UnsupportedMediaType'
+        '422':
+          $ref: '#/components/responses/ValidationFailed'
+        '429':
+          $ref: '#/components/responses/QueueFull'
+        '500':
+          $ref: '#/components/responses/Internal'
+  /v1/jobs/{id}:
+    parameters:
+      - $ref: '#/components/parameters/Id'
+      - $ref: '#/components/parameters/RequestId'
+    get:
+      tags: [jobs]
+      operationId: getJob
+      summary: Get a job's status and progress
+      responses:
+        '200':
+          description: The job.
+          headers:
+            x-request-id:
+              $ref: '#/components/headers/RequestId'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Job'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '404':
+          $ref: '#/components/responses/NotFound'
+        '408':
+          $ref: '#/components/responses/RequestTimeout'
+        '500':
+          $ref: '#/components/responses/Internal'
+    delete:
+      tags: [jobs]
+      operationId: cancelJob
+      summary: Cancel a job
+      description: |
+        A queued job is cancelled at once; a running job gets `cancel_requested: true` and
+        stops at its next iteration (poll it or follow its events to see it end as
+        `cancelled`). A job that has already ended answers `409`.
+      responses:
+        '202':
+          description: Cancellation accepted; the job as it is now.
+          headers:
+            x-request-id:
+              $ref: '#/components/headers/RequestId'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Job'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '404':
+          $ref: '#/components/responses/NotFound'
+        '408':
+          $ref: '#/components/responses/RequestTimeout'
+        '409':
+          $ref: '#/components/responses/Conflict'
+        '500':
+          $ref: '#/components/responses/Internal'
+  /v1/jobs/{id}/result:
+    parameters:
+      - $ref: '#/components/parameters/Id'
+      - $ref: '#/components/parameters/RequestId'
+    get:
+      tags: [jobs]
+      operationId: getJobResult
+      summary: Get the trained model and its metrics
+      description: The result of a succeeded job; `409` while the job is queued or running, and when it failed or was cancelled.
+      responses:
+        '200':
+          description: The trained feedforward model and the job's metrics.
+          headers:
+            x-request-id:
+              $ref: '#/components/headers/RequestId'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/JobResult'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '404':
+          $ref: '#/components/responses/NotFound'
+        '408':
+          $ref: '#/components/responses/RequestTimeout'
+        '409':
+          $ref: '#/components/responses/Conflict'
+        '500':
+          $ref: '#/components/responses/Internal'
+  /v1/jobs/{id}/events:
+    parameters:
+      - $ref: '#/components/parameters/Id'
+      - $ref: '#/components/parameters/RequestId'
+    get:
+      tags: [jobs]
+      operationId: streamJobEvents
+      summary: Follow a job's progress as Server-Sent Events
+      description: |
+        A `text/event-stream` that first sends the job's current state, then an event
+        whenever its status, iteration, cost or attempt changes, and closes after the final
+        state. Events: `event: progress` while the job is queued or running and
+        `event: end` once it is `succeeded`, `failed` or `cancelled`; the `data:` of each
+        event is the job as JSON (schema `Job`). Keep-alive comments are sent while nothing
+        changes. The stream also closes when the server shuts down (reconnect to resume).
+        The request timeout does not apply to this route.
+      responses:
+        '200':
+          description: The event stream.
+          headers:
+            x-request-id:
+              $ref: '#/components/headers/RequestId'
+          content:
+            text/event-stream:
+              schema:
+                type: string
+                description: 'Server-Sent Events; each `data:` line is a `Job` document.'
+              x-event-data-schema:
+                $ref: '#/components/schemas/Job'
+              example: |
+                event: progress
+                data: {"id":"job_...","status":"running",...}
+
+                event: end
+                data: {"id":"job_...","status":"succeeded",...}
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '404':
+          $ref: '#/components/responses/NotFound'
+        '500':
+          $ref: '#/components/responses/Internal'
+  /v1/models/evaluate:
+    parameters:
+      - $ref: '#/components/parameters/RequestId'
+    post:
+      tags: [models]
+      operationId: evaluateModel
+      summary: Evaluate a feedforward model on a reference
+      description: |
+        Computes the feedforward `f = F(r)` (N) of a model — given inline or as the result
+        of a succeeded job — on the reference samples `r` (m). Values before the start are
+        padded with `r(1)`, so `f` has the length of `r`.
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/EvaluateRequest'
+            example:
+              job_id: job_9a8b7c6d5e4f40312a1b0c9d8e7f6a5b
+              r: [0.0, 0.0, 0.00001, 0.00004]
+      responses:
+        '200':
+          description: The feedforward, one value per reference sample.
+          headers:
+            x-request-id:
+              $ref: '#/components/headers/RequestId'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/EvaluateResponse'
+        '400':
+          $ref: '#/components/responses/Malformed'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '408':
+          $ref: '#/components/responses/RequestTimeout'
+        '413':
+          $ref: '#/components/responses/TooLarge'
+        '415':
+          $ref: '#/components/responses/UnsupportedMediaType'
+        '422':
+          $ref: '#/components/responses/ValidationFailed'
+        '500':
+          $ref: '#/components/responses/Internal'
+  /healthz:
+    parameters:
+      - $ref: '#/components/parameters/RequestId'
+    get:
+      tags: [operations]
+      operationId: healthz
+      summary: Liveness probe
+      security: []
+      responses:
+        '200':
+          description: The process is up.
+          headers:
+            x-request-id:
+              $ref: '#/components/headers/RequestId'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Health'
+  /readyz:
+    parameters:
+      - $ref: '#/components/parameters/RequestId'
+    get:
+      tags: [operations]
+      operationId: readyz
+      summary: Readiness probe
+      description: Ready when the store answers and the server is not shutting down; `503` with the same document otherwise.
+      security: []
+      responses:
+        '200':
+          description: Ready.
+          headers:
+            x-request-id:
+              $ref: '#/components/headers/RequestId'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Readiness'
+        '503':
+          description: Not ready (store unavailable or shutting down).
+          headers:
+            x-request-id:
+              $ref: '#/components/headers/RequestId'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Readiness'
+  /metrics:
+    parameters:
+      - $ref: '#/components/parameters/RequestId'
+    get:
+      tags: [operations]
+      operationId: metrics
+      summary: Prometheus metrics
+      description: |
+        Prometheus text exposition format 0.0.4: `ivnn_http_requests_total{method,route,status}`
+        (counter), `ivnn_jobs{state}` (gauge, jobs in the store by state),
+        `ivnn_lm_iterations_total` (counter) and `ivnn_training_seconds_total` (counter, s).
+      security: []
+      responses:
+        '200':
+          description: The metrics.
+          headers:
+            x-request-id:
+              $ref: '#/components/headers/RequestId'
+          content:
+            text/plain; version=0.0.4:
+              schema:
+                type: string
+        '500':
+          $ref: '#/components/responses/Internal'
+  /openapi.yaml:
+    parameters:
+      - $ref: '#/components/parameters/RequestId'
+    get:
+      tags: [operations]
+      operationId: openapi
+      summary: This OpenAPI document
+      security: []
+      responses:
+        '200':
+          description: The OpenAPI 3.1 document, verbatim.
+          headers:
+            x-request-id:
+              $ref: '#/components/headers/RequestId'
+          content:
+            application/yaml:
+              schema:
+                type: string
+components:
+  securitySchemes:
+    bearerAuth:
+      type: http
+      scheme: bearer
+      description: |
+        Required on every `/v1` route only when the service was started with `--api-token T`
+        (or `IVNN_API_TOKEN`); then send `Authorization: Bearer T`. Without a configured
+        token the header is not needed (and ignored).
+  parameters:
+    Id:
+      name: id
+      in: path
+      required: true
+      description: The resource's opaque id.
+      schema:
+        type: string
+    RequestId:
+      name: x-request-id
+      in: header
+      required: false
+      description: Correlation id; echoed in the response's `x-request-id` (a UUID is generated when absent).
+      schema:
+        type: string
+    Limit:
+      name: limit
+      in: query
+      required: false
+      description: Page size.
+      schema:
+        type: integer
+        minimum: 1
+        maximum: 500
+        default: 50
+    After:
+      name: after
+      in: query
+      required: false
+      description: Cursor — the id of the last item of the previous page (the previous response's `next_after`).
+      schema:
+        type: string
+    Include:
+      name: include
+      in: query
+      required: false
+      description: '`data` adds every stored column as an array (`data`) to the metadata.'
+      schema:
+        type: string
+        enum: [data]
+    UploadTs:
+      name: ts
+      in: query
+      required: false
+      description: CSV uploads only — the sample time, s. Required unless the CSV has a `t` column; takes precedence over it.
+      schema:
+        type: number
+        exclusiveMinimum: 0
+    UploadName:
+      name: name
+      in: query
+      required: false
+      description: CSV uploads only — a name for the dataset.
+      schema:
+        type: string
+  headers:
+    RequestId:
+      description: The request's correlation id (the client's `x-request-id`, or a generated UUID).
+      required: true
+      schema:
+        type: string
+    DatasetLocation:
+      description: Path of the new dataset, `/v1/datasets/{id}`.
+      required: true
+      schema:
+        type: string
+    JobLocation:
+      description: Path of the new job, `/v1/jobs/{id}`.
+      required: true
+      schema:
+        type: string
+    RetryAfter:
+      description: Seconds to wait before retrying.
+      required: true
+      schema:
+        type: integer
+        minimum: 0
+    WwwAuthenticate:
+      description: Always `Bearer`.
+      required: true
+      schema:
+        type: string
+  responses:
+    Malformed:
+      description: The body is not valid JSON/CSV syntax, or could not be read.
+      headers:
+        x-request-id:
+          $ref: '#/components/headers/RequestId'
+      content:
+        application/problem+json:
+          schema:
+            allOf:
+              - $ref: '#/components/schemas/ValidationProblem'
+              - properties:
+                  status:
+                    const: 400
+                  type:
+                    const: https://ivnn.dev/problems/malformed
+    Unauthorized:
+      description: The service requires a bearer token (`--api-token`) and the request has none or a wrong one.
+      headers:
+        WWW-Authenticate:
+          $ref: '#/components/headers/WwwAuthenticate'
+        x-request-id:
+          $ref: '#/components/headers/RequestId'
+      content:
+        application/problem+json:
+          schema:
+            allOf:
+              - $ref: '#/components/schemas/Problem'
+              - properties:
+                  status:
+                    const: 401
+                  type:
+                    const: https://ivnn.dev/problems/unauthorized
+    NotFound:
+      description: No resource with this id.
+      headers:
+        x-request-id:
+          $ref: '#/components/headers/RequestId'
+      content:
+        application/problem+json:
+          schema:
+            allOf:
+              - $ref: '#/components/schemas/Problem'
+              - properties:
+                  status:
+                    const: 404
+                  type:
+                    const: https://ivnn.dev/problems/not-found
+    RequestTimeout:
+      description: The request took longer than `--request-timeout` seconds (default 60). Empty body.
+      headers:
+        x-request-id:
+          $ref: '#/components/headers/RequestId'
+    Conflict:
+      description: The resource is in a state that does not allow this request (see `detail`).
+      headers:
+        x-request-id:
+          $ref: '#/components/headers/RequestId'
+      content:
+        application/problem+json:
+          schema:
+            allOf:
+              - $ref: '#/components/schemas/Problem'
+              - properties:
+                  status:
+                    const: 409
+                  type:
+                    const: https://ivnn.dev/problems/conflict
+    TooLarge:
+      description: The request body exceeds `--max-body-bytes` (default 64 MiB).
+      headers:
+        x-request-id:
+          $ref: '#/components/headers/RequestId'
+      content:
+        application/problem+json:
+          schema:
+            allOf:
+              - $ref: '#/components/schemas/Problem'
+              - properties:
+                  status:
+                    const: 413
+                  type:
+                    const: https://ivnn.dev/problems/too-large
+    UnsupportedMediaType:
+      description: The request's Content-Type is missing or not one this operation accepts.
+      headers:
+        x-request-id:
+          $ref: '#/components/headers/RequestId'
+      content:
+        application/problem+json:
+          schema:
+            allOf:
+              - $ref: '#/components/schemas/Problem'
+              - properties:
+                  status:
+                    const: 415
+                  type:
+                    const: https://ivnn.dev/problems/media-type
+    ValidationFailed:
+      description: Fields with wrong types, values or combinations; `errors` names each by JSON pointer.
+      headers:
+        x-request-id:
+          $ref: '#/components/headers/RequestId'
+      content:
+        application/problem+json:
+          schema:
+            allOf:
+              - $ref: '#/components/schemas/ValidationProblem'
+              - properties:
+                  status:
+                    const: 422
+                  type:
+                    const: https://ivnn.dev/problems/validation
+    QueueFull:
+      description: '`--max-queue` jobs are queued already; retry after `Retry-After` seconds.'
+      headers:
+        Retry-After:
+          $ref: '#/components/headers/RetryAfter'
+        x-request-id:
+          $ref: '#/components/headers/RequestId'
+      content:
+        application/problem+json:
+          schema:
+            allOf:
+              - $ref: '#/components/schemas/Problem'
+              - properties:
+                  status:
+                    const: 429
+                  type:
+                    const: https://ivnn.dev/problems/queue-full
+    Internal:
+      description: A bug or an infrastructure failure; the cause is in the server's log, not in the response.
+      headers:
+        x-request-id:
+          $ref: '#/components/headers/RequestId'
+      content:
+        application/problem+json:
+          schema:
+            allOf:
+              - $ref: '#/components/schemas/Problem'
+              - properties:
+                  status:
+                    const: 500
+                  type:
+                    const: https://ivnn.dev/problems/internal
+  schemas:
+    # ---------------------------------------------------------------- errors
+    Problem:
+      type: object
+      description: An RFC 9457 problem document.
+      required: [type, title, status, detail]
+      properties:
+        type:
+          type: string
+          format: uri
+          description: |
+            `https://ivnn.dev/problems/` followed by one of `malformed` (400), `unauthorized`
+            (401), `not-found` (404), `conflict` (409), `too-large` (413), `media-type` (415),
+            `validation` (422), `queue-full` (429), `internal` (500).
+          examples: [https://ivnn.dev/problems/validation]
+        title:
+          type: string
+          description: Short summary of the problem type.
+          examples: [Invalid request]
+        status:
+          type: integer
+          minimum: 400
+          maximum: 599
+          description: The HTTP status code.
+        detail:
+          type: string
+          description: What went wrong in this request, in words a user can act on.
+        errors:
+          type: array
+          description: The offending fields (present on `400` and `422` only).
+          items:
+            $ref: '#/components/schemas/FieldError'
+    ValidationProblem:
+      description: A problem document with its field list (`400`, `422`).
+      allOf:
+        - $ref: '#/components/schemas/Problem'
+        - type: object
+          required: [errors]
+          properties:
+            errors:
+              type: array
+              minItems: 1
+    FieldError:
+      type: object
+      required: [field, reason]
+      properties:
+        field:
+          type: string
+          description: |
+            JSON pointer into the request body (e.g. `/u/17`, `/instruments/dataset_id`), or
+            `/name` of a query parameter; empty when it concerns the whole body.
+          examples: [/u/17]
+        reason:
+          type: string
+          description: What is wrong, in words a user can act on.
+    # ---------------------------------------------------------------- operations
+    Health:
+      type: object
+      required: [status]
+      properties:
+        status:
+          type: string
+          const: ok
+    Readiness:
+      type: object
+      required: [status, store, shutting_down, workers, busy_workers]
+      properties:
+        status:
+          type: string
+          enum: [ready, not ready]
+        store:
+          type: boolean
+          description: Whether the store answers.
+        shutting_down:
+          type: boolean
+        workers:
+          type: integer
+          minimum: 0
+          description: Training worker threads.
+        busy_workers:
+          type: integer
+          minimum: 0
+          description: Workers training a job right now.
+    # ---------------------------------------------------------------- datasets
+    DatasetUpload:
+      type: object
+      description: A closed-loop dataset. `u`, `y` and `r` must have the same length (3 ..= 10 000 000) and finite values.
+      additionalProperties: false
+      required: [ts, u, y]
+      properties:
+        ts:
+          type: number
+          exclusiveMinimum: 0
+          description: Sample time, s.
+          examples: [0.001]
+        u:
+          type: array
+          minItems: 3
+          maxItems: 10000000
+          description: Controller output u(1..N), N (newton).
+          items:
+            type: number
+        y:
+          type: array
+          minItems: 3
+          maxItems: 10000000
+          description: Measured plant output y(1..N), m.
+          items:
+            type: number
+        r:
+          type: array
+          minItems: 3
+          maxItems: 10000000
+          description: Reference r(1..N), m. Needed for IV training with reference instruments.
+          items:
+            type: number
+        name:
+          type: string
+          description: A name for the dataset.
+    Dataset:
+      type: object
+      description: Dataset metadata.
+      required: [id, name, n, ts, columns, source, created_at]
+      properties:
+        id:
+          type: string
+          description: Opaque id.
+          examples: [ds_5f0c6f1f6a2b4c5d8e9f0a1b2c3d4e5f]
+        name:
+          type: [string, 'null']
+          description: The user's name for it; null when none was given.
+        n:
+          type: integer
+          minimum: 3
+          description: Samples per column.
+        ts:
+          type: number
+          exclusiveMinimum: 0
+          description: Sample time, s.
+        columns:
+          type: array
+          description: |
+            The stored columns in order: `u` (N), `y` (m), `r` (m, when given); simulated
+            datasets also have `d` (the true disturbance, N) and, when simulated with a
+            feedforward, `f` (N).
+          items:
+            type: string
+          examples: [[u, y, r]]
+        source:
+          type: string
+          enum: [upload, simulation]
+        simulation:
+          $ref: '#/components/schemas/SimulationSettings'
+          description: The settings used, for simulated datasets only (absent for uploads).
+        created_at:
+          type: string
+          format: date-time
+          description: RFC 3339 UTC.
+    DatasetDetail:
+      description: Dataset metadata, with the signals when `?include=data` was given.
+      allOf:
+        - $ref: '#/components/schemas/Dataset'
+        - type: object
+          properties:
+            data:
+              $ref: '#/components/schemas/DatasetData'
+    DatasetData:
+      type: object
+      description: Every stored column by name (the names of `columns`), each an array of `n` numbers.
+      properties:
+        u:
+          type: array
+          description: Controller output, N.
+          items:
+            type: number
+        y:
+          type: array
+          description: Plant output, m.
+          items:
+            type: number
+        r:
+          type: array
+          description: Reference, m.
+          items:
+            type: number
+        d:
+          type: array
+          description: True disturbance (simulated datasets), N.
+          items:
+            type: number
+        f:
+          type: array
+          description: Applied feedforward (simulated with a feedforward), N.
+          items:
+            type: number
+      additionalProperties:
+        type: array
+        items:
+          type: number
+    DatasetPage:
+      type: object
+      required: [items, next_after]
+      properties:
+        items:
+          type: array
+          items:
+            $ref: '#/components/schemas/Dataset'
+        next_after:
+          type: [string, 'null']
+          description: Cursor for the next page (`?after=`); null on the last page.
+    # ---------------------------------------------------------------- simulations (requests)
+    SimulationRequest:
+      type: object
+      description: A closed-loop experiment; every field is optional and defaults to the paper's setting.
+      additionalProperties: false
+      properties:
+        ts:
+          type: number
+          exclusiveMinimum: 0
+          default: 0.001
+          description: Sample time, s.
+        seed:
+          type: integer
+          minimum: 0
+          maximum: 18446744073709551615
+          default: 0
+          description: Seed of the noise stream nu.
+        plant:
+          $ref: '#/components/schemas/PlantParamsInput'
+        controller:
+          $ref: '#/components/schemas/TransferFunctionInput'
+          description: 'Feedback controller C(z), strictly proper. Default: (123.38 z - 122.76) / (z^2 - 1.908 z + 0.91).'
+        disturbance:
+          $ref: '#/components/schemas/DisturbanceInput'
+        reference:
+          $ref: '#/components/schemas/ReferenceInput'
+        feedforward:
+          $ref: '#/components/schemas/ModelRefInput'
+          description: A feedforward model applied during the experiment (its output is stored as column `f`).
+        name:
+          type: string
+          description: Name of the resulting dataset.
+    PlantParamsInput:
+      type: object
+      description: |
+        Stribeck mass-damper `u_tilde = m d2y + c1 dy + (c2 - c1) dy / cosh(alpha dy)`.
+        Every field defaults to the paper's value.
+      additionalProperties: false
+      properties:
+        m:
+          type: number
+          exclusiveMinimum: 0
+          default: 5
+          description: Moving mass, kg.
+        c1:
+          type: number
+          default: 1
+          description: Viscous friction at high velocity, N s/m.
+        c2:
+          type: number
+          default: 20
+          description: Friction slope at zero velocity, N s/m.
+        alpha:
+          type: number
+          minimum: 0
+          default: 2.5
+          description: Decay rate of the Stribeck term, s/m.
+    TransferFunctionInput:
+      type: object
+      description: A discrete-time transfer function num(z)/den(z), coefficients in descending powers of z, at rest before k = 1.
+      additionalProperties: false
+      required: [num, den]
+      properties:
+        num:
+          type: array
+          minItems: 1
+          items:
+            type: number
+        den:
+          type: array
+          minItems: 1
+          description: '`den[0]` must be nonzero.'
+          items:
+            type: number
+    DisturbanceInput:
+      type: object
+      description: 'The disturbance d = H(z) nu (N). Default H(z) = (0.8048 z^2 - 1.61 z + 0.8048) / (z^2 - 1.57 z + 0.65), sigma = 0.'
+      additionalProperties: false
+      properties:
+        num:
+          type: array
+          minItems: 1
+          description: Numerator of H, descending powers of z.
+          default: [0.8048, -1.61, 0.8048]
+          items:
+            type: number
+        den:
+          type: array
+          minItems: 1
+          description: Denominator of H, descending powers of z.
+          default: [1, -1.57, 0.65]
+          items:
+            type: number
+        sigma:
+          type: number
+          minimum: 0
+          default: 0
+          description: Standard deviation of the white noise nu, N. The paper sweeps 0 ..= 0.01.
+    ReferenceInput:
+      description: The reference to track (m) — planned segments with bounds, or samples.
+      oneOf:
+        - $ref: '#/components/schemas/PlannedReferenceInput'
+        - $ref: '#/components/schemas/SampledReferenceInput'
+    PlannedReferenceInput:
+      type: object
+      description: |
+        Fourth-order (snap-limited) point-to-point moves and dwells (Lambrechts, Boerlage,
+        Steinbuch 2005). Phase durations are rounded up to whole samples and the snap scaled
+        so each move ends exactly on its target; no bound is exceeded. `r(1) = 0`.
+      additionalProperties: false
+      properties:
+        segments:
+          type: array
+          description: 'Dwells and moves in order. Default: dwell 0.5 s, move +0.25 m, dwell 0.5 s, move -0.35 m, dwell 0.5 s, move +0.1 m, dwell 1.0 s.'
+          items:
+            $ref: '#/components/schemas/SegmentInput'
+        vmax:
+          type: number
+          exclusiveMinimum: 0
+          default: 0.5
+          description: Velocity bound, m/s.
+        amax:
+          type: number
+          exclusiveMinimum: 0
+          default: 1
+          description: Acceleration bound, m/s^2.
+        jmax:
+          type: number
+          exclusiveMinimum: 0
+          default: 62
+          description: Jerk bound, m/s^3.
+        smax:
+          type: number
+          exclusiveMinimum: 0
+          default: 4100
+          description: Snap bound, m/s^4.
+    SampledReferenceInput:
+      type: object
+      description: The reference given as samples r(1..N), m, one per ts.
+      required: [samples]
+      properties:
+        samples:
+          type: array
+          minItems: 3
+          items:
+            type: number
+    SegmentInput:
+      description: '`{"dwell": s}` stands still for s seconds (>= 0); `{"move": m}` moves by the signed distance m metres.'
+      oneOf:
+        - type: object
+          additionalProperties: false
+          required: [dwell]
+          properties:
+            dwell:
+              type: number
+              minimum: 0
+              description: Duration, s.
+        - type: object
+          additionalProperties: false
+          required: [move]
+          properties:
+            move:
+              type: number
+              description: Signed distance, m.
+    ModelRefInput:
+      description: A model given by a succeeded job (`{job_id}`) or inline (`{model}`).
+      oneOf:
+        - type: object
+          additionalProperties: false
+          required: [job_id]
+          properties:
+            job_id:
+              type: string
+              description: A succeeded job whose result model is used.
+        - type: object
+          additionalProperties: false
+          required: [model]
+          properties:
+            model:
+              $ref: '#/components/schemas/ModelDocumentInput'
+    # ---------------------------------------------------------------- simulations (as stored)
+    SimulationSettings:
+      type: object
+      description: The complete settings a simulated dataset was made with (defaults filled in).
+      required: [ts, seed, plant, controller, disturbance, reference]
+      properties:
+        ts:
+          type: number
+          description: Sample time, s.
+        seed:
+          type: integer
+          minimum: 0
+          description: Seed of the noise stream.
+        plant:
+          $ref: '#/components/schemas/PlantParams'
+        controller:
+          $ref: '#/components/schemas/TransferFunction'
+        disturbance:
+          $ref: '#/components/schemas/Disturbance'
+        reference:
+          $ref: '#/components/schemas/Reference'
+        feedforward:
+          description: The feedforward applied, when there was one; an inline model is recorded as the string `"given inline"`.
+          oneOf:
+            - type: object
+              required: [job_id]
+              properties:
+                job_id:
+                  type: string
+            - type: object
+              required: [model]
+              properties:
+                model:
+                  type: string
+    PlantParams:
+      type: object
+      required: [m, c1, c2, alpha]
+      properties:
+        m:
+          type: number
+          description: Moving mass, kg.
+        c1:
+          type: number
+          description: Viscous friction at high velocity, N s/m.
+        c2:
+          type: number
+          description: Friction slope at zero velocity, N s/m.
+        alpha:
+          type: number
+          description: Decay rate of the Stribeck term, s/m.
+    TransferFunction:
+      type: object
+      description: num(z)/den(z), descending powers of z.
+      required: [num, den]
+      properties:
+        num:
+          type: array
+          items:
+            type: number
+        den:
+          type: array
+          items:
+            type: number
+    Disturbance:
+      type: object
+      required: [num, den, sigma]
+      properties:
+        num:
+          type: array
+          items:
+            type: number
+        den:
+          type: array
+          items:
+            type: number
+        sigma:
+          type: number
+          description: Standard deviation of nu, N.
+    Reference:
+      oneOf:
+        - $ref: '#/components/schemas/PlannedReference'
+        - $ref: '#/components/schemas/SampledReference'
+    PlannedReference:
+      type: object
+      required: [segments, vmax, amax, jmax, smax]
+      properties:
+        segments:
+          type: array
+          items:
+            $ref: '#/components/schemas/Segment'
+        vmax:
+          type: number
+          description: m/s.
+        amax:
+          type: number
+          description: m/s^2.
+        jmax:
+          type: number
+          description: m/s^3.
+        smax:
+          type: number
+          description: m/s^4.
+    SampledReference:
+      type: object
+      required: [samples]
+      properties:
+        samples:
+          type: array
+          description: r(1..N), m.
+          items:
+            type: number
+    Segment:
+      oneOf:
+        - type: object
+          required: [dwell]
+          properties:
+            dwell:
+              type: number
+              description: s.
+        - type: object
+          required: [move]
+          properties:
+            move:
+              type: number
+              description: m.
+    # ---------------------------------------------------------------- models
+    ModelDocument:
+      type: object
+      description: |
+        The feedforward model `ivnn.feedforward.v1`, self-describing: the input is the delay
+        line `[x(k), x(k-1), ..., x(k-lags)]` of the signal x (m), multiplied by
+        `input_transform`, then the layers `h = act(W h + b)` in order; the last layer's
+        single output is the feedforward, N.
+      required: [format, ts, lags, input_transform, layers]
+      properties:
+        format:
+          type: string
+          const: ivnn.feedforward.v1
+        ts:
+          type: number
+          description: Sample time the model was trained at, s.
+        lags:
+          type: integer
+          minimum: 0
+          description: Lags p of the delay line.
+        input_transform:
+          type: array
+          description: '(p+1) x (p+1) matrix, row-major; the derivative basis `[x, dx, d2x]` by default.'
+          items:
+            type: array
+            items:
+              type: number
+        layers:
+          type: array
+          minItems: 1
+          items:
+            $ref: '#/components/schemas/Layer'
+    Layer:
+      type: object
+      required: [weights, bias, activation]
+      properties:
+        weights:
+          type: array
+          description: n_out rows of n_in weights; `weights[i][j]` from input j to neuron i.
+          items:
+            type: array
+            items:
+              type: number
+        bias:
+          type: array
+          description: One bias per neuron.
+          items:
+            type: number
+        activation:
+          type: string
+          enum: [tanh, linear]
+          description: '`tanh` for hidden layers, `linear` for the output layer.'
+    ModelDocumentInput:
+      type: object
+      description: |
+        A model document (see `ModelDocument`). The last layer must be `linear` with one
+        neuron, hidden layers `tanh`; every row of a layer's weights has as many entries as
+        the layer has inputs (`lags + 1` for the first); all values finite.
+      additionalProperties: false
+      required: [format, ts, lags, input_transform, layers]
+      properties:
+        format:
+          type: string
+          const: ivnn.feedforward.v1
+        ts:
+          type: number
+          exclusiveMinimum: 0
+          description: Sample time, s.
+        lags:
+          type: integer
+          minimum: 0
+          maximum: 64
+        input_transform:
+          type: array
+          items:
+            type: array
+            items:
+              type: number
+        layers:
+          type: array
+          minItems: 1
+          items:
+            $ref: '#/components/schemas/LayerInput'
+    LayerInput:
+      type: object
+      additionalProperties: false
+      required: [weights, bias, activation]
+      properties:
+        weights:
+          type: array
+          minItems: 1
+          items:
+            type: array
+            items:
+              type: number
+        bias:
+          type: array
+          items:
+            type: number
+        activation:
+          type: string
+          enum: [tanh, linear]
+    EvaluateRequest:
+      type: object
+      description: Exactly one of `job_id` and `model`, plus the reference.
+      additionalProperties: false
+      required: [r]
+      properties:
+        job_id:
+          type: string
+          description: A succeeded job whose model is evaluated.
+        model:
+          $ref: '#/components/schemas/ModelDocumentInput'
+        r:
+          type: array
+          minItems: 1
+          maxItems: 10000000
+          description: Reference samples r(1..N), m.
+          items:
+            type: number
+      oneOf:
+        - required: [job_id]
+        - required: [model]
+    EvaluateResponse:
+      type: object
+      required: [f]
+      properties:
+        f:
+          type: array
+          description: Feedforward F(r), N, one value per reference sample.
+          items:
+            type: number
+    # ---------------------------------------------------------------- jobs
+    JobRequest:
+      type: object
+      description: A training job. Exactly one of `dataset_id` and `simulation`.
+      additionalProperties: false
+      required: [criterion]
+      properties:
+        dataset_id:
+          type: string
+          description: The training dataset (u, y; r for IV with reference instruments).
+        simulation:
+          $ref: '#/components/schemas/SimulationRequest'
+          description: An inline simulation, run and stored as a dataset first; the job's `dataset_id` is then the new dataset.
+        criterion:
+          type: string
+          enum: [ls, iv]
+          description: '`ls`: sum_k (u(k) - F(y(k)))^2. `iv`: || Z^T (u - F(y)) ||^2 with instruments Z.'
+        instruments:
+          $ref: '#/components/schemas/InstrumentsInput'
+        model:
+          $ref: '#/components/schemas/ModelArchitecture'
+        init:
+          $ref: '#/components/schemas/InitInput'
+        optimizer:
+          $ref: '#/components/schemas/OptimizerOptions'
+        test_dataset_id:
+          type: string
+          description: A dataset for the metric `test_residual_norm` = || u_test - F(y_test) ||_2 (N).
+        reference_model:
+          $ref: '#/components/schemas/ModelRefInput'
+          description: A model with as many parameters as the trained one, for the metric `parameter_distance` = || phi - phi_ref ||_2.
+      oneOf:
+        - required: [dataset_id]
+        - required: [simulation]
+    InstrumentsInput:
+      type: object
+      description: Instrument choice; only for `criterion` `iv`.
+      additionalProperties: false
+      properties:
+        kind:
+          type: string
+          enum: [reference_lags, dataset_output_lags, reference_jacobian]
+          default: reference_lags
+          description: |
+            `reference_lags` (the paper's): z(k) = [r(k), ..., r(k-L+1)].
+            `dataset_output_lags`: the same lags of y of another dataset recorded with the same
+            reference (`dataset_id`, same length). `reference_jacobian`: z(k) = dF/dphi on the
+            noise-free reference at the initial parameters (L = number of parameters).
+        dataset_id:
+          type: string
+          description: For `dataset_output_lags` only (required there).
+        lags:
+          type: integer
+          minimum: 1
+          maximum: 10000
+          description: Number of lags L; default the number of parameters. Not for `reference_jacobian`.
+        constant:
+          type: boolean
+          default: false
+          description: Adds a column of ones (penalizes an output offset).
+    ModelArchitecture:
+      type: object
+      description: Network architecture for random initialization (must match the init model when `init` gives one).
+      additionalProperties: false
+      properties:
+        lags:
+          type: integer
+          minimum: 0
+          maximum: 64
+          default: 2
+          description: Lags p of the delay line.
+        hidden:
+          type: array
+          default: [10, 10]
+          description: Sizes of the tanh hidden layers (default 161 parameters in total).
+          items:
+            type: integer
+            minimum: 1
+        input_transform:
+          description: '`"derivative"` (default: rows [1,0,0], [1,-1,0]/ts, [1,-2,1]/ts^2) or an explicit (lags+1) x (lags+1) matrix.'
+          oneOf:
+            - type: string
+              enum: [derivative]
+            - type: array
+              items:
+                type: array
+                items:
+                  type: number
+    InitInput:
+      description: 'Where training starts. Default: `{"kind": "random", "seed": 0}`.'
+      oneOf:
+        - $ref: '#/components/schemas/InitRandom'
+        - $ref: '#/components/schemas/InitJob'
+        - $ref: '#/components/schemas/InitWeights'
+      discriminator:
+        propertyName: kind
+        mapping:
+          random: '#/components/schemas/InitRandom'
+          job: '#/components/schemas/InitJob'
+          weights: '#/components/schemas/InitWeights'
+    InitRandom:
+      type: object
+      description: Seeded Glorot-uniform initialization.
+      additionalProperties: false
+      required: [kind]
+      properties:
+        kind:
+          type: string
+          const: random
+        seed:
+          type: integer
+          minimum: 0
+          maximum: 18446744073709551615
+          default: 0
+    InitJob:
+      type: object
+      description: Start from the result model of an earlier succeeded job.
+      additionalProperties: false
+      required: [kind, job_id]
+      properties:
+        kind:
+          type: string
+          const: job
+        job_id:
+          type: string
+    InitWeights:
+      type: object
+      description: Start from the given model.
+      additionalProperties: false
+      required: [kind, model]
+      properties:
+        kind:
+          type: string
+          const: weights
+        model:
+          $ref: '#/components/schemas/ModelDocumentInput'
+    OptimizerOptions:
+      type: object
+      description: Levenberg–Marquardt stopping rules; all tolerances relative.
+      additionalProperties: false
+      properties:
+        max_iterations:
+          type: integer
+          minimum: 0
+          maximum: 100000
+          default: 1000
+          description: Most iterations (Jacobian evaluations).
+        ftol:
+          type: number
+          minimum: 0
+          default: 1.0e-12
+          description: Stop when the actual and predicted relative cost decreases are below this.
+        xtol:
+          type: number
+          minimum: 0
+          default: 1.0e-12
+          description: Stop when the scaled step is below xtol times the scaled parameter norm.
+        gtol:
+          type: number
+          minimum: 0
+          default: 1.0e-12
+          description: Stop when the largest cosine between the residual and a Jacobian column is below this.
+    Job:
+      type: object
+      required: [id, status, criterion, dataset_id, attempt, created_at, started_at, finished_at, progress, cancel_requested, links]
+      properties:
+        id:
+          type: string
+          description: Opaque id.
+          examples: [job_9a8b7c6d5e4f40312a1b0c9d8e7f6a5b]
+        status:
+          type: string
+          enum: [queued, running, succeeded, failed, cancelled]
+        criterion:
+          type: string
+          enum: [ls, iv]
+        dataset_id:
+          type: string
+          description: The training dataset (the stored inline simulation, when the job was submitted with one).
+        attempt:
+          type: integer
+          minimum: 0
+          description: How many times a worker has started it (a job interrupted by a restart runs again).
+        created_at:
+          type: string
+          format: date-time
+        started_at:
+          type: [string, 'null']
+          format: date-time
+          description: When the current attempt started; null until a worker takes the job.
+        finished_at:
+          type: [string, 'null']
+          format: date-time
+          description: When it reached a final state; null before.
+        progress:
+          $ref: '#/components/schemas/JobProgress'
+        error:
+          type: string
+          description: Why it failed; omitted unless the job failed.
+        cancel_requested:
+          type: boolean
+          description: A user asked to cancel it while it ran.
+        links:
+          $ref: '#/components/schemas/JobLinks'
+    JobProgress:
+      type: object
+      required: [iteration, max_iterations, cost]
+      properties:
+        iteration:
+          type: integer
+          minimum: 0
+          description: Levenberg–Marquardt iterations done.
+        max_iterations:
+          type: integer
+          minimum: 0
+          description: The iteration limit.
+        cost:
+          type: [number, 'null']
+          description: Current value of the criterion (N² for LS); null until known.
+    JobLinks:
+      type: object
+      required: [self, events, result]
+      properties:
+        self:
+          type: string
+          description: '`/v1/jobs/{id}`.'
+        events:
+          type: string
+          description: '`/v1/jobs/{id}/events`.'
+        result:
+          type: string
+          description: '`/v1/jobs/{id}/result`.'
+    JobPage:
+      type: object
+      required: [items, next_after]
+      properties:
+        items:
+          type: array
+          items:
+            $ref: '#/components/schemas/Job'
+        next_after:
+          type: [string, 'null']
+          description: Cursor for the next page (`?after=`); null on the last page.
+    JobResult:
+      type: object
+      required: [model, metrics]
+      properties:
+        model:
+          $ref: '#/components/schemas/ModelDocument'
+        metrics:
+          $ref: '#/components/schemas/JobMetrics'
+    JobMetrics:
+      type: object
+      description: What a finished job reports. Metrics that do not apply are null.
+      required:
+        - criterion
+        - iterations
+        - termination
+        - cost_initial
+        - cost_final
+        - j_ls
+        - train_residual_rms
+        - j_iv
+        - test_residual_norm
+        - parameter_distance
+        - tracking_error_norm
+        - tracking_error_norm_without_feedforward
+        - w0_31
+        - cost_history
+        - training_seconds
+      properties:
+        criterion:
+          type: string
+          enum: [ls, iv]
+        iterations:
+          type: integer
+          minimum: 0
+          description: Levenberg–Marquardt iterations.
+        termination:
+          type: string
+          enum: [ftol, xtol, gtol, zero_cost, max_iterations, no_progress, cancelled]
+          description: Why the optimizer stopped.
+        cost_initial:
+          type: number
+          description: Criterion value at the initial parameters (N² for LS).
+        cost_final:
+          type: number
+          description: Criterion value at the final parameters (N² for LS).
+        j_ls:
+          type: number
+          description: J_LS = sum_k (u(k) - F(y(k)))^2 over k = p+1..N at the final parameters, N².
+        train_residual_rms:
+          type: number
+          description: sqrt(J_LS / (N - p)), N.
+        j_iv:
+          type: [number, 'null']
+          description: '|| Z^T (u - F(y)) ||^2 with the job''s instruments (reference lags for LS jobs); null when the dataset has no r.'
+        test_residual_norm:
+          type: [number, 'null']
+          description: '|| u_test - F(y_test) ||_2, N; null without `test_dataset_id`.'
+        parameter_distance:
+          type: [number, 'null']
+          description: '|| phi - phi_ref ||_2; null without `reference_model`.'
+        tracking_error_norm:
+          type: [number, 'null']
+          description: '|| r - y ||_2 of the noiseless closed loop with the learned feedforward, m; null unless the dataset was simulated (or the loop is unstable with it).'
+        tracking_error_norm_without_feedforward:
+          type: [number, 'null']
+          description: The same without feedforward, m.
+        w0_31:
+          type: [number, 'null']
+          description: First-layer weight W0(3,1) (the paper's Fig. 4); null when the first layer has fewer than 3 neurons.
+        cost_history:
+          type: array
+          description: Criterion value after each iteration.
+          items:
+            type: number
+        training_seconds:
+          type: number
+          minimum: 0
+          description: Wall-clock training time, s.

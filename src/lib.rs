@@ -10,6 +10,7 @@ pub mod http;
 pub mod jobs;
 pub mod nn;
 pub mod store;
+pub mod study;
 pub mod telemetry;
 pub mod train;
 

@@ -23,6 +23,21 @@ enum Command {
     Serve,
     /// Probe a running server's /healthz (exit 0 when healthy); for container health checks.
     Healthcheck,
+    /// Run the paper's Monte-Carlo study in-process and write rows.csv, summary.md and SVGs.
+    Reproduce {
+        /// A small grid for a first look (sigma 0, 0.005, 0.01; 3 realizations).
+        #[arg(long)]
+        quick: bool,
+        /// Output folder.
+        #[arg(long, default_value = "ivnn-study")]
+        out: std::path::PathBuf,
+        /// Training threads (default: the number of cores).
+        #[arg(long = "threads", value_name = "N")]
+        threads: Option<usize>,
+        /// Seed all run seeds derive from (and phi0's init seed).
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
     /// Simulate the paper's closed loop and print the dataset size and tracking error.
     Simulate {
         /// Standard deviation of the disturbance noise nu, N.
@@ -40,6 +55,17 @@ fn main() -> ExitCode {
     match cli.command.unwrap_or(Command::Serve) {
         Command::Serve => serve(cli.config),
         Command::Healthcheck => healthcheck(&cli.config),
+        Command::Reproduce {
+            quick,
+            out,
+            threads,
+            seed,
+        } => {
+            let workers = threads
+                .or(cli.config.workers)
+                .unwrap_or_else(|| cli.config.worker_count());
+            reproduce(quick, &out, workers, seed)
+        }
         Command::Simulate { sigma, seed } => {
             let mut spec = ivnn::control::simulation::SimulationSpec::default();
             spec.disturbance.sigma = sigma;
@@ -57,6 +83,54 @@ fn main() -> ExitCode {
             }
         }
     }
+}
+
+fn reproduce(quick: bool, out: &std::path::Path, workers: usize, seed: u64) -> ExitCode {
+    use ivnn::study::{StudySpec, reproduce};
+    let mut spec = StudySpec {
+        seed,
+        ..StudySpec::default()
+    };
+    if quick {
+        spec.sigmas = vec![0.0, 0.005, 0.01];
+        spec.realizations = 3;
+    }
+    let total = spec.runs().len() as u64 + 1;
+    let bar = indicatif::ProgressBar::new(total);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:40}] {pos}/{len} trainings, eta {eta}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let result = reproduce::run(&spec, workers, |done, _| bar.set_position(done as u64));
+    bar.finish();
+    let rep = match result {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    if let Err(e) = reproduce::write_outputs(out, &spec, &rep) {
+        eprintln!("error: {e}");
+        return ExitCode::FAILURE;
+    }
+    let iters: Vec<usize> = rep.rows.iter().filter_map(|r| r.iterations).collect();
+    println!(
+        "{} trainings + phi0 in {:.1} s on {workers} threads (phi0: {:.1} s, rms {:.2e} N; mean {:.1} iterations per run)",
+        rep.rows.len(),
+        rep.seconds,
+        rep.phi0_seconds,
+        rep.phi0_rms,
+        iters.iter().sum::<usize>() as f64 / iters.len().max(1) as f64
+    );
+    println!("{}", ivnn::study::summary_markdown(&spec, &rep.summaries));
+    println!(
+        "wrote {}/rows.csv, summary.md, parameter.svg, test_residual.svg, tracking.svg",
+        out.display()
+    );
+    ExitCode::SUCCESS
 }
 
 fn healthcheck(config: &Config) -> ExitCode {

@@ -6,8 +6,11 @@ use std::process::Command;
 
 #[test]
 fn readme_walkthrough_runs_verbatim() {
-    let readme = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/README.md")).unwrap();
-    let start = readme.find("<!-- walkthrough -->").expect("walkthrough marker");
+    let readme =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/README.md")).unwrap();
+    let start = readme
+        .find("<!-- walkthrough -->")
+        .expect("walkthrough marker");
     let end = readme.find("<!-- /walkthrough -->").expect("end marker");
     let block = &readme[start..end];
     let script = block
@@ -25,9 +28,14 @@ fn readme_walkthrough_runs_verbatim() {
         .output()
         .expect("run bash");
     let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success(), "walkthrough failed:\nstdout:\n{stdout}\nstderr:\n{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "walkthrough failed:\nstdout:\n{stdout}\nstderr:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     assert!(stdout.contains("event: end"), "{stdout}");
     assert!(stdout.contains("\"status\": \"succeeded\""), "{stdout}");
-    let model: serde_json::Value = serde_json::from_slice(&std::fs::read(work.join("feedforward.json")).unwrap()).unwrap();
+    let model: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(work.join("feedforward.json")).unwrap()).unwrap();
     assert_eq!(model["format"], "ivnn.feedforward.v1");
 }

@@ -422,6 +422,8 @@ fn resolve_request(
         optimizer,
         test_dataset_id: req.test_dataset_id.clone(),
         reference_model,
+        reference_job_id: None,
+        study_run: None,
         init_job_id,
     };
     Ok((spec, simulated))
@@ -456,6 +458,8 @@ async fn submit(
             uses: spec.datasets(),
             spec: serde_json::to_value(&spec).map_err(|e| ApiError::Internal(e.to_string()))?,
             max_iterations: spec.optimizer.max_iterations,
+            depends_on: None,
+            study_id: None,
         })?;
         Ok(job)
     })

@@ -7,6 +7,7 @@ pub mod extract;
 pub mod jobs;
 pub mod models;
 pub mod simulations;
+pub mod studies;
 
 use std::sync::Arc;
 use std::time::Duration;
@@ -118,6 +119,7 @@ pub fn app(state: AppState) -> Router {
         .merge(simulations::router())
         .merge(jobs::router())
         .merge(models::router())
+        .merge(studies::router())
         .layer(TimeoutLayer::with_status_code(
             StatusCode::REQUEST_TIMEOUT,
             timeout,

@@ -6,14 +6,15 @@ use std::ops::ControlFlow;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use super::spec::{CriterionKind, InitSpec, JobMetrics, JobSpec};
+use super::spec::{CriterionKind, InitSpec, InstrumentSpec, JobMetrics, JobSpec};
+use crate::control::ClosedLoop;
 use crate::control::simulation::SimulationSpec;
 use crate::nn::{InputTransform, Network};
 use crate::store::{JobProgress, Store};
 use crate::train::metrics::{norm, parameter_distance, residuals, tracking};
 use crate::train::{
-    Criterion, InstrumentKind, InstrumentSource, Instruments, LeastSquares, Objective, Termination,
-    levenberg_marquardt,
+    Criterion, InstrumentKind, InstrumentSource, Instruments, LeastSquares, LmOptions, LmReport,
+    Objective, Progress, Termination, levenberg_marquardt,
 };
 
 /// How a run ended.
@@ -51,23 +52,6 @@ fn load(store: &dyn Store, id: &str) -> Result<(crate::store::DatasetMeta, Colum
     Ok((meta, Columns(cols)))
 }
 
-/// Builds the initial network of a job.
-pub fn initial_network(spec: &JobSpec, ts: f64) -> Result<Network, String> {
-    match &spec.init {
-        InitSpec::Random { seed } => {
-            let transform = match &spec.input_transform {
-                Some(m) => InputTransform::Matrix(m.clone()),
-                None => InputTransform::Derivative,
-            };
-            let mut net =
-                Network::new(ts, spec.lags, &transform, &spec.hidden).map_err(|e| e.to_string())?;
-            net.randomize(*seed);
-            Ok(net)
-        }
-        InitSpec::Weights { model } => Network::from_document(model).map_err(|e| e.to_string()),
-    }
-}
-
 /// Runs a job. `report` is called with progress at most every `every`; it returns false
 /// when the job was taken away (fenced), which stops the run.
 pub fn run(
@@ -84,6 +68,189 @@ pub fn run(
     }
 }
 
+/// Builds the initial network of a job (`Job` inits read the earlier job's stored model).
+pub fn initial_network(store: &dyn Store, spec: &JobSpec, ts: f64) -> Result<Network, String> {
+    match &spec.init {
+        InitSpec::Random { seed } => {
+            let transform = match &spec.input_transform {
+                Some(m) => InputTransform::Matrix(m.clone()),
+                None => InputTransform::Derivative,
+            };
+            let mut net =
+                Network::new(ts, spec.lags, &transform, &spec.hidden).map_err(|e| e.to_string())?;
+            net.randomize(*seed);
+            Ok(net)
+        }
+        InitSpec::Weights { model } => Network::from_document(model).map_err(|e| e.to_string()),
+        InitSpec::Job { job_id } => stored_model(store, job_id),
+    }
+}
+
+/// The model a succeeded job stored.
+pub fn stored_model(store: &dyn Store, job_id: &str) -> Result<Network, String> {
+    let result = store
+        .get_result(job_id)
+        .map_err(|e| e.to_string())?
+        .ok_or_else(|| format!("job {job_id} has no result"))?;
+    let doc: crate::nn::ModelDocument =
+        serde_json::from_value(result["model"].clone()).map_err(|e| e.to_string())?;
+    Network::from_document(&doc).map_err(|e| e.to_string())
+}
+
+/// The signals one training needs, already loaded.
+pub struct TrainingData<'a> {
+    /// Controller output u, N.
+    pub u: &'a [f64],
+    /// Plant output y, m.
+    pub y: &'a [f64],
+    /// Reference r, m, when recorded.
+    pub r: Option<&'a [f64]>,
+    /// Another realization's y, for `dataset_output_lags`.
+    pub instrument_y: Option<&'a [f64]>,
+}
+
+/// What a trained model is judged on besides its training data.
+#[derive(Default)]
+pub struct Judges<'a> {
+    /// A test set (u, y): `test_residual_norm`.
+    pub test: Option<(&'a [f64], &'a [f64])>,
+    /// A reference model: `parameter_distance`.
+    pub reference: Option<&'a Network>,
+    /// The known closed loop and its reference: `tracking_error_norm`.
+    pub closed_loop: Option<(&'a ClosedLoop, &'a [f64])>,
+}
+
+/// The criterion of a job on its data.
+pub fn criterion_for(
+    kind: CriterionKind,
+    instruments: Option<&InstrumentSpec>,
+    net: &Network,
+    data: &TrainingData,
+) -> Result<Criterion, String> {
+    Ok(match kind {
+        CriterionKind::Ls => Criterion::Ls,
+        CriterionKind::Iv => {
+            let ins = instruments.cloned().unwrap_or_default();
+            let count = ins.lags.unwrap_or(net.n_params());
+            let need_r = || data.r.ok_or("IV needs the reference r in the dataset");
+            let source = match ins.kind {
+                InstrumentKind::ReferenceLags => InstrumentSource::Lags {
+                    signal: need_r()?.to_vec(),
+                    count,
+                },
+                InstrumentKind::DatasetOutputLags => InstrumentSource::Lags {
+                    signal: data
+                        .instrument_y
+                        .ok_or("dataset_output_lags needs the other dataset's y")?
+                        .to_vec(),
+                    count,
+                },
+                InstrumentKind::ReferenceJacobian => InstrumentSource::Jacobian {
+                    reference: need_r()?.to_vec(),
+                    params: net.params.clone(),
+                },
+            };
+            Criterion::Iv(Instruments {
+                source,
+                constant: ins.constant,
+            })
+        }
+    })
+}
+
+/// Trains `net` with LM; `hook` sees every iteration and may stop the run.
+pub fn train(
+    net: &Network,
+    kind: CriterionKind,
+    instruments: Option<&InstrumentSpec>,
+    data: &TrainingData,
+    opts: &LmOptions,
+    hook: impl FnMut(&Progress) -> ControlFlow<()>,
+) -> Result<(Network, LmReport), String> {
+    let criterion = criterion_for(kind, instruments, net, data)?;
+    let obj = Objective::new(net, data.u, data.y, criterion, 1).map_err(|e| e.to_string())?;
+    let rep = levenberg_marquardt(&obj, net.params.clone(), opts, hook);
+    let mut trained = net.clone();
+    trained.params = rep.params.clone();
+    Ok((trained, rep))
+}
+
+/// The metrics of SPEC section 3 for a trained model. `start` is the initial network (the
+/// IV instruments of `reference_jacobian` are taken there).
+#[allow(clippy::too_many_arguments)]
+pub fn metrics(
+    start: &Network,
+    trained: &Network,
+    rep: &LmReport,
+    kind: CriterionKind,
+    instruments: Option<&InstrumentSpec>,
+    data: &TrainingData,
+    judges: &Judges,
+    seconds: f64,
+) -> Result<JobMetrics, String> {
+    let res = residuals(trained, data.u, data.y);
+    let j_ls = norm(&res).powi(2);
+    let j_iv = match (kind, data.r) {
+        (CriterionKind::Iv, _) => {
+            let c = criterion_for(kind, instruments, start, data)?;
+            let obj = Objective::new(start, data.u, data.y, c, 1).map_err(|e| e.to_string())?;
+            Some(obj.cost(&trained.params))
+        }
+        (CriterionKind::Ls, Some(_)) => {
+            let c = criterion_for(CriterionKind::Iv, None, start, data)?;
+            let obj = Objective::new(start, data.u, data.y, c, 1).map_err(|e| e.to_string())?;
+            Some(obj.cost(&trained.params))
+        }
+        _ => None,
+    };
+    let test_residual_norm = judges.test.map(|(u, y)| norm(&residuals(trained, u, y)));
+    let parameter_distance = judges
+        .reference
+        .filter(|r| r.n_params() == trained.n_params())
+        .map(|r| parameter_distance(&trained.params, &r.params));
+    let (tracking_error_norm, without) = match judges.closed_loop {
+        // An unstable loop with this feedforward has no finite tracking error: null.
+        Some((cl, r)) => match tracking(cl, trained, r) {
+            Ok(t) => (Some(t.with_feedforward), Some(t.without_feedforward)),
+            Err(_) => (None, None),
+        },
+        None => (None, None),
+    };
+    let w0_31 = (trained.layers[0].n_out >= 3).then(|| trained.params[trained.w0_index(2, 0)]);
+    Ok(JobMetrics {
+        criterion: kind,
+        iterations: rep.iterations,
+        termination: rep.termination,
+        cost_initial: rep.cost_initial,
+        cost_final: rep.cost_final,
+        j_ls,
+        train_residual_rms: (j_ls / res.len().max(1) as f64).sqrt(),
+        j_iv,
+        test_residual_norm,
+        parameter_distance,
+        tracking_error_norm,
+        tracking_error_norm_without_feedforward: without,
+        w0_31,
+        cost_history: rep.cost_history.clone(),
+        training_seconds: seconds,
+    })
+}
+
+/// The closed loop a simulated dataset was recorded on, from its stored settings.
+pub fn recorded_loop(meta: &crate::store::DatasetMeta) -> Result<Option<SimulationSpec>, String> {
+    let Some(sim) = &meta.simulation else {
+        return Ok(None);
+    };
+    let mut sim = sim.clone();
+    // The feedforward used while recording is not part of the loop itself.
+    if let Some(o) = sim.as_object_mut() {
+        o.remove("feedforward");
+    }
+    serde_json::from_value(sim)
+        .map(Some)
+        .map_err(|e| e.to_string())
+}
+
 fn run_inner(
     store: &dyn Store,
     spec: &JobSpec,
@@ -96,73 +263,58 @@ fn run_inner(
     let u = cols.get("u").ok_or("dataset has no u column")?;
     let y = cols.get("y").ok_or("dataset has no y column")?;
     let r = cols.get("r");
-    let net = initial_network(spec, meta.ts)?;
-    let criterion = match spec.criterion {
-        CriterionKind::Ls => Criterion::Ls,
-        CriterionKind::Iv => {
-            let ins = spec.instruments.clone().unwrap_or_default();
-            let count = ins.lags.unwrap_or(net.n_params());
-            let source = match ins.kind {
-                InstrumentKind::ReferenceLags => InstrumentSource::Lags {
-                    signal: r.ok_or("IV needs the reference r in the dataset")?.to_vec(),
-                    count,
-                },
-                InstrumentKind::DatasetOutputLags => {
-                    let other = ins
-                        .dataset_id
-                        .as_deref()
-                        .ok_or("dataset_output_lags needs instruments.dataset_id")?;
-                    let (_, ocols) = load(store, other)?;
-                    InstrumentSource::Lags {
-                        signal: ocols
-                            .get("y")
-                            .ok_or("instrument dataset has no y")?
-                            .to_vec(),
-                        count,
-                    }
-                }
-                InstrumentKind::ReferenceJacobian => InstrumentSource::Jacobian {
-                    reference: r.ok_or("IV needs the reference r in the dataset")?.to_vec(),
-                    params: net.params.clone(),
-                },
-            };
-            Criterion::Iv(Instruments {
-                source,
-                constant: ins.constant,
-            })
-        }
+    let other = match spec
+        .instruments
+        .as_ref()
+        .and_then(|i| i.dataset_id.as_deref())
+    {
+        Some(id) => Some(load(store, id)?.1),
+        None => None,
     };
-    let obj = Objective::new(&net, u, y, criterion, 1).map_err(|e| e.to_string())?;
+    let data = TrainingData {
+        u,
+        y,
+        r,
+        instrument_y: other.as_ref().and_then(|c| c.get("y")),
+    };
+    let net = initial_network(store, spec, meta.ts)?;
+    let opts = spec.optimizer;
     let started = Instant::now();
     let mut last_report = Instant::now() - every;
     let mut fenced = false;
-    let opts = spec.optimizer;
     report(JobProgress {
         iteration: 0,
         max_iterations: opts.max_iterations,
         cost: None,
     });
-    let rep = levenberg_marquardt(&obj, net.params.clone(), &opts, |p| {
-        crate::telemetry::METRICS
-            .lm_iterations
-            .fetch_add(1, Ordering::Relaxed);
-        if last_report.elapsed() >= every {
-            last_report = Instant::now();
-            if !report(JobProgress {
-                iteration: p.iteration,
-                max_iterations: p.max_iterations,
-                cost: Some(p.cost),
-            }) {
-                fenced = true;
-                return ControlFlow::Break(());
+    let (trained, rep) = train(
+        &net,
+        spec.criterion,
+        spec.instruments.as_ref(),
+        &data,
+        &opts,
+        |p| {
+            crate::telemetry::METRICS
+                .lm_iterations
+                .fetch_add(1, Ordering::Relaxed);
+            if last_report.elapsed() >= every {
+                last_report = Instant::now();
+                if !report(JobProgress {
+                    iteration: p.iteration,
+                    max_iterations: p.max_iterations,
+                    cost: Some(p.cost),
+                }) {
+                    fenced = true;
+                    return ControlFlow::Break(());
+                }
             }
-        }
-        if cancel.load(Ordering::Relaxed) || shutdown.load(Ordering::Relaxed) {
-            ControlFlow::Break(())
-        } else {
-            ControlFlow::Continue(())
-        }
-    });
+            if cancel.load(Ordering::Relaxed) || shutdown.load(Ordering::Relaxed) {
+                ControlFlow::Break(())
+            } else {
+                ControlFlow::Continue(())
+            }
+        },
+    )?;
     if !fenced && rep.termination != Termination::Cancelled {
         fenced = !report(JobProgress {
             iteration: rep.iterations,
@@ -179,85 +331,51 @@ fn run_inner(
             RunOutcome::Cancelled
         });
     }
-    let mut trained = net.clone();
-    trained.params = rep.params.clone();
-
-    let res = residuals(&trained, u, y);
-    let j_ls = norm(&res).powi(2);
-    let j_iv = match (&spec.criterion, r) {
-        (CriterionKind::Iv, _) => Some(obj.cost(&trained.params)),
-        (CriterionKind::Ls, Some(r)) => {
-            let ins = Instruments {
-                source: InstrumentSource::Lags {
-                    signal: r.to_vec(),
-                    count: net.n_params(),
-                },
-                constant: false,
-            };
-            let iv =
-                Objective::new(&net, u, y, Criterion::Iv(ins), 1).map_err(|e| e.to_string())?;
-            Some(iv.cost(&trained.params))
-        }
+    let test = match &spec.test_dataset_id {
+        Some(id) => Some(load(store, id)?.1),
+        None => None,
+    };
+    let test_pair = match &test {
+        Some(c) => Some((
+            c.get("u").ok_or("test dataset has no u")?,
+            c.get("y").ok_or("test dataset has no y")?,
+        )),
+        None => None,
+    };
+    let reference = match (&spec.reference_model, &spec.reference_job_id) {
+        (Some(doc), _) => Some(Network::from_document(doc).map_err(|e| e.to_string())?),
+        (None, Some(job)) => Some(stored_model(store, job)?),
         _ => None,
     };
-    let test_residual_norm = match &spec.test_dataset_id {
-        Some(id) => {
-            let (_, tcols) = load(store, id)?;
-            let tu = tcols.get("u").ok_or("test dataset has no u")?;
-            let ty = tcols.get("y").ok_or("test dataset has no y")?;
-            Some(norm(&residuals(&trained, tu, ty)))
-        }
-        None => None,
-    };
-    let parameter_distance = match &spec.reference_model {
-        Some(doc) => {
-            let reference = Network::from_document(doc).map_err(|e| e.to_string())?;
-            (reference.n_params() == trained.n_params())
-                .then(|| parameter_distance(&trained.params, &reference.params))
-        }
-        None => None,
-    };
-    let (tracking_error_norm, without) = match &meta.simulation {
+    let sim = recorded_loop(&meta)?;
+    let loop_parts = match &sim {
         Some(sim) => {
-            let mut sim = sim.clone();
-            // The feedforward used while recording is not part of the loop itself.
-            if let Some(o) = sim.as_object_mut() {
-                o.remove("feedforward");
-            }
-            let sim: SimulationSpec = serde_json::from_value(sim).map_err(|e| e.to_string())?;
             let cl = sim.closed_loop().map_err(|e| e.to_string())?;
-            let reference = r
-                .map(<[f64]>::to_vec)
-                .unwrap_or(sim.reference().map_err(|e| e.to_string())?);
-            match tracking(&cl, &trained, &reference) {
-                Ok(t) => (Some(t.with_feedforward), Some(t.without_feedforward)),
-                // An unstable loop with this feedforward has no finite tracking error.
-                Err(_) => (None, None),
-            }
+            let reference = match r {
+                Some(r) => r.to_vec(),
+                None => sim.reference().map_err(|e| e.to_string())?,
+            };
+            Some((cl, reference))
         }
-        None => (None, None),
+        None => None,
     };
-    let w0_31 = (trained.layers[0].n_out >= 3).then(|| trained.params[trained.w0_index(2, 0)]);
-    let metrics = JobMetrics {
-        criterion: spec.criterion,
-        iterations: rep.iterations,
-        termination: rep.termination,
-        cost_initial: rep.cost_initial,
-        cost_final: rep.cost_final,
-        j_ls,
-        train_residual_rms: (j_ls / res.len().max(1) as f64).sqrt(),
-        j_iv,
-        test_residual_norm,
-        parameter_distance,
-        tracking_error_norm,
-        tracking_error_norm_without_feedforward: without,
-        w0_31,
-        cost_history: rep.cost_history.clone(),
-        training_seconds: seconds,
+    let judges = Judges {
+        test: test_pair,
+        reference: reference.as_ref(),
+        closed_loop: loop_parts.as_ref().map(|(cl, r)| (cl, r.as_slice())),
     };
-    let result = serde_json::json!({
+    let m = metrics(
+        &net,
+        &trained,
+        &rep,
+        spec.criterion,
+        spec.instruments.as_ref(),
+        &data,
+        &judges,
+        seconds,
+    )?;
+    Ok(RunOutcome::Succeeded(serde_json::json!({
         "model": trained.to_document(),
-        "metrics": metrics,
-    });
-    Ok(RunOutcome::Succeeded(result))
+        "metrics": m,
+    })))
 }

@@ -74,6 +74,12 @@ pub enum InitSpec {
         /// The model document.
         model: Box<ModelDocument>,
     },
+    /// The model of an earlier job, read when this job starts (study runs wait for their
+    /// phi0 job this way).
+    Job {
+        /// The earlier job.
+        job_id: String,
+    },
 }
 
 /// The resolved job: everything a worker needs besides the stored datasets.
@@ -99,6 +105,12 @@ pub struct JobSpec {
     pub test_dataset_id: Option<String>,
     /// Model for `parameter_distance`.
     pub reference_model: Option<Box<ModelDocument>>,
+    /// A job whose model is the reference for `parameter_distance`, read at run time.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reference_job_id: Option<String>,
+    /// Where this job sits in a study's grid, for study jobs.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub study_run: Option<StudyRun>,
     /// The earlier job the init came from, for the record.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub init_job_id: Option<String>,
@@ -120,6 +132,17 @@ impl JobSpec {
         }
         v
     }
+}
+
+/// A study job's place in the grid.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct StudyRun {
+    /// Noise level, N.
+    pub sigma: f64,
+    /// Index of the noise level.
+    pub sigma_index: usize,
+    /// Realization, 0-based.
+    pub realization: usize,
 }
 
 /// What a finished job reports (SPEC section 3).

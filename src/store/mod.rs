@@ -166,6 +166,45 @@ pub struct NewJob {
     pub spec: serde_json::Value,
     /// Iteration limit, for the initial progress.
     pub max_iterations: usize,
+    /// A job that must succeed before this one may start.
+    pub depends_on: Option<String>,
+    /// The study this job belongs to.
+    pub study_id: Option<String>,
+}
+
+/// A fresh opaque id with a type prefix, e.g. `job_3f2a...`.
+pub fn new_id(prefix: &str) -> String {
+    format!("{prefix}_{}", uuid::Uuid::new_v4().simple())
+}
+
+/// A Monte-Carlo study to store.
+#[derive(Debug, Clone)]
+pub struct NewStudy {
+    /// Its id, from [`new_id`]`("study")`, chosen first so its jobs can name it.
+    pub id: String,
+    /// The study request, defaults filled in.
+    pub spec: serde_json::Value,
+    /// The noiseless fit every run starts from.
+    pub phi0_job_id: String,
+    /// The noiseless dataset (the test set).
+    pub test_dataset_id: String,
+}
+
+/// A study as stored; its runs are the jobs with its `study_id`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StudyRecord {
+    /// Opaque id, `study_...`.
+    pub id: String,
+    /// The study request, defaults filled in.
+    pub spec: serde_json::Value,
+    /// The noiseless fit.
+    pub phi0_job_id: String,
+    /// The noiseless dataset.
+    pub test_dataset_id: String,
+    /// A user cancelled it.
+    pub cancelled: bool,
+    /// RFC 3339 UTC.
+    pub created_at: String,
 }
 
 /// What deleting a dataset did.
@@ -205,6 +244,12 @@ pub enum StoreError {
     Corrupt(String),
 }
 
+/// Named columns of a dataset, in stored order.
+pub type ColumnSet = Vec<(String, Vec<f64>)>;
+
+/// A job with its stored result document, if any.
+pub type JobWithResult = (JobRecord, Option<serde_json::Value>);
+
 /// Result of a store call.
 pub type StoreResult<T> = Result<T, StoreError>;
 
@@ -216,7 +261,7 @@ pub trait Store: Send + Sync + 'static {
     /// Metadata of one dataset.
     fn get_dataset(&self, id: &str) -> StoreResult<Option<DatasetMeta>>;
     /// All columns of one dataset, in the stored order.
-    fn get_columns(&self, id: &str) -> StoreResult<Option<Vec<(String, Vec<f64>)>>>;
+    fn get_columns(&self, id: &str) -> StoreResult<Option<ColumnSet>>;
     /// Datasets in creation order, after the dataset `after` (cursor), at most `limit`.
     fn list_datasets(&self, after: Option<&str>, limit: usize) -> StoreResult<Vec<DatasetMeta>>;
     /// Deletes a dataset unless an unfinished job uses it.
@@ -252,4 +297,12 @@ pub trait Store: Send + Sync + 'static {
     fn requeue_running(&self) -> StoreResult<usize>;
     /// Number of jobs in each state.
     fn count_jobs(&self) -> StoreResult<Vec<(JobStatus, u64)>>;
+    /// Records a study (its jobs are inserted with its id).
+    fn insert_study(&self, study: NewStudy) -> StoreResult<StudyRecord>;
+    /// One study.
+    fn get_study(&self, id: &str) -> StoreResult<Option<StudyRecord>>;
+    /// The jobs of a study in creation order, with their results.
+    fn study_jobs(&self, id: &str) -> StoreResult<Vec<JobWithResult>>;
+    /// Cancels a study: its queued jobs at once, its running ones by flag (returned).
+    fn cancel_study(&self, id: &str) -> StoreResult<Vec<String>>;
 }

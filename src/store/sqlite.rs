@@ -7,8 +7,9 @@ use std::sync::Mutex;
 use rusqlite::{Connection, OptionalExtension, params};
 
 use super::{
-    CancelOutcome, DatasetMeta, DatasetSource, DeleteOutcome, JobProgress, JobRecord, JobStatus,
-    NewDataset, NewJob, Store, StoreError, StoreResult,
+    CancelOutcome, ColumnSet, DatasetMeta, DatasetSource, DeleteOutcome, JobProgress, JobRecord,
+    JobStatus, JobWithResult, NewDataset, NewJob, NewStudy, Store, StoreError, StoreResult,
+    StudyRecord,
 };
 
 /// SQLite-backed [`Store`]. One connection behind a mutex: every call is short (a point
@@ -53,9 +54,21 @@ CREATE TABLE IF NOT EXISTS jobs (
     cost REAL,
     error TEXT,
     cancel_requested INTEGER NOT NULL DEFAULT 0,
-    result TEXT
+    result TEXT,
+    depends_on TEXT,
+    study_id TEXT
 );
 CREATE INDEX IF NOT EXISTS jobs_status ON jobs(status, seq);
+CREATE INDEX IF NOT EXISTS jobs_study ON jobs(study_id, seq);
+CREATE TABLE IF NOT EXISTS studies (
+    seq INTEGER PRIMARY KEY AUTOINCREMENT,
+    id TEXT NOT NULL UNIQUE,
+    spec TEXT NOT NULL,
+    phi0_job_id TEXT NOT NULL,
+    test_dataset_id TEXT NOT NULL,
+    cancelled INTEGER NOT NULL DEFAULT 0,
+    created_at TEXT NOT NULL
+);
 "#;
 
 /// Current time, RFC 3339 UTC with milliseconds.
@@ -63,9 +76,7 @@ pub fn now() -> String {
     chrono::Utc::now().to_rfc3339_opts(chrono::SecondsFormat::Millis, true)
 }
 
-fn new_id(prefix: &str) -> String {
-    format!("{prefix}_{}", uuid::Uuid::new_v4().simple())
-}
+use super::new_id;
 
 fn encode(x: &[f64]) -> Vec<u8> {
     let mut out = Vec::with_capacity(x.len() * 8);
@@ -76,7 +87,7 @@ fn encode(x: &[f64]) -> Vec<u8> {
 }
 
 fn decode(b: &[u8]) -> StoreResult<Vec<f64>> {
-    if b.len() % 8 != 0 {
+    if !b.len().is_multiple_of(8) {
         return Err(StoreError::Corrupt(format!(
             "column blob of {} bytes",
             b.len()
@@ -236,7 +247,7 @@ impl Store for SqliteStore {
             .transpose()
     }
 
-    fn get_columns(&self, id: &str) -> StoreResult<Option<Vec<(String, Vec<f64>)>>> {
+    fn get_columns(&self, id: &str) -> StoreResult<Option<ColumnSet>> {
         let conn = self.conn();
         let exists: Option<i64> = conn
             .query_row("SELECT 1 FROM datasets WHERE id = ?1", [id], |r| r.get(0))
@@ -301,7 +312,7 @@ impl Store for SqliteStore {
         {
             let conn = self.conn();
             conn.execute(
-                "INSERT INTO jobs (id, status, criterion, dataset_id, uses, spec, created_at, max_iterations) VALUES (?1, 'queued', ?2, ?3, ?4, ?5, ?6, ?7)",
+                "INSERT INTO jobs (id, status, criterion, dataset_id, uses, spec, created_at, max_iterations, depends_on, study_id) VALUES (?1, 'queued', ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9)",
                 params![
                     id,
                     job.criterion,
@@ -309,7 +320,9 @@ impl Store for SqliteStore {
                     serde_json::to_string(&uses)?,
                     serde_json::to_string(&job.spec)?,
                     created_at,
-                    job.max_iterations as i64
+                    job.max_iterations as i64,
+                    job.depends_on,
+                    job.study_id
                 ],
             )?;
         }
@@ -361,9 +374,14 @@ impl Store for SqliteStore {
     fn claim_next(&self) -> StoreResult<Option<JobRecord>> {
         let mut conn = self.conn();
         let tx = conn.transaction_with_behavior(rusqlite::TransactionBehavior::Immediate)?;
+        // Jobs whose prerequisite ended without a model cannot run.
+        tx.execute(
+            "UPDATE jobs SET status = 'failed', finished_at = ?1, error = 'the job it starts from (' || depends_on || ') did not succeed' WHERE status = 'queued' AND depends_on IN (SELECT id FROM jobs WHERE status IN ('failed', 'cancelled'))",
+            [now()],
+        )?;
         let id: Option<String> = tx
             .query_row(
-                "SELECT id FROM jobs WHERE status = 'queued' ORDER BY seq LIMIT 1",
+                "SELECT id FROM jobs j WHERE status = 'queued' AND (depends_on IS NULL OR EXISTS (SELECT 1 FROM jobs d WHERE d.id = j.depends_on AND d.status = 'succeeded')) ORDER BY seq LIMIT 1",
                 [],
                 |r| r.get(0),
             )
@@ -452,6 +470,100 @@ impl Store for SqliteStore {
         )?)
     }
 
+    fn insert_study(&self, study: NewStudy) -> StoreResult<StudyRecord> {
+        let rec = StudyRecord {
+            id: study.id,
+            spec: study.spec,
+            phi0_job_id: study.phi0_job_id,
+            test_dataset_id: study.test_dataset_id,
+            cancelled: false,
+            created_at: now(),
+        };
+        self.conn().execute(
+            "INSERT INTO studies (id, spec, phi0_job_id, test_dataset_id, created_at) VALUES (?1, ?2, ?3, ?4, ?5)",
+            params![
+                rec.id,
+                serde_json::to_string(&rec.spec)?,
+                rec.phi0_job_id,
+                rec.test_dataset_id,
+                rec.created_at
+            ],
+        )?;
+        Ok(rec)
+    }
+
+    fn get_study(&self, id: &str) -> StoreResult<Option<StudyRecord>> {
+        let conn = self.conn();
+        let row = conn
+            .query_row(
+                "SELECT id, spec, phi0_job_id, test_dataset_id, cancelled, created_at FROM studies WHERE id = ?1",
+                [id],
+                |r| {
+                    Ok((
+                        r.get::<_, String>(0)?,
+                        r.get::<_, String>(1)?,
+                        r.get::<_, String>(2)?,
+                        r.get::<_, String>(3)?,
+                        r.get::<_, i64>(4)?,
+                        r.get::<_, String>(5)?,
+                    ))
+                },
+            )
+            .optional()?;
+        row.map(
+            |(id, spec, phi0_job_id, test_dataset_id, cancelled, created_at)| {
+                Ok(StudyRecord {
+                    id,
+                    spec: serde_json::from_str(&spec)?,
+                    phi0_job_id,
+                    test_dataset_id,
+                    cancelled: cancelled != 0,
+                    created_at,
+                })
+            },
+        )
+        .transpose()
+    }
+
+    fn study_jobs(&self, id: &str) -> StoreResult<Vec<JobWithResult>> {
+        let conn = self.conn();
+        let sql =
+            format!("SELECT {JOB_COLUMNS}, result FROM jobs WHERE study_id = ?1 ORDER BY seq");
+        let mut stmt = conn.prepare(&sql)?;
+        let rows = stmt.query_map([id], |row| {
+            Ok((job_from_row(row)?, row.get::<_, Option<String>>(14)?))
+        })?;
+        let mut out = Vec::new();
+        for row in rows {
+            let (parts, result) = row?;
+            let result = result.map(|t| serde_json::from_str(&t)).transpose()?;
+            out.push((finish_row(parts)?, result));
+        }
+        Ok(out)
+    }
+
+    fn cancel_study(&self, id: &str) -> StoreResult<Vec<String>> {
+        let mut conn = self.conn();
+        let tx = conn.transaction_with_behavior(rusqlite::TransactionBehavior::Immediate)?;
+        tx.execute("UPDATE studies SET cancelled = 1 WHERE id = ?1", [id])?;
+        tx.execute(
+            "UPDATE jobs SET status = 'cancelled', finished_at = ?2, cancel_requested = 1 WHERE study_id = ?1 AND status = 'queued'",
+            params![id, now()],
+        )?;
+        tx.execute(
+            "UPDATE jobs SET cancel_requested = 1 WHERE study_id = ?1 AND status = 'running'",
+            [id],
+        )?;
+        let running: Vec<String> = {
+            let mut stmt =
+                tx.prepare("SELECT id FROM jobs WHERE study_id = ?1 AND status = 'running'")?;
+            let rows = stmt.query_map([id], |r| r.get(0))?;
+            rows.collect::<Result<_, _>>()?
+        };
+        tx.commit()?;
+        Ok(running)
+    }
+
     fn count_jobs(&self) -> StoreResult<Vec<(JobStatus, u64)>> {
         let conn = self.conn();
         let mut stmt = conn.prepare("SELECT status, COUNT(*) FROM jobs GROUP BY status")?;
@@ -484,6 +596,8 @@ mod tests {
             uses: vec![],
             spec: serde_json::json!({"criterion": "ls"}),
             max_iterations: 10,
+            depends_on: None,
+            study_id: None,
         }
     }
 

@@ -1,0 +1,444 @@
+//! The paper's Monte-Carlo consistency study (section 5): noise levels x realizations x
+//! criteria, every run started at the noiseless fit phi0 and judged on the noiseless data.
+//! Shared by `POST /v1/studies` (runs as jobs on the pool) and `ivnn reproduce` (in-process).
+
+pub mod figures;
+pub mod reproduce;
+
+use serde::{Deserialize, Serialize};
+
+use crate::jobs::spec::{CriterionKind, InstrumentSpec};
+use crate::train::LmOptions;
+
+/// Network architecture of a study.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StudyModel {
+    /// Delay-line lags p.
+    #[serde(default = "default_lags")]
+    pub lags: usize,
+    /// Hidden layer sizes.
+    #[serde(default = "default_hidden")]
+    pub hidden: Vec<usize>,
+}
+
+fn default_lags() -> usize {
+    2
+}
+fn default_hidden() -> Vec<usize> {
+    vec![10, 10]
+}
+
+impl Default for StudyModel {
+    fn default() -> Self {
+        Self {
+            lags: default_lags(),
+            hidden: default_hidden(),
+        }
+    }
+}
+
+/// A study request; every field has the paper's default.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct StudySpec {
+    /// Noise standard deviations sigma (N).
+    pub sigmas: Vec<f64>,
+    /// Noise realizations per level.
+    pub realizations: usize,
+    /// Criteria to compare.
+    pub criteria: Vec<CriterionKind>,
+    /// Seed all other seeds derive from.
+    pub seed: u64,
+    /// The experiment (its `disturbance.sigma` and `seed` are set per run).
+    pub simulation: crate::control::simulation::SimulationSpec,
+    /// Network architecture.
+    pub model: StudyModel,
+    /// Optimizer of each run from phi0.
+    pub optimizer: LmOptions,
+    /// Optimizer of the noiseless fit phi0.
+    pub phi0_optimizer: LmOptions,
+    /// IV instruments.
+    pub instruments: InstrumentSpec,
+}
+
+/// The paper's grid: sigma = 0, 0.001, ..., 0.01.
+pub fn paper_sigmas() -> Vec<f64> {
+    (0..=10).map(|i| i as f64 * 0.001).collect()
+}
+
+impl Default for StudySpec {
+    fn default() -> Self {
+        Self {
+            sigmas: paper_sigmas(),
+            realizations: 20,
+            criteria: vec![CriterionKind::Ls, CriterionKind::Iv],
+            seed: 1,
+            simulation: Default::default(),
+            model: StudyModel::default(),
+            optimizer: LmOptions {
+                max_iterations: 100,
+                ..LmOptions::default()
+            },
+            phi0_optimizer: LmOptions {
+                max_iterations: 3000,
+                ..LmOptions::default()
+            },
+            instruments: InstrumentSpec::default(),
+        }
+    }
+}
+
+/// Largest number of runs one study may ask for.
+pub const MAX_RUNS: usize = 10_000;
+
+/// One planned run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlannedRun {
+    /// Index into `sigmas`.
+    pub sigma_index: usize,
+    /// Noise level, N.
+    pub sigma: f64,
+    /// Realization number, 0-based.
+    pub realization: usize,
+    /// Criterion.
+    pub criterion: CriterionKind,
+}
+
+/// SplitMix64: decorrelates derived seeds.
+fn mix(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+impl StudySpec {
+    /// Names the first field out of range.
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        let bad = |f: &str, r: String| Err((f.to_string(), r));
+        if self.sigmas.is_empty() {
+            return bad("/sigmas", "needs at least one noise level".into());
+        }
+        if let Some(i) = self
+            .sigmas
+            .iter()
+            .position(|s| !(s.is_finite() && *s >= 0.0))
+        {
+            return bad(
+                &format!("/sigmas/{i}"),
+                "must be finite and >= 0 (N)".into(),
+            );
+        }
+        if self.realizations == 0 {
+            return bad("/realizations", "must be at least 1".into());
+        }
+        if self.criteria.is_empty() {
+            return bad("/criteria", "needs at least one criterion".into());
+        }
+        let runs = self.sigmas.len() * self.realizations * self.criteria.len();
+        if runs > MAX_RUNS {
+            return bad(
+                "/realizations",
+                format!("{runs} runs; at most {MAX_RUNS} per study"),
+            );
+        }
+        if let Err((f, r)) = self.optimizer.validate() {
+            return bad(&format!("/optimizer/{f}"), r);
+        }
+        if let Err((f, r)) = self.phi0_optimizer.validate() {
+            return bad(&format!("/phi0_optimizer/{f}"), r);
+        }
+        if self.instruments.kind == crate::train::InstrumentKind::DatasetOutputLags {
+            return bad(
+                "/instruments/kind",
+                "studies use reference_lags or reference_jacobian".into(),
+            );
+        }
+        Ok(())
+    }
+
+    /// Every run in a fixed order: sigma, then realization, then criterion.
+    pub fn runs(&self) -> Vec<PlannedRun> {
+        let mut out = Vec::new();
+        for (sigma_index, &sigma) in self.sigmas.iter().enumerate() {
+            for realization in 0..self.realizations {
+                for &criterion in &self.criteria {
+                    out.push(PlannedRun {
+                        sigma_index,
+                        sigma,
+                        realization,
+                        criterion,
+                    });
+                }
+            }
+        }
+        out
+    }
+
+    /// Noise seed of one (sigma, realization) dataset; LS and IV share it, as in the paper.
+    pub fn noise_seed(&self, sigma_index: usize, realization: usize) -> u64 {
+        mix(mix(self.seed ^ 0x5151) ^ ((sigma_index as u64) << 32) ^ realization as u64)
+    }
+
+    /// Seed of phi0's Glorot init: the study seed itself (seed 1, the default, reaches a
+    /// noiseless rms of 1e-5 N in about 750 iterations).
+    pub fn init_seed(&self) -> u64 {
+        self.seed
+    }
+
+    /// The experiment of one dataset.
+    pub fn simulation_for(
+        &self,
+        sigma: f64,
+        seed: u64,
+    ) -> crate::control::simulation::SimulationSpec {
+        let mut s = self.simulation.clone();
+        s.disturbance.sigma = sigma;
+        s.seed = seed;
+        s
+    }
+}
+
+/// One run's outcome, as the study table and figures show it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Row {
+    /// Noise level, N.
+    pub sigma: f64,
+    /// Realization, 0-based.
+    pub realization: usize,
+    /// Criterion.
+    pub criterion: CriterionKind,
+    /// The job that ran it (None in-process).
+    pub job_id: Option<String>,
+    /// Job status.
+    pub status: String,
+    /// W0(3,1) of the trained network.
+    pub w0_31: Option<f64>,
+    /// `|phi - phi0|`.
+    pub parameter_distance: Option<f64>,
+    /// `|u0 - F(y0)|`, N.
+    pub test_residual_norm: Option<f64>,
+    /// Noiseless tracking error with the learned feedforward, m.
+    pub tracking_error_norm: Option<f64>,
+    /// LM iterations.
+    pub iterations: Option<usize>,
+}
+
+impl Row {
+    /// A row from a run and its metrics.
+    pub fn new(
+        run: &PlannedRun,
+        job_id: Option<String>,
+        status: &str,
+        m: Option<&crate::jobs::spec::JobMetrics>,
+    ) -> Self {
+        Self {
+            sigma: run.sigma,
+            realization: run.realization,
+            criterion: run.criterion,
+            job_id,
+            status: status.to_string(),
+            w0_31: m.and_then(|m| m.w0_31),
+            parameter_distance: m.and_then(|m| m.parameter_distance),
+            test_residual_norm: m.and_then(|m| m.test_residual_norm),
+            tracking_error_norm: m.and_then(|m| m.tracking_error_norm),
+            iterations: m.map(|m| m.iterations),
+        }
+    }
+}
+
+/// Mean, standard deviation and median of one metric at one (sigma, criterion).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    /// Noise level, N.
+    pub sigma: f64,
+    /// Criterion.
+    pub criterion: CriterionKind,
+    /// Metric name (a Row field).
+    pub metric: String,
+    /// Runs with a value.
+    pub n: usize,
+    /// Mean.
+    pub mean: Option<f64>,
+    /// Sample standard deviation (n - 1).
+    pub std: Option<f64>,
+    /// Median.
+    pub median: Option<f64>,
+}
+
+/// Reads one metric from a row.
+pub type MetricReader = fn(&Row) -> Option<f64>;
+
+/// The metrics summarized, with how to read each from a row.
+pub const METRICS: [(&str, MetricReader); 5] = [
+    ("w0_31", |r| r.w0_31),
+    ("parameter_distance", |r| r.parameter_distance),
+    ("test_residual_norm", |r| r.test_residual_norm),
+    ("tracking_error_norm", |r| r.tracking_error_norm),
+    ("iterations", |r| r.iterations.map(|i| i as f64)),
+];
+
+/// Per (sigma, criterion, metric) statistics over the rows that have a value.
+pub fn summarize(spec: &StudySpec, rows: &[Row]) -> Vec<Summary> {
+    let mut out = Vec::new();
+    for &sigma in &spec.sigmas {
+        for &criterion in &spec.criteria {
+            for (name, get) in METRICS {
+                let mut v: Vec<f64> = rows
+                    .iter()
+                    .filter(|r| r.sigma == sigma && r.criterion == criterion)
+                    .filter_map(get)
+                    .collect();
+                v.sort_by(f64::total_cmp);
+                let n = v.len();
+                let mean = (n > 0).then(|| v.iter().sum::<f64>() / n as f64);
+                let std = mean.filter(|_| n > 1).map(|m| {
+                    (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt()
+                });
+                let median = (n > 0).then(|| {
+                    if n % 2 == 1 {
+                        v[n / 2]
+                    } else {
+                        0.5 * (v[n / 2 - 1] + v[n / 2])
+                    }
+                });
+                out.push(Summary {
+                    sigma,
+                    criterion,
+                    metric: name.to_string(),
+                    n,
+                    mean,
+                    std,
+                    median,
+                });
+            }
+        }
+    }
+    out
+}
+
+/// The rows as CSV (header row, one line per run).
+pub fn rows_csv(rows: &[Row]) -> String {
+    let mut w = csv::Writer::from_writer(Vec::new());
+    w.write_record([
+        "sigma",
+        "realization",
+        "criterion",
+        "status",
+        "w0_31",
+        "parameter_distance",
+        "test_residual_norm",
+        "tracking_error_norm",
+        "iterations",
+    ])
+    .expect("in-memory write");
+    let f = |v: Option<f64>| v.map(|x| format!("{x:e}")).unwrap_or_default();
+    for r in rows {
+        w.write_record([
+            r.sigma.to_string(),
+            r.realization.to_string(),
+            r.criterion.as_str().to_string(),
+            r.status.clone(),
+            f(r.w0_31),
+            f(r.parameter_distance),
+            f(r.test_residual_norm),
+            f(r.tracking_error_norm),
+            r.iterations.map(|i| i.to_string()).unwrap_or_default(),
+        ])
+        .expect("in-memory write");
+    }
+    String::from_utf8(w.into_inner().expect("flush")).expect("utf-8")
+}
+
+/// The summaries as a Markdown table: one line per (sigma, criterion), mean ± std of each
+/// metric.
+pub fn summary_markdown(spec: &StudySpec, summaries: &[Summary]) -> String {
+    let mut s = String::from(
+        "| sigma [N] | criterion | n | W0(3,1) | ‖φ−φ0‖ | test residual [N] | tracking error [m] | iterations |\n| --- | --- | --- | --- | --- | --- | --- | --- |\n",
+    );
+    let cell = |m: &Summary| match (m.mean, m.std) {
+        (Some(a), Some(b)) => format!("{a:.4e} ± {b:.1e}"),
+        (Some(a), None) => format!("{a:.4e}"),
+        _ => "–".into(),
+    };
+    for &sigma in &spec.sigmas {
+        for &c in &spec.criteria {
+            let get = |name: &str| {
+                summaries
+                    .iter()
+                    .find(|m| m.sigma == sigma && m.criterion == c && m.metric == name)
+                    .expect("summary exists")
+            };
+            let it = get("iterations");
+            s.push_str(&format!(
+                "| {sigma} | {} | {} | {} | {} | {} | {} | {} |\n",
+                c.as_str(),
+                get("w0_31").n,
+                cell(get("w0_31")),
+                cell(get("parameter_distance")),
+                cell(get("test_residual_norm")),
+                cell(get("tracking_error_norm")),
+                it.mean.map_or("–".into(), |m| format!("{m:.0}")),
+            ));
+        }
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn plan_covers_the_grid_and_seeds_are_distinct() {
+        let spec = StudySpec::default();
+        let runs = spec.runs();
+        assert_eq!(runs.len(), 11 * 20 * 2);
+        let mut seeds: Vec<u64> = (0..11)
+            .flat_map(|s| (0..20).map(move |r| (s, r)))
+            .map(|(s, r)| spec.noise_seed(s, r))
+            .collect();
+        seeds.sort();
+        seeds.dedup();
+        assert_eq!(seeds.len(), 220);
+        assert_eq!(spec.noise_seed(3, 4), StudySpec::default().noise_seed(3, 4));
+    }
+
+    #[test]
+    fn summary_statistics_are_right() {
+        let spec = StudySpec {
+            sigmas: vec![0.1],
+            realizations: 4,
+            criteria: vec![CriterionKind::Ls],
+            ..Default::default()
+        };
+        let rows: Vec<Row> = [1.0, 2.0, 4.0, 9.0]
+            .iter()
+            .enumerate()
+            .map(|(i, &v)| Row {
+                sigma: 0.1,
+                realization: i,
+                criterion: CriterionKind::Ls,
+                job_id: None,
+                status: "succeeded".into(),
+                w0_31: Some(v),
+                parameter_distance: None,
+                test_residual_norm: None,
+                tracking_error_norm: None,
+                iterations: Some(10),
+            })
+            .collect();
+        let s = summarize(&spec, &rows);
+        let w = s.iter().find(|m| m.metric == "w0_31").unwrap();
+        assert_eq!(w.n, 4);
+        assert_eq!(w.mean, Some(4.0));
+        assert_eq!(w.median, Some(3.0));
+        assert!((w.std.unwrap() - (38.0f64 / 3.0).sqrt()).abs() < 1e-12);
+        let p = s.iter().find(|m| m.metric == "parameter_distance").unwrap();
+        assert_eq!((p.n, p.mean), (0, None));
+        let md = summary_markdown(&spec, &s);
+        assert!(md.contains("| 0.1 | ls | 4 | 4.0000e0"));
+        assert_eq!(rows_csv(&rows).lines().count(), 5);
+    }
+}

@@ -1,0 +1,536 @@
+//! Black-box tests of the HTTP API against a real server process: the README's
+//! walkthrough, uploads, validation, cancel, events, restart persistence, limits, auth.
+
+mod common;
+
+use std::time::Duration;
+
+use common::Server;
+use serde_json::{Value, json};
+
+/// A short experiment (about 0.4 s of motion) so jobs stay cheap.
+fn short_sim(sigma: f64, seed: u64) -> Value {
+    json!({
+        "seed": seed,
+        "disturbance": {"sigma": sigma},
+        "reference": {"segments": [{"dwell": 0.1}, {"move": 0.05}, {"dwell": 0.1}, {"move": -0.05}, {"dwell": 0.1}]}
+    })
+}
+
+/// A job that trains for minutes unless stopped.
+fn long_job(dataset: &str) -> Value {
+    json!({
+        "dataset_id": dataset,
+        "criterion": "ls",
+        "optimizer": {"max_iterations": 100000, "ftol": 0.0, "xtol": 0.0, "gtol": 0.0}
+    })
+}
+
+fn count_datasets(s: &Server) -> usize {
+    s.get("/v1/datasets?limit=500").json()["items"]
+        .as_array()
+        .unwrap()
+        .len()
+}
+
+#[test]
+fn walkthrough_from_simulation_to_weights() {
+    let s = Server::start(&["--workers", "2"]);
+    assert_eq!(s.get("/healthz").status, 200);
+    // 1. A noiseless experiment (the test set) and a noisy one (the training set).
+    let clean = s.post("/v1/simulations", &json!({"name": "noiseless"}));
+    assert_eq!(clean.status, 201);
+    let clean = clean.json();
+    assert_eq!(clean["n"], 5435);
+    assert_eq!(clean["columns"], json!(["u", "y", "r", "d"]));
+    let noisy = s.post(
+        "/v1/simulations",
+        &json!({"name": "noisy", "seed": 1, "disturbance": {"sigma": 0.005}}),
+    );
+    assert_eq!(noisy.status, 201);
+    assert_eq!(
+        noisy.location.as_deref(),
+        Some(format!("/v1/datasets/{}", noisy.json()["id"].as_str().unwrap()).as_str())
+    );
+    let noisy = noisy.json();
+    // 2. phi0: LS on the noiseless data from random init.
+    let phi0 = s.post(
+        "/v1/jobs",
+        &json!({
+            "dataset_id": clean["id"], "criterion": "ls",
+            "init": {"kind": "random", "seed": 1}, "optimizer": {"max_iterations": 300}
+        }),
+    );
+    assert_eq!(phi0.status, 202);
+    let phi0_id = phi0.json()["id"].as_str().unwrap().to_string();
+    assert_eq!(
+        phi0.location.as_deref(),
+        Some(format!("/v1/jobs/{phi0_id}").as_str())
+    );
+    let done = s.wait_job(&phi0_id, Duration::from_secs(120));
+    assert_eq!(done["status"], "succeeded", "{done}");
+    assert_eq!(done["attempt"], 1);
+    // 3. IV and LS on the noisy data, from phi0, tested on the noiseless data.
+    let mut metrics = Vec::new();
+    for criterion in ["iv", "ls"] {
+        let job = s.post(
+            "/v1/jobs",
+            &json!({
+                "dataset_id": noisy["id"], "criterion": criterion,
+                "init": {"kind": "job", "job_id": phi0_id},
+                "test_dataset_id": clean["id"],
+                "reference_model": {"job_id": phi0_id},
+                "optimizer": {"max_iterations": 40}
+            }),
+        );
+        assert_eq!(job.status, 202, "{}", String::from_utf8_lossy(&job.body));
+        let id = job.json()["id"].as_str().unwrap().to_string();
+        let done = s.wait_job(&id, Duration::from_secs(120));
+        assert_eq!(done["status"], "succeeded", "{done}");
+        assert_eq!(
+            done["progress"]["iteration"],
+            done["progress"]["max_iterations"].as_u64().unwrap().min(40)
+        );
+        let result = s.get(&format!("/v1/jobs/{id}/result"));
+        assert_eq!(result.status, 200);
+        let result = result.json();
+        assert_eq!(result["model"]["format"], "ivnn.feedforward.v1");
+        assert_eq!(result["model"]["layers"].as_array().unwrap().len(), 3);
+        let m = result["metrics"].clone();
+        for key in [
+            "j_ls",
+            "train_residual_rms",
+            "j_iv",
+            "test_residual_norm",
+            "parameter_distance",
+            "tracking_error_norm",
+            "tracking_error_norm_without_feedforward",
+            "w0_31",
+        ] {
+            assert!(m[key].is_number(), "{key} missing: {m}");
+        }
+        metrics.push(m);
+    }
+    // The paper's finding through the API: IV's test residual below LS's.
+    assert!(
+        metrics[0]["test_residual_norm"].as_f64() < metrics[1]["test_residual_norm"].as_f64(),
+        "{metrics:?}"
+    );
+    // 4. Evaluate the learned feedforward on a new reference.
+    let eval = s.post(
+        "/v1/models/evaluate",
+        &json!({"job_id": phi0_id, "r": [0.0, 0.0, 0.001, 0.003]}),
+    );
+    assert_eq!(eval.status, 200);
+    assert_eq!(eval.json()["f"].as_array().unwrap().len(), 4);
+    let listing = s.get("/v1/jobs?limit=2");
+    assert_eq!(listing.json()["items"].as_array().unwrap().len(), 2);
+    let next = listing.json()["next_after"].as_str().unwrap().to_string();
+    let rest = s.get(&format!("/v1/jobs?after={next}")).json();
+    assert_eq!(rest["items"].as_array().unwrap().len(), 1);
+    assert!(rest["next_after"].is_null());
+    let metrics_text = String::from_utf8(s.get("/metrics").body).unwrap();
+    assert!(
+        metrics_text.contains("ivnn_jobs{state=\"succeeded\"} 3"),
+        "{metrics_text}"
+    );
+    assert!(metrics_text.contains("ivnn_lm_iterations_total"));
+    assert!(metrics_text.contains("route=\"/v1/jobs/{id}\""));
+}
+
+#[test]
+fn uploads_json_and_csv_round_trip_exactly() {
+    let s = Server::start(&[]);
+    let u: [f64; 4] = [0.1, 1.0 / 3.0, -2.5e-7, 4.0];
+    let up = s.post("/v1/datasets", &json!({"ts": 0.001, "u": u, "y": [0.0, 1e-5, 3e-5, 6e-5], "r": [0.0, 0.0, 1e-5, 5e-5], "name": "j"}));
+    assert_eq!(up.status, 201);
+    let id = up.json()["id"].as_str().unwrap().to_string();
+    let meta = s.get(&format!("/v1/datasets/{id}")).json();
+    assert!(meta.get("data").is_none());
+    assert_eq!(meta["columns"], json!(["u", "y", "r"]));
+    assert_eq!(meta["source"], "upload");
+    let full = s.get(&format!("/v1/datasets/{id}?include=data")).json();
+    let back: Vec<f64> = serde_json::from_value(full["data"]["u"].clone()).unwrap();
+    assert_eq!(
+        back.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+        u.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+    );
+    // CSV with columns in another order and a time column giving ts.
+    let csv = "t,y,u,r\n0,0,1,0\n0.002,0.1,2,0.1\n0.004,0.2,3,0.2\n0.006,0.3,4,0.3\n";
+    let up = s.request(
+        "POST",
+        "/v1/datasets?name=csv",
+        Some("text/csv"),
+        Some(csv.as_bytes()),
+    );
+    assert_eq!(up.status, 201, "{}", String::from_utf8_lossy(&up.body));
+    let m = up.json();
+    assert_eq!(m["n"], 4);
+    assert!((m["ts"].as_f64().unwrap() - 0.002).abs() < 1e-15);
+    assert_eq!(m["columns"], json!(["u", "y", "r"]));
+    let data = s
+        .get(&format!(
+            "/v1/datasets/{}?include=data",
+            m["id"].as_str().unwrap()
+        ))
+        .json();
+    assert_eq!(data["data"]["u"], json!([1.0, 2.0, 3.0, 4.0]));
+    assert_eq!(data["data"]["y"], json!([0.0, 0.1, 0.2, 0.3]));
+    // List, then delete.
+    assert_eq!(count_datasets(&s), 2);
+    assert_eq!(s.delete(&format!("/v1/datasets/{id}")).status, 204);
+    s.get(&format!("/v1/datasets/{id}"))
+        .assert_problem(404, None);
+    s.delete(&format!("/v1/datasets/{id}"))
+        .assert_problem(404, None);
+    assert_eq!(count_datasets(&s), 1);
+}
+
+#[test]
+fn bad_input_gets_a_problem_naming_the_field_and_stores_nothing() {
+    let s = Server::start(&["--max-body-bytes", "200000"]);
+    let post = |path: &str, body: Value| s.post(path, &body);
+    // Datasets.
+    post(
+        "/v1/datasets",
+        json!({"ts": 0.001, "u": [1, 2, 3], "y": [1, 2]}),
+    )
+    .assert_problem(422, Some("/y"));
+    post(
+        "/v1/datasets",
+        json!({"ts": -1, "u": [1, 2, 3], "y": [1, 2, 3]}),
+    )
+    .assert_problem(422, Some("/ts"));
+    post("/v1/datasets", json!({"ts": 0.001, "u": [1], "y": [1]})).assert_problem(422, Some("/u"));
+    post(
+        "/v1/datasets",
+        json!({"ts": 0.001, "u": [1, 2, 3], "y": [1, 2, 3], "extra": 1}),
+    )
+    .assert_problem(422, Some("/extra"));
+    post(
+        "/v1/datasets",
+        json!({"ts": 0.001, "u": [1, "x", 3], "y": [1, 2, 3]}),
+    )
+    .assert_problem(422, Some("/u/1"));
+    post("/v1/datasets", json!({"ts": 0.001, "u": [1, 2, 3]})).assert_problem(422, None);
+    s.request(
+        "POST",
+        "/v1/datasets",
+        Some("application/json"),
+        Some(b"{\"ts\": 0.001, \"u\": [1, 2, NaN]}"),
+    )
+    .assert_problem(400, None);
+    s.request(
+        "POST",
+        "/v1/datasets",
+        Some("application/json"),
+        Some(b"{\"ts\": 1e999, \"u\": [1,2,3], \"y\": [1,2,3]}"),
+    )
+    .assert_problem(400, Some("/ts"));
+    s.request(
+        "POST",
+        "/v1/datasets",
+        Some("text/plain"),
+        Some(b"u,y\n1,2"),
+    )
+    .assert_problem(415, None);
+    s.request(
+        "POST",
+        "/v1/datasets",
+        Some("text/csv"),
+        Some(b"u,y,q\n1,2,3\n"),
+    )
+    .assert_problem(422, Some("/q"));
+    s.request(
+        "POST",
+        "/v1/datasets?ts=0.001",
+        Some("text/csv"),
+        Some(b"u,y\n1,2\n3,x\n4,5\n"),
+    )
+    .assert_problem(422, Some("/y/1"));
+    s.request(
+        "POST",
+        "/v1/datasets",
+        Some("text/csv"),
+        Some(b"u,y\n1,2\n3,4\n4,5\n"),
+    )
+    .assert_problem(422, Some("/ts"));
+    let big = format!(
+        "{{\"ts\":0.001,\"u\":[{}],\"y\":[1]}}",
+        vec!["1.0"; 60000].join(",")
+    );
+    s.request(
+        "POST",
+        "/v1/datasets",
+        Some("application/json"),
+        Some(big.as_bytes()),
+    )
+    .assert_problem(413, None);
+    // Simulations.
+    post(
+        "/v1/simulations",
+        json!({"controller": {"num": [1, 0, 0], "den": [1, 0.5]}}),
+    )
+    .assert_problem(422, Some("/controller/num"));
+    post(
+        "/v1/simulations",
+        json!({"controller": {"num": [1], "den": [0, 1]}}),
+    )
+    .assert_problem(422, Some("/controller/den"));
+    post("/v1/simulations", json!({"disturbance": {"sigma": -1}}))
+        .assert_problem(422, Some("/disturbance/sigma"));
+    post("/v1/simulations", json!({"plant": {"m": -5}})).assert_problem(422, Some("/plant/m"));
+    post(
+        "/v1/simulations",
+        json!({"reference": {"segments": [{"dwell": -1}]}}),
+    )
+    .assert_problem(422, Some("/reference/segments/0"));
+    assert_eq!(count_datasets(&s), 0, "a rejected request stored something");
+    // Jobs.
+    let no_r = post(
+        "/v1/datasets",
+        json!({"ts": 0.001, "u": [1, 2, 3, 4], "y": [0, 1, 2, 3]}),
+    )
+    .json();
+    let tiny = post(
+        "/v1/datasets",
+        json!({"ts": 0.001, "u": [1, 2, 3], "y": [0, 1, 2], "r": [0, 1, 2]}),
+    )
+    .json();
+    post(
+        "/v1/jobs",
+        json!({"dataset_id": "ds_nope", "criterion": "ls"}),
+    )
+    .assert_problem(422, Some("/dataset_id"));
+    post(
+        "/v1/jobs",
+        json!({"dataset_id": no_r["id"], "criterion": "iv"}),
+    )
+    .assert_problem(422, Some("/criterion"));
+    post(
+        "/v1/jobs",
+        json!({"dataset_id": tiny["id"], "criterion": "ls"}),
+    )
+    .assert_problem(422, Some("/dataset_id"));
+    post(
+        "/v1/jobs",
+        json!({"dataset_id": no_r["id"], "criterion": "xx"}),
+    )
+    .assert_problem(422, Some("/criterion"));
+    post(
+        "/v1/jobs",
+        json!({"dataset_id": no_r["id"], "criterion": "ls", "bogus": true}),
+    )
+    .assert_problem(422, Some("/bogus"));
+    post("/v1/jobs", json!({"dataset_id": no_r["id"], "criterion": "ls", "optimizer": {"max_iterations": "many"}})).assert_problem(422, Some("/optimizer/max_iterations"));
+    post(
+        "/v1/jobs",
+        json!({"dataset_id": no_r["id"], "criterion": "ls", "optimizer": {"ftol": -1}}),
+    )
+    .assert_problem(422, Some("/optimizer/ftol"));
+    post(
+        "/v1/jobs",
+        json!({"dataset_id": no_r["id"], "criterion": "ls", "model": {"hidden": [0]}}),
+    )
+    .assert_problem(422, Some("/model/hidden/0"));
+    post("/v1/jobs", json!({"dataset_id": no_r["id"], "criterion": "ls", "init": {"kind": "job", "job_id": "job_nope"}})).assert_problem(422, Some("/init/job_id"));
+    post(
+        "/v1/jobs",
+        json!({"dataset_id": no_r["id"], "criterion": "ls", "test_dataset_id": "ds_nope"}),
+    )
+    .assert_problem(422, Some("/test_dataset_id"));
+    post("/v1/jobs", json!({"dataset_id": no_r["id"], "criterion": "iv", "instruments": {"kind": "dataset_output_lags"}})).assert_problem(422, Some("/instruments/dataset_id"));
+    post("/v1/jobs", json!({"criterion": "ls"})).assert_problem(422, Some("/dataset_id"));
+    post(
+        "/v1/jobs",
+        json!({"simulation": {"controller": {"num": [1], "den": [0]}}, "criterion": "ls"}),
+    )
+    .assert_problem(422, Some("/simulation/controller/den"));
+    s.request(
+        "POST",
+        "/v1/jobs",
+        Some("application/json"),
+        Some(b"{not json"),
+    )
+    .assert_problem(400, None);
+    assert_eq!(
+        s.get("/v1/jobs").json()["items"].as_array().unwrap().len(),
+        0,
+        "a rejected job was stored"
+    );
+    assert_eq!(count_datasets(&s), 2);
+    // Unknown ids and routes.
+    s.get("/v1/jobs/job_nope").assert_problem(404, None);
+    s.get("/v1/jobs/job_nope/result").assert_problem(404, None);
+    s.delete("/v1/jobs/job_nope").assert_problem(404, None);
+    s.get("/v1/nothing-here").assert_problem(404, None);
+    s.get("/v1/datasets?limit=0")
+        .assert_problem(422, Some("/limit"));
+    s.get("/v1/datasets?bogus=1")
+        .assert_problem(422, Some("/bogus"));
+    // Evaluate.
+    post("/v1/models/evaluate", json!({"r": [0.0]})).assert_problem(422, Some("/job_id"));
+    post(
+        "/v1/models/evaluate",
+        json!({"job_id": "job_nope", "r": [0.0]}),
+    )
+    .assert_problem(422, Some("/job_id"));
+}
+
+#[test]
+fn cancel_stops_a_running_job_and_events_end_with_the_status() {
+    let s = Server::start(&["--workers", "1"]);
+    let ds = s.post("/v1/simulations", &json!({})).json();
+    let job = s
+        .post("/v1/jobs", &long_job(ds["id"].as_str().unwrap()))
+        .json();
+    let id = job["id"].as_str().unwrap().to_string();
+    // A queued job behind it is cancelled at once.
+    let queued = s
+        .post("/v1/jobs", &long_job(ds["id"].as_str().unwrap()))
+        .json();
+    let qid = queued["id"].as_str().unwrap();
+    s.wait_until(&id, Duration::from_secs(30), |j| {
+        j["status"] == "running" && j["progress"]["iteration"].as_u64() > Some(2)
+    });
+    // Progress moves at least once a second while running.
+    let a = s.get(&format!("/v1/jobs/{id}")).json()["progress"]["iteration"]
+        .as_u64()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(1100));
+    let b = s.get(&format!("/v1/jobs/{id}")).json()["progress"]["iteration"]
+        .as_u64()
+        .unwrap();
+    assert!(b > a, "progress did not move: {a} -> {b}");
+    // The dataset cannot be deleted while the job needs it.
+    s.delete(&format!("/v1/datasets/{}", ds["id"].as_str().unwrap()))
+        .assert_problem(409, None);
+    let c = s.delete(&format!("/v1/jobs/{qid}"));
+    assert_eq!(c.status, 202);
+    assert_eq!(c.json()["status"], "cancelled");
+    let c = s.delete(&format!("/v1/jobs/{id}"));
+    assert_eq!(c.status, 202);
+    let events = s.events(&format!("/v1/jobs/{id}/events"));
+    let (last_name, last) = events.last().unwrap();
+    assert_eq!(last_name, "end");
+    assert_eq!(last["status"], "cancelled");
+    let done = s.wait_job(&id, Duration::from_secs(10));
+    assert_eq!(done["status"], "cancelled");
+    s.get(&format!("/v1/jobs/{id}/result"))
+        .assert_problem(409, None);
+    s.delete(&format!("/v1/jobs/{id}"))
+        .assert_problem(409, None);
+    // A short job's stream: progress events, then the end.
+    let ds = s.post("/v1/simulations", &short_sim(0.0, 0)).json();
+    let job = s.post("/v1/jobs", &json!({"dataset_id": ds["id"], "criterion": "ls", "optimizer": {"max_iterations": 200, "ftol": 0, "xtol": 0, "gtol": 0}})).json();
+    let events = s.events(&format!("/v1/jobs/{}/events", job["id"].as_str().unwrap()));
+    assert!(events.len() >= 2, "{events:?}");
+    assert_eq!(events.last().unwrap().0, "end");
+    assert_eq!(events.last().unwrap().1["status"], "succeeded");
+}
+
+#[test]
+fn a_job_running_when_the_process_died_runs_again_after_restart() {
+    let s = Server::start(&["--workers", "1"]);
+    let ds = s.post("/v1/simulations", &short_sim(0.002, 4)).json();
+    let ds_id = ds["id"].as_str().unwrap().to_string();
+    let long = s
+        .post(
+            "/v1/jobs",
+            &json!({
+                "dataset_id": ds_id, "criterion": "ls",
+                "optimizer": {"max_iterations": 3000, "ftol": 0, "xtol": 0, "gtol": 0}
+            }),
+        )
+        .json();
+    let queued = s
+        .post(
+            "/v1/jobs",
+            &json!({"dataset_id": ds_id, "criterion": "iv", "optimizer": {"max_iterations": 20}}),
+        )
+        .json();
+    let id = long["id"].as_str().unwrap().to_string();
+    s.wait_until(&id, Duration::from_secs(30), |j| {
+        j["status"] == "running" && j["progress"]["iteration"].as_u64() > Some(1)
+    });
+    let dir = s.kill();
+    let s = Server::start_in(&dir, &["--workers", "1"]);
+    // Data and jobs survived; the interrupted job runs again as attempt 2.
+    assert_eq!(s.get(&format!("/v1/datasets/{ds_id}")).status, 200);
+    let done = s.wait_job(&id, Duration::from_secs(300));
+    assert_eq!(done["status"], "succeeded", "{done}");
+    assert_eq!(done["attempt"], 2);
+    let q = s.wait_job(queued["id"].as_str().unwrap(), Duration::from_secs(120));
+    assert_eq!(q["status"], "succeeded");
+    assert_eq!(q["attempt"], 1);
+}
+
+#[test]
+fn sigterm_gives_running_jobs_back_to_the_queue() {
+    let s = Server::start(&["--workers", "1"]);
+    let ds = s.post("/v1/simulations", &json!({})).json();
+    let job = s
+        .post("/v1/jobs", &long_job(ds["id"].as_str().unwrap()))
+        .json();
+    let id = job["id"].as_str().unwrap().to_string();
+    s.wait_until(&id, Duration::from_secs(30), |j| j["status"] == "running");
+    let (status, dir) = s.terminate();
+    assert!(status.success(), "exit status {status:?}");
+    let s = Server::start_in(&dir, &["--workers", "1"]);
+    let j = s.wait_until(&id, Duration::from_secs(30), |j| j["status"] == "running");
+    assert_eq!(j["attempt"], 2);
+    s.delete(&format!("/v1/jobs/{id}"));
+    assert_eq!(
+        s.wait_job(&id, Duration::from_secs(10))["status"],
+        "cancelled"
+    );
+}
+
+#[test]
+fn full_queue_answers_429_with_retry_after() {
+    let s = Server::start(&["--workers", "1", "--max-queue", "1"]);
+    let ds = s.post("/v1/simulations", &short_sim(0.0, 0)).json();
+    let id = ds["id"].as_str().unwrap();
+    let first = s.post("/v1/jobs", &long_job(id)).json();
+    s.wait_until(
+        first["id"].as_str().unwrap(),
+        Duration::from_secs(30),
+        |j| j["status"] == "running",
+    );
+    assert_eq!(s.post("/v1/jobs", &long_job(id)).status, 202);
+    let third = s.post("/v1/jobs", &long_job(id));
+    third.assert_problem(429, None);
+    assert!(third.retry_after.is_some());
+}
+
+#[test]
+fn api_token_guards_v1_but_not_health() {
+    let s = Server::start(&["--api-token", "s3cret"]);
+    assert_eq!(
+        s.request_with("GET", "/v1/datasets", None, None, None)
+            .status,
+        401
+    );
+    s.request_with("GET", "/v1/datasets", None, None, Some("wrong"))
+        .assert_problem(401, None);
+    assert_eq!(
+        s.request_with("GET", "/v1/datasets", None, None, Some("s3cret"))
+            .status,
+        200
+    );
+    assert_eq!(
+        s.request_with("GET", "/healthz", None, None, None).status,
+        200
+    );
+    assert_eq!(
+        s.request_with("GET", "/readyz", None, None, None).status,
+        200
+    );
+    assert_eq!(
+        s.request_with("GET", "/metrics", None, None, None).status,
+        200
+    );
+    let spec = s.request_with("GET", "/openapi.yaml", None, None, None);
+    assert_eq!(spec.status, 200);
+    assert!(String::from_utf8_lossy(&spec.body).contains("openapi: 3.1"));
+}
