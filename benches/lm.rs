@@ -10,7 +10,7 @@ use std::ops::ControlFlow;
 use std::process::Command;
 use std::time::Instant;
 
-use ivnn::control::simulation::{ReferenceSpec, SimulationSpec};
+use ivnn::control::simulation::{ReferenceSpec, SampledReference, SimulationSpec};
 use ivnn::nn::{InputTransform, Network};
 use ivnn::train::{
     Criterion, InstrumentSource, Instruments, LmOptions, Objective, levenberg_marquardt,
@@ -44,7 +44,7 @@ fn run_case(case: &str, n: usize, threads: usize) {
     let base = spec.reference().expect("default reference");
     if n > base.len() {
         let samples: Vec<f64> = base.iter().copied().cycle().take(n).collect();
-        spec.reference = ReferenceSpec::Samples { samples };
+        spec.reference = ReferenceSpec::Samples(SampledReference { samples });
     }
     let sig = spec.run(None).expect("simulation");
     let n = sig.r.len();

@@ -14,7 +14,8 @@ info:
     (`POST /v1/simulations`), submit a training job (`POST /v1/jobs`), follow it
     (`GET /v1/jobs/{id}` or the event stream `GET /v1/jobs/{id}/events`), fetch the trained
     model (`GET /v1/jobs/{id}/result`) and evaluate it on a new reference
-    (`POST /v1/models/evaluate`).
+    (`POST /v1/models/evaluate`). The paper's Monte-Carlo consistency study runs as a set of
+    jobs with `POST /v1/studies`.
 
     **Units.** Signals are sampled with sample time `ts` in seconds (s). The controller
     output `u`, the disturbance `d` and the feedforward `f` are forces in newtons (N); the
@@ -31,13 +32,16 @@ info:
       errors (`400`, `422`) carry a list of `{field, reason}` where `field` is a JSON pointer
       into the request body (or `/name` of a query parameter; empty for the whole body).
       Bad input changes nothing.
-    - Exceptions to problem+json: a request that exceeds the request timeout
-      (`--request-timeout`, default 60 s) is answered `408` with an empty body; an
-      undocumented method on a documented path is answered `405` with an empty body and an
-      `Allow` header. Any undocumented path is answered `404` problem+json.
+    - A request that exceeds the request timeout (`--request-timeout`, default 60 s; event
+      streams excepted) is answered `408` problem+json. An undocumented method on a
+      documented path is answered `405` problem+json with an `Allow` header listing the
+      path's methods (`HEAD` is answered like `GET`, without a body); any undocumented
+      path is answered `404` problem+json. These global answers are listed under
+      `x-global-responses`.
     - Lists are paginated with an opaque cursor: `?limit=N&after=ID`, the response's
       `next_after` is the cursor of the next page and `null` on the last one.
-    - IDs are opaque strings (currently `ds_...` for datasets and `job_...` for jobs).
+    - IDs are opaque strings (currently `ds_...` for datasets, `job_...` for jobs and
+      `study_...` for studies).
     - Every response carries an `x-request-id` header: the one the client sent, or a fresh
       UUID.
     - Timestamps are RFC 3339 UTC strings with millisecond precision.
@@ -58,11 +62,27 @@ tags:
     description: Training jobs (Levenberg–Marquardt on the LS or IV criterion) run by the worker pool.
   - name: models
     description: Evaluation of trained feedforward models.
+  - name: studies
+    description: |
+      The paper's Monte-Carlo consistency study (section 5): noise levels x realizations x
+      criteria, every run started at the noiseless fit phi0 and judged on the noiseless data,
+      run as jobs on the worker pool.
   - name: operations
     description: Liveness, readiness, metrics and this document.
 security:
   - bearerAuth: []
   - {}
+x-global-responses:
+  description: |
+    Answers outside the operations below: `unmatched-path` for a path no template matches,
+    `undocumented-method` for a method a matched path has no operation for (before any
+    token check). Keyed by status, like an operation's `responses`.
+  unmatched-path:
+    '404':
+      $ref: '#/components/responses/NotFound'
+  undocumented-method:
+    '405':
+      $ref: '#/components/responses/MethodNotAllowed'
 paths:
   /v1/datasets:
     parameters:
@@ -516,6 +536,164 @@ paths:
           $ref: '#/components/responses/ValidationFailed'
         '500':
           $ref: '#/components/responses/Internal'
+  /v1/studies:
+    parameters:
+      - $ref: '#/components/parameters/RequestId'
+    post:
+      tags: [studies]
+      operationId: createStudy
+      summary: Start a Monte-Carlo consistency study
+      description: |
+        Validates the request completely, then simulates the noiseless experiment (stored as
+        a dataset: the training data of phi0 and the test data of every run), queues the
+        noiseless fit phi0 (an LS job from a seeded random init) and one job per (sigma,
+        realization, criterion). Each run waits for phi0, starts from its model and trains
+        on its own simulated dataset (the experiment with `disturbance.sigma` = sigma and a
+        noise seed derived from `seed`; LS and IV of one realization share the data). Every
+        field is optional and defaults to the paper's setting, so `{}` is the paper's study
+        (11 noise levels x 20 realizations x LS and IV: 440 runs). Nothing is stored when
+        the request is invalid. Answers `429` with `Retry-After` when the study's jobs
+        (runs + 1) do not fit under `--max-queue` besides the jobs queued already.
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/StudyRequest'
+            example:
+              sigmas: [0.0, 0.005]
+              realizations: 2
+              criteria: [ls, iv]
+              seed: 1
+              simulation:
+                reference:
+                  segments: [{dwell: 0.1}, {move: 0.05}, {dwell: 0.1}]
+              model:
+                lags: 2
+                hidden: [10, 10]
+              optimizer:
+                max_iterations: 15
+              phi0_optimizer:
+                max_iterations: 150
+      responses:
+        '202':
+          description: Accepted and queued; the study as it is now.
+          headers:
+            Location:
+              $ref: '#/components/headers/StudyLocation'
+            x-request-id:
+              $ref: '#/components/headers/RequestId'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Study'
+        '400':
+          $ref: '#/components/responses/Malformed'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '408':
+          $ref: '#/components/responses/RequestTimeout'
+        '413':
+          $ref: '#/components/responses/TooLarge'
+        '415':
+          $ref: '#/components/responses/UnsupportedMediaType'
+        '422':
+          $ref: '#/components/responses/ValidationFailed'
+        '429':
+          $ref: '#/components/responses/QueueFull'
+        '500':
+          $ref: '#/components/responses/Internal'
+  /v1/studies/{id}:
+    parameters:
+      - $ref: '#/components/parameters/Id'
+      - $ref: '#/components/parameters/RequestId'
+    get:
+      tags: [studies]
+      operationId: getStudy
+      summary: Get a study's status, rows, summaries and figure links
+      description: |
+        The study as its jobs say now: one row per run (metrics null until the run has
+        succeeded), the summaries over the rows that have a value, and the URLs of its
+        figures. Poll it until `status` is final (`succeeded`, `failed` or `cancelled`).
+      responses:
+        '200':
+          description: The study.
+          headers:
+            x-request-id:
+              $ref: '#/components/headers/RequestId'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Study'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '404':
+          $ref: '#/components/responses/NotFound'
+        '408':
+          $ref: '#/components/responses/RequestTimeout'
+        '500':
+          $ref: '#/components/responses/Internal'
+    delete:
+      tags: [studies]
+      operationId: cancelStudy
+      summary: Cancel a study
+      description: |
+        Cancels every unfinished job of the study (queued jobs at once, running ones at their
+        next iteration); finished runs keep their results. The study's status becomes
+        `cancelled`. Cancelling a study again, or one that has ended, is harmless.
+      responses:
+        '202':
+          description: Cancellation accepted; the study as it is now.
+          headers:
+            x-request-id:
+              $ref: '#/components/headers/RequestId'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Study'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '404':
+          $ref: '#/components/responses/NotFound'
+        '408':
+          $ref: '#/components/responses/RequestTimeout'
+        '500':
+          $ref: '#/components/responses/Internal'
+  /v1/studies/{id}/figures/{figure}:
+    parameters:
+      - $ref: '#/components/parameters/Id'
+      - $ref: '#/components/parameters/Figure'
+      - $ref: '#/components/parameters/RequestId'
+    get:
+      tags: [studies]
+      operationId: getStudyFigure
+      summary: Get one of a study's figures as SVG
+      description: |
+        Drawn from the rows as they are now (runs without a value are left out): LS as red
+        triangles, IV as blue circles, each with its mean per noise level as a line.
+        `parameter.svg` is W0(3,1) against sigma (the paper's Fig. 4, phi0's value dashed),
+        `test_residual.svg` the test residual || u0 - F(y0) || (N, Fig. 5) and
+        `tracking.svg` the noiseless tracking error with the learned feedforward (m). Any
+        other figure name answers `404`.
+      responses:
+        '200':
+          description: The figure.
+          headers:
+            x-request-id:
+              $ref: '#/components/headers/RequestId'
+          content:
+            image/svg+xml:
+              schema:
+                type: string
+                description: An SVG document.
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '404':
+          $ref: '#/components/responses/NotFound'
+        '408':
+          $ref: '#/components/responses/RequestTimeout'
+        '500':
+          $ref: '#/components/responses/Internal'
   /healthz:
     parameters:
       - $ref: '#/components/parameters/RequestId'
@@ -653,6 +831,14 @@ components:
       schema:
         type: string
         enum: [data]
+    Figure:
+      name: figure
+      in: path
+      required: true
+      description: The figure's file name.
+      schema:
+        type: string
+        enum: [parameter.svg, test_residual.svg, tracking.svg]
     UploadTs:
       name: ts
       in: query
@@ -681,6 +867,16 @@ components:
         type: string
     JobLocation:
       description: Path of the new job, `/v1/jobs/{id}`.
+      required: true
+      schema:
+        type: string
+    StudyLocation:
+      description: Path of the new study, `/v1/studies/{id}`.
+      required: true
+      schema:
+        type: string
+    Allow:
+      description: The methods the path supports, comma-separated (e.g. `GET,HEAD,POST`).
       required: true
       schema:
         type: string
@@ -729,7 +925,7 @@ components:
                   type:
                     const: https://ivnn.dev/problems/unauthorized
     NotFound:
-      description: No resource with this id.
+      description: No resource with this id (or no route with this path).
       headers:
         x-request-id:
           $ref: '#/components/headers/RequestId'
@@ -744,10 +940,37 @@ components:
                   type:
                     const: https://ivnn.dev/problems/not-found
     RequestTimeout:
-      description: The request took longer than `--request-timeout` seconds (default 60). Empty body.
+      description: The request took longer than `--request-timeout` seconds (default 60); its work may still finish.
       headers:
         x-request-id:
           $ref: '#/components/headers/RequestId'
+      content:
+        application/problem+json:
+          schema:
+            allOf:
+              - $ref: '#/components/schemas/Problem'
+              - properties:
+                  status:
+                    const: 408
+                  type:
+                    const: https://ivnn.dev/problems/timeout
+    MethodNotAllowed:
+      description: The path exists but this method is not one of its operations; `Allow` lists the ones it has.
+      headers:
+        Allow:
+          $ref: '#/components/headers/Allow'
+        x-request-id:
+          $ref: '#/components/headers/RequestId'
+      content:
+        application/problem+json:
+          schema:
+            allOf:
+              - $ref: '#/components/schemas/Problem'
+              - properties:
+                  status:
+                    const: 405
+                  type:
+                    const: https://ivnn.dev/problems/method-not-allowed
     Conflict:
       description: The resource is in a state that does not allow this request (see `detail`).
       headers:
@@ -852,8 +1075,9 @@ components:
           format: uri
           description: |
             `https://ivnn.dev/problems/` followed by one of `malformed` (400), `unauthorized`
-            (401), `not-found` (404), `conflict` (409), `too-large` (413), `media-type` (415),
-            `validation` (422), `queue-full` (429), `internal` (500).
+            (401), `not-found` (404), `method-not-allowed` (405), `timeout` (408), `conflict`
+            (409), `too-large` (413), `media-type` (415), `validation` (422), `queue-full`
+            (429), `internal` (500).
           examples: [https://ivnn.dev/problems/validation]
         title:
           type: string
@@ -1082,6 +1306,33 @@ components:
         name:
           type: string
           description: Name of the resulting dataset.
+    ExperimentInput:
+      type: object
+      description: |
+        A closed-loop experiment (the fields of `SimulationRequest` without `feedforward`
+        and `name`); every field is optional and defaults to the paper's setting.
+      additionalProperties: false
+      properties:
+        ts:
+          type: number
+          exclusiveMinimum: 0
+          default: 0.001
+          description: Sample time, s.
+        seed:
+          type: integer
+          minimum: 0
+          maximum: 18446744073709551615
+          default: 0
+          description: Seed of the noise stream nu.
+        plant:
+          $ref: '#/components/schemas/PlantParamsInput'
+        controller:
+          $ref: '#/components/schemas/TransferFunctionInput'
+          description: 'Feedback controller C(z), strictly proper. Default: (123.38 z - 122.76) / (z^2 - 1.908 z + 0.91).'
+        disturbance:
+          $ref: '#/components/schemas/DisturbanceInput'
+        reference:
+          $ref: '#/components/schemas/ReferenceInput'
     PlantParamsInput:
       type: object
       description: |
@@ -1189,6 +1440,7 @@ components:
     SampledReferenceInput:
       type: object
       description: The reference given as samples r(1..N), m, one per ts.
+      additionalProperties: false
       required: [samples]
       properties:
         samples:
@@ -1231,9 +1483,9 @@ components:
             model:
               $ref: '#/components/schemas/ModelDocumentInput'
     # ---------------------------------------------------------------- simulations (as stored)
-    SimulationSettings:
+    ExperimentSettings:
       type: object
-      description: The complete settings a simulated dataset was made with (defaults filled in).
+      description: A complete closed-loop experiment (defaults filled in).
       required: [ts, seed, plant, controller, disturbance, reference]
       properties:
         ts:
@@ -1251,19 +1503,25 @@ components:
           $ref: '#/components/schemas/Disturbance'
         reference:
           $ref: '#/components/schemas/Reference'
-        feedforward:
-          description: The feedforward applied, when there was one; an inline model is recorded as the string `"given inline"`.
-          oneOf:
-            - type: object
-              required: [job_id]
-              properties:
-                job_id:
-                  type: string
-            - type: object
-              required: [model]
-              properties:
-                model:
-                  type: string
+    SimulationSettings:
+      description: The complete settings a simulated dataset was made with (defaults filled in).
+      allOf:
+        - $ref: '#/components/schemas/ExperimentSettings'
+        - type: object
+          properties:
+            feedforward:
+              description: The feedforward applied, when there was one; an inline model is recorded as the string `"given inline"`.
+              oneOf:
+                - type: object
+                  required: [job_id]
+                  properties:
+                    job_id:
+                      type: string
+                - type: object
+                  required: [model]
+                  properties:
+                    model:
+                      type: string
     PlantParams:
       type: object
       required: [m, c1, c2, alpha]
@@ -1808,3 +2066,289 @@ components:
           type: number
           minimum: 0
           description: Wall-clock training time, s.
+    # ---------------------------------------------------------------- studies
+    StudyRequest:
+      type: object
+      description: |
+        A Monte-Carlo consistency study; every field is optional and defaults to the paper's
+        setting. At most 10 000 runs (`sigmas` x `realizations` x `criteria`).
+      additionalProperties: false
+      properties:
+        sigmas:
+          type: array
+          minItems: 1
+          default: [0, 0.001, 0.002, 0.003, 0.004, 0.005, 0.006, 0.007, 0.008, 0.009, 0.01]
+          description: Noise levels, the standard deviation of nu, N.
+          items:
+            type: number
+            minimum: 0
+        realizations:
+          type: integer
+          minimum: 1
+          maximum: 10000
+          default: 20
+          description: Noise realizations per level.
+        criteria:
+          type: array
+          minItems: 1
+          default: [ls, iv]
+          description: The criteria compared; every realization is trained with each.
+          items:
+            type: string
+            enum: [ls, iv]
+        seed:
+          type: integer
+          minimum: 0
+          maximum: 18446744073709551615
+          default: 1
+          description: The seed every other seed derives from (phi0's init and each realization's noise).
+        simulation:
+          $ref: '#/components/schemas/ExperimentInput'
+          description: The experiment. Its `seed` and `disturbance.sigma` are ignored (set per run).
+        model:
+          $ref: '#/components/schemas/StudyModelInput'
+        optimizer:
+          $ref: '#/components/schemas/OptimizerOptions'
+          description: Optimizer of each run from phi0 (default `max_iterations` 100).
+          default:
+            max_iterations: 100
+            ftol: 1.0e-12
+            xtol: 1.0e-12
+            gtol: 1.0e-12
+        phi0_optimizer:
+          $ref: '#/components/schemas/OptimizerOptions'
+          description: Optimizer of the noiseless fit phi0 (default `max_iterations` 3000).
+          default:
+            max_iterations: 3000
+            ftol: 1.0e-12
+            xtol: 1.0e-12
+            gtol: 1.0e-12
+        instruments:
+          description: Instruments of the IV runs (`reference_lags` by default; `dataset_output_lags` is not available in studies).
+          allOf:
+            - $ref: '#/components/schemas/InstrumentsInput'
+            - properties:
+                kind:
+                  enum: [reference_lags, reference_jacobian]
+    StudyModelInput:
+      type: object
+      description: Network architecture of every run (derivative input transform).
+      additionalProperties: false
+      properties:
+        lags:
+          type: integer
+          minimum: 0
+          maximum: 64
+          default: 2
+          description: Lags p of the delay line.
+        hidden:
+          type: array
+          default: [10, 10]
+          description: Sizes of the tanh hidden layers.
+          items:
+            type: integer
+            minimum: 1
+    Study:
+      type: object
+      required: [id, status, progress, phi0_job_id, test_dataset_id, created_at, spec, rows, summary, figures]
+      properties:
+        id:
+          type: string
+          description: Opaque id.
+          examples: [study_3c1d2e4f5a6b47c8a9b0c1d2e3f4a5b6]
+        status:
+          type: string
+          enum: [queued, running, succeeded, failed, cancelled]
+          description: |
+            `queued` until a job has started, `running` until every job has ended, then
+            `succeeded` when every job succeeded and `failed` otherwise (also as soon as phi0
+            failed); `cancelled` once the study was cancelled.
+        progress:
+          $ref: '#/components/schemas/StudyProgress'
+        phi0_job_id:
+          type: string
+          description: The noiseless fit every run starts from and is compared with.
+        test_dataset_id:
+          type: string
+          description: The noiseless dataset (phi0's training data, every run's test data).
+        created_at:
+          type: string
+          format: date-time
+        spec:
+          $ref: '#/components/schemas/StudySettings'
+        rows:
+          type: array
+          description: One row per run, ordered by sigma, then realization, then criterion.
+          items:
+            $ref: '#/components/schemas/StudyRow'
+        summary:
+          type: array
+          description: One entry per (sigma, criterion, metric), in that order.
+          items:
+            $ref: '#/components/schemas/StudySummary'
+        figures:
+          $ref: '#/components/schemas/StudyFigures'
+    StudyProgress:
+      type: object
+      required: [done, total]
+      properties:
+        done:
+          type: integer
+          minimum: 0
+          description: Jobs that have ended (succeeded, failed or cancelled).
+        total:
+          type: integer
+          minimum: 0
+          description: The study's jobs, phi0 included (runs + 1).
+    StudySettings:
+      type: object
+      description: The study request with every default filled in.
+      required: [sigmas, realizations, criteria, seed, simulation, model, optimizer, phi0_optimizer, instruments]
+      properties:
+        sigmas:
+          type: array
+          description: Noise levels, N.
+          items:
+            type: number
+        realizations:
+          type: integer
+          minimum: 1
+        criteria:
+          type: array
+          items:
+            type: string
+            enum: [ls, iv]
+        seed:
+          type: integer
+          minimum: 0
+        simulation:
+          $ref: '#/components/schemas/ExperimentSettings'
+        model:
+          type: object
+          required: [lags, hidden]
+          properties:
+            lags:
+              type: integer
+              minimum: 0
+            hidden:
+              type: array
+              items:
+                type: integer
+                minimum: 1
+        optimizer:
+          $ref: '#/components/schemas/OptimizerSettings'
+        phi0_optimizer:
+          $ref: '#/components/schemas/OptimizerSettings'
+        instruments:
+          type: object
+          required: [kind, constant]
+          properties:
+            kind:
+              type: string
+              enum: [reference_lags, reference_jacobian]
+            lags:
+              type: integer
+              minimum: 1
+              description: Omitted when the default (the number of parameters) is used.
+            constant:
+              type: boolean
+    OptimizerSettings:
+      type: object
+      description: Levenberg–Marquardt stopping rules as used (see `OptimizerOptions`).
+      required: [max_iterations, ftol, xtol, gtol]
+      properties:
+        max_iterations:
+          type: integer
+          minimum: 0
+        ftol:
+          type: number
+          minimum: 0
+        xtol:
+          type: number
+          minimum: 0
+        gtol:
+          type: number
+          minimum: 0
+    StudyRow:
+      type: object
+      description: One run. The metrics are null until its job has succeeded (see `JobMetrics`).
+      required: [sigma, realization, criterion, job_id, status, w0_31, parameter_distance, test_residual_norm, tracking_error_norm, iterations]
+      properties:
+        sigma:
+          type: number
+          minimum: 0
+          description: Noise level, N.
+        realization:
+          type: integer
+          minimum: 0
+          description: Realization, 0-based.
+        criterion:
+          type: string
+          enum: [ls, iv]
+        job_id:
+          type: [string, 'null']
+          description: The job that runs it.
+        status:
+          type: string
+          enum: [queued, running, succeeded, failed, cancelled]
+          description: The job's status.
+        w0_31:
+          type: [number, 'null']
+          description: First-layer weight W0(3,1) of the trained network; null when the first layer has fewer than 3 neurons.
+        parameter_distance:
+          type: [number, 'null']
+          description: '|| phi - phi0 ||_2.'
+        test_residual_norm:
+          type: [number, 'null']
+          description: '|| u0 - F(y0) ||_2 on the noiseless data, N.'
+        tracking_error_norm:
+          type: [number, 'null']
+          description: '|| r - y ||_2 of the noiseless closed loop with the learned feedforward, m.'
+        iterations:
+          type: [integer, 'null']
+          minimum: 0
+          description: Levenberg–Marquardt iterations.
+    StudySummary:
+      type: object
+      description: Statistics of one metric over the rows of one (sigma, criterion) that have a value.
+      required: [sigma, criterion, metric, n, mean, std, median]
+      properties:
+        sigma:
+          type: number
+          minimum: 0
+          description: Noise level, N.
+        criterion:
+          type: string
+          enum: [ls, iv]
+        metric:
+          type: string
+          enum: [w0_31, parameter_distance, test_residual_norm, tracking_error_norm, iterations]
+          description: The `StudyRow` field summarized.
+        n:
+          type: integer
+          minimum: 0
+          description: Rows with a value.
+        mean:
+          type: [number, 'null']
+          description: Mean; null when n = 0.
+        std:
+          type: [number, 'null']
+          minimum: 0
+          description: Sample standard deviation (n - 1 in the denominator); null when n < 2.
+        median:
+          type: [number, 'null']
+          description: Median; null when n = 0.
+    StudyFigures:
+      type: object
+      description: URLs of the study's SVG figures (`GET /v1/studies/{id}/figures/{figure}`).
+      required: [parameter, test_residual, tracking]
+      properties:
+        parameter:
+          type: string
+          description: '`/v1/studies/{id}/figures/parameter.svg`: W0(3,1) against sigma.'
+        test_residual:
+          type: string
+          description: '`/v1/studies/{id}/figures/test_residual.svg`: test residual against sigma, N.'
+        tracking:
+          type: string
+          description: '`/v1/studies/{id}/figures/tracking.svg`: tracking error against sigma, m.'

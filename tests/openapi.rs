@@ -510,11 +510,98 @@ fn check_response_accepts_valid_and_rejects_invalid_bodies() {
         panics(|| openapi::check_response("DELETE", "/v1/datasets/ds_1", 204, None, b"x"))
             .is_some()
     );
-    openapi::check_response("GET", "/v1/jobs", 408, None, b"");
-    openapi::check_response("PATCH", "/v1/jobs/x", 405, None, b"");
+    // Timeouts and undocumented methods answer problem+json too, never an empty body.
+    let timeout = json!({"type": "https://ivnn.dev/problems/timeout", "title": "Request timeout",
+        "status": 408, "detail": "the request took longer than 60 s (--request-timeout)"});
+    openapi::check_response("GET", "/v1/jobs", 408, ct, timeout.to_string().as_bytes());
+    assert!(panics(|| openapi::check_response("GET", "/v1/jobs", 408, None, b"")).is_some());
+    let not_allowed = json!({"type": "https://ivnn.dev/problems/method-not-allowed",
+        "title": "Method not allowed", "status": 405, "detail": "PATCH is not allowed on /v1/jobs/x"});
+    let na = not_allowed.to_string();
+    openapi::check_response("PATCH", "/v1/jobs/x", 405, ct, na.as_bytes());
+    assert!(panics(|| openapi::check_response("PATCH", "/v1/jobs/x", 405, None, b"")).is_some());
+    assert!(
+        panics(|| openapi::check_response(
+            "PATCH",
+            "/v1/jobs/x",
+            405,
+            ct,
+            timeout.to_string().as_bytes()
+        ))
+        .is_some()
+    );
+    assert!(
+        panics(|| openapi::check_response("PATCH", "/v1/jobs/x", 404, ct, na.as_bytes())).is_some()
+    );
+    assert_eq!(
+        openapi::required_headers("PUT", "/v1/studies", 405),
+        ["allow", "x-request-id"]
+    );
     let nf = json!({"type": "https://ivnn.dev/problems/not-found", "title": "Not found", "status": 404, "detail": "route GET /v2 not found"});
     openapi::check_response("GET", "/v2", 404, ct, nf.to_string().as_bytes());
     assert!(panics(|| openapi::check_response("GET", "/v2", 200, jct, b"{}")).is_some());
+    assert!(panics(|| openapi::check_response("GET", "/v2", 404, None, b"")).is_some());
+    // HEAD on a GET operation: the GET's statuses, no body.
+    openapi::check_response("HEAD", "/v1/jobs", 200, jct, b"");
+    assert!(panics(|| openapi::check_response("HEAD", "/v1/jobs", 200, jct, b"{}")).is_some());
+    // A study: nullable metrics and job ids, a closed set of summary metrics.
+    let row = json!({"sigma": 0.001, "realization": 0, "criterion": "iv", "job_id": null,
+        "status": "queued", "w0_31": null, "parameter_distance": null,
+        "test_residual_norm": null, "tracking_error_norm": null, "iterations": null});
+    let summary = json!({"sigma": 0.001, "criterion": "iv", "metric": "w0_31", "n": 0,
+        "mean": null, "std": null, "median": null});
+    let study = json!({
+        "id": "study_1", "status": "queued", "progress": {"done": 0, "total": 2},
+        "phi0_job_id": "job_1", "test_dataset_id": "ds_1",
+        "created_at": "2025-01-02T03:04:05.678Z",
+        "spec": {"sigmas": [0.001], "realizations": 1, "criteria": ["iv"], "seed": 1,
+            "simulation": {"ts": 0.001, "seed": 0, "plant": {"m": 5, "c1": 1, "c2": 20, "alpha": 2.5},
+                "controller": {"num": [1], "den": [1, -0.5]},
+                "disturbance": {"num": [1], "den": [1], "sigma": 0},
+                "reference": {"samples": [0, 0.001, 0.002]}},
+            "model": {"lags": 2, "hidden": [3]},
+            "optimizer": {"max_iterations": 100, "ftol": 1e-12, "xtol": 1e-12, "gtol": 1e-12},
+            "phi0_optimizer": {"max_iterations": 3000, "ftol": 1e-12, "xtol": 1e-12, "gtol": 1e-12},
+            "instruments": {"kind": "reference_lags", "constant": false}},
+        "rows": [row], "summary": [summary],
+        "figures": {"parameter": "/v1/studies/study_1/figures/parameter.svg",
+            "test_residual": "/v1/studies/study_1/figures/test_residual.svg",
+            "tracking": "/v1/studies/study_1/figures/tracking.svg"}
+    });
+    openapi::check_response(
+        "GET",
+        "/v1/studies/study_1",
+        200,
+        jct,
+        study.to_string().as_bytes(),
+    );
+    for (pointer, bad) in [
+        ("/summary/0/metric", json!("cost_final")),
+        ("/rows/0/iterations", json!(1.5)),
+        ("/status", json!("done")),
+        ("/spec/instruments/kind", json!("dataset_output_lags")),
+    ] {
+        let mut b = study.clone();
+        *b.pointer_mut(pointer).unwrap() = bad;
+        assert!(
+            panics(|| openapi::check_response(
+                "GET",
+                "/v1/studies/study_1",
+                200,
+                jct,
+                b.to_string().as_bytes()
+            ))
+            .is_some(),
+            "{pointer} must be checked"
+        );
+    }
+    openapi::check_response(
+        "GET",
+        "/v1/studies/study_1/figures/tracking.svg",
+        200,
+        Some("image/svg+xml"),
+        b"<svg/>",
+    );
     // Non-JSON media types: only the type is checked.
     openapi::check_response(
         "GET",
@@ -683,6 +770,23 @@ impl App {
             assert!(
                 start.elapsed() < Duration::from_secs(120),
                 "job {id} did not end: {j}"
+            );
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    }
+
+    async fn wait_study(&self, id: &str) -> Value {
+        let start = Instant::now();
+        loop {
+            let (s, v) = self.json("GET", &format!("/v1/studies/{id}"), None).await;
+            assert_eq!(s, 200, "{v}");
+            if ["succeeded", "failed", "cancelled"].contains(&v["status"].as_str().unwrap()) {
+                return v;
+            }
+            assert!(
+                start.elapsed() < Duration::from_secs(120),
+                "study {id} did not end: {}",
+                v["progress"]
             );
             tokio::time::sleep(Duration::from_millis(50)).await;
         }
@@ -970,11 +1074,135 @@ async fn the_application_answers_as_documented() {
     assert_eq!(s, 200);
     assert!(page["next_after"].is_null());
 
-    // Global rules: unknown route, unknown method.
+    // Studies: a small one to the end (every view on the way is checked), its figures,
+    // cancellation, errors.
+    let study_req = json!({
+        "sigmas": [0.0, 0.001], "realizations": 1, "criteria": ["ls", "iv"], "seed": 3,
+        "simulation": {"reference": {"segments": [{"dwell": 0.05}, {"move": 0.01}, {"dwell": 0.05}]}},
+        "model": {"lags": 2, "hidden": [3]},
+        "optimizer": {"max_iterations": 3},
+        "phi0_optimizer": {"max_iterations": 10},
+        "instruments": {"kind": "reference_lags", "constant": true}
+    });
+    let (s, h, body) = app
+        .call(
+            "POST",
+            "/v1/studies",
+            Some("application/json"),
+            study_req.to_string().into_bytes(),
+            None,
+        )
+        .await;
+    assert_eq!(s, 202);
+    let study: Value = serde_json::from_slice(&body).unwrap();
+    let study_id = study["id"].as_str().unwrap().to_string();
+    assert_eq!(h["location"], format!("/v1/studies/{study_id}").as_str());
+    assert_eq!(study["progress"]["total"], 5);
+    let done = app.wait_study(&study_id).await;
+    assert_eq!(done["status"], "succeeded", "{done}");
+    assert_eq!(done["rows"].as_array().unwrap().len(), 4);
+    assert_eq!(done["summary"].as_array().unwrap().len(), 2 * 2 * 5);
+    for k in [
+        "w0_31",
+        "parameter_distance",
+        "test_residual_norm",
+        "iterations",
+    ] {
+        assert!(
+            done["rows"][3][k].is_number(),
+            "row metric {k}: {}",
+            done["rows"][3]
+        );
+    }
+    for f in ["parameter", "test_residual", "tracking"] {
+        let url = done["figures"][f].as_str().unwrap().to_string();
+        let (s, h, svg) = app.call("GET", &url, None, Vec::new(), None).await;
+        assert_eq!(s, 200, "{url}");
+        assert_eq!(h["content-type"], "image/svg+xml");
+        assert!(String::from_utf8_lossy(&svg).contains("<svg"));
+    }
+    let (s, _, _) = app
+        .call(
+            "GET",
+            &format!("/v1/studies/{study_id}/figures/nope.svg"),
+            None,
+            Vec::new(),
+            None,
+        )
+        .await;
+    assert_eq!(s, 404);
+    let (s, _, _) = app
+        .call(
+            "GET",
+            "/v1/studies/study_nope/figures/parameter.svg",
+            None,
+            Vec::new(),
+            None,
+        )
+        .await;
+    assert_eq!(s, 404);
+    let (s, _) = app.json("GET", "/v1/studies/study_nope", None).await;
+    assert_eq!(s, 404);
+    let (s, _) = app.json("DELETE", "/v1/studies/study_nope", None).await;
+    assert_eq!(s, 404);
+    let (s, cancelled) = app
+        .json("DELETE", &format!("/v1/studies/{study_id}"), None)
+        .await;
+    assert_eq!(s, 202);
+    assert_eq!(cancelled["status"], "cancelled");
+    for bad in [
+        json!({"bogus": 1}),
+        json!({"sigmas": []}),
+        json!({"simulation": {"feedforward": {"job_id": ls_id}}}),
+        json!({"simulation": {"name": "x"}}),
+        json!({"instruments": {"kind": "dataset_output_lags"}}),
+        json!({"model": {"input_transform": "derivative"}}),
+    ] {
+        let (s, _) = app.json("POST", "/v1/studies", Some(bad.clone())).await;
+        assert_eq!(s, 422, "{bad}");
+    }
+    let (s, _, _) = app
+        .call("POST", "/v1/studies", None, b"{}".to_vec(), None)
+        .await;
+    assert_eq!(s, 415);
+    let (s, _, _) = app
+        .call(
+            "POST",
+            "/v1/studies",
+            Some("application/json"),
+            b"{".to_vec(),
+            None,
+        )
+        .await;
+    assert_eq!(s, 400);
+    let (s, _, _) = app
+        .call(
+            "POST",
+            "/v1/studies",
+            Some("application/json"),
+            vec![b' '; 2 * 1024 * 1024],
+            None,
+        )
+        .await;
+    assert_eq!(s, 413);
+
+    // Global rules: unknown route, unknown method (with Allow), HEAD.
     let (s, _) = app.json("GET", "/v2/nothing", None).await;
     assert_eq!(s, 404);
-    let (s, _) = app.json("PUT", "/v1/jobs", None).await;
-    assert_eq!(s, 405);
+    for (method, path, allowed) in [
+        ("PUT", "/v1/jobs", "POST"),
+        ("PUT", "/v1/studies", "POST"),
+        ("POST", "/v1/studies/study_x", "DELETE"),
+        ("DELETE", "/v1/studies/study_x/figures/parameter.svg", "GET"),
+    ] {
+        let (s, h, _) = app.call(method, path, None, Vec::new(), None).await;
+        assert_eq!(s, 405, "{method} {path}");
+        let allow = h["allow"].to_str().unwrap();
+        assert!(allow.contains(allowed), "{method} {path}: Allow: {allow}");
+    }
+    let (s, _, body) = app.call("HEAD", "/v1/jobs", None, Vec::new(), None).await;
+    assert_eq!(s, 200);
+    assert!(body.is_empty());
     app.stop();
 
     // A full queue.
@@ -992,6 +1220,17 @@ async fn the_application_answers_as_documented() {
         .await;
     assert_eq!(s, 429);
     assert_eq!(h["retry-after"], "5");
+    let (s, h, _) = full
+        .call(
+            "POST",
+            "/v1/studies",
+            Some("application/json"),
+            b"{}".to_vec(),
+            None,
+        )
+        .await;
+    assert_eq!(s, 429);
+    assert!(h.contains_key("retry-after"));
     full.stop();
 
     // A token.
@@ -1009,6 +1248,14 @@ async fn the_application_answers_as_documented() {
         .call("GET", "/v1/datasets", None, Vec::new(), Some("s3cret"))
         .await;
     assert_eq!(s, 200);
+    let (s, _, _) = locked
+        .call("GET", "/v1/studies/study_x", None, Vec::new(), None)
+        .await;
+    assert_eq!(s, 401);
+    let (s, _, _) = locked
+        .call("PUT", "/v1/studies", None, Vec::new(), None)
+        .await;
+    assert_eq!(s, 405);
     for p in ["/healthz", "/readyz", "/metrics", "/openapi.yaml"] {
         let (s, _, _) = locked.call("GET", p, None, Vec::new(), None).await;
         assert_eq!(s, 200, "{p} must stay open");
@@ -1017,10 +1264,10 @@ async fn the_application_answers_as_documented() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_request_timeout_answers_408_with_an_empty_body() {
+async fn a_request_timeout_answers_408_with_a_problem() {
     let app = App::start(&["--request-timeout", "0"]);
     // A simulation of 200 000 samples takes far longer than the timer's 1 ms tick, so the
-    // zero timeout fires first. check_response verifies the empty 408 body.
+    // zero timeout fires first. check_response verifies the 408 problem+json body.
     let body = json!({"reference": {"segments": [{"dwell": 200.0}]}});
     let (s, _, body) = app
         .call(
@@ -1032,6 +1279,7 @@ async fn a_request_timeout_answers_408_with_an_empty_body() {
         )
         .await;
     assert_eq!(s, 408);
-    assert!(body.is_empty());
+    let problem: Value = serde_json::from_slice(&body).unwrap();
+    assert_eq!(problem["type"], "https://ivnn.dev/problems/timeout");
     app.stop();
 }

@@ -47,12 +47,17 @@ impl Default for DisturbanceSpec {
 #[serde(untagged)]
 pub enum ReferenceSpec {
     /// Samples given directly, m, one per ts.
-    Samples {
-        /// r(1..N), m.
-        samples: Vec<f64>,
-    },
+    Samples(SampledReference),
     /// Fourth-order moves and dwells.
     Planned(PlannedReference),
+}
+
+/// A reference given sample by sample.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SampledReference {
+    /// r(1..N), m, one per ts.
+    pub samples: Vec<f64>,
 }
 
 /// Segments and the planner's bounds (m/s, m/s^2, m/s^3, m/s^4).
@@ -197,7 +202,7 @@ impl SimulationSpec {
     /// The reference samples r (m).
     pub fn reference(&self) -> Result<Vec<f64>, SimulationError> {
         match &self.reference {
-            ReferenceSpec::Samples { samples } => {
+            ReferenceSpec::Samples(SampledReference { samples }) => {
                 if let Some(i) = samples.iter().position(|v| !v.is_finite()) {
                     return Err(err(format!("/reference/samples/{i}"), "must be finite"));
                 }

@@ -43,6 +43,12 @@ pub enum ApiError {
         /// The limit.
         max_queue: usize,
     },
+    /// The request took longer than `--request-timeout` (408).
+    #[error("request timed out")]
+    Timeout(u64),
+    /// The route exists but not with this method (405).
+    #[error("method not allowed")]
+    MethodNotAllowed(String),
     /// Missing or wrong bearer token (401).
     #[error("unauthorized")]
     Unauthorized,
@@ -105,6 +111,12 @@ impl IntoResponse for ApiError {
                 "Too many queued jobs",
             ),
             ApiError::Unauthorized => (StatusCode::UNAUTHORIZED, "unauthorized", "Unauthorized"),
+            ApiError::Timeout(_) => (StatusCode::REQUEST_TIMEOUT, "timeout", "Request timeout"),
+            ApiError::MethodNotAllowed(_) => (
+                StatusCode::METHOD_NOT_ALLOWED,
+                "method-not-allowed",
+                "Method not allowed",
+            ),
             ApiError::Internal(_) => (
                 StatusCode::INTERNAL_SERVER_ERROR,
                 "internal",
@@ -145,6 +157,11 @@ impl IntoResponse for ApiError {
                 "a valid `Authorization: Bearer <token>` header is required".into(),
                 None,
             ),
+            ApiError::Timeout(s) => (
+                format!("the request took longer than {s} s (--request-timeout)"),
+                None,
+            ),
+            ApiError::MethodNotAllowed(d) => (d.clone(), None),
             ApiError::Internal(cause) => {
                 tracing::error!(%cause, "internal error");
                 ("the server failed; the cause is in its log".into(), None)

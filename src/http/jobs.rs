@@ -480,6 +480,14 @@ async fn list(
 ) -> Result<Json<Page<JobView>>, ApiError> {
     let limit = q.limit()?;
     let after = q.after.clone();
+    if let Some(a) = &after
+        && app.store.get_job(a)?.is_none()
+    {
+        return Err(ApiError::field(
+            "/after",
+            format!("no job {a}: pass the next_after of the previous page"),
+        ));
+    }
     let items = blocking(move || app.store.list_jobs(after.as_deref(), limit + 1)).await?;
     let page = Page::new(items, limit, |j| j.id.clone());
     Ok(Json(page.map(JobView::from)))

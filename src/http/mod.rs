@@ -20,7 +20,6 @@ use axum::routing::get;
 use axum::{Json, Router};
 use serde::{Deserialize, Serialize};
 use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
-use tower_http::timeout::TimeoutLayer;
 use tower_http::trace::TraceLayer;
 
 use crate::config::Config;
@@ -120,9 +119,13 @@ pub fn app(state: AppState) -> Router {
         .merge(jobs::router())
         .merge(models::router())
         .merge(studies::router())
-        .layer(TimeoutLayer::with_status_code(
-            StatusCode::REQUEST_TIMEOUT,
-            timeout,
+        .layer(middleware::from_fn(
+            move |req: Request, next: Next| async move {
+                match tokio::time::timeout(timeout, next.run(req)).await {
+                    Ok(resp) => resp,
+                    Err(_) => ApiError::Timeout(timeout.as_secs()).into_response(),
+                }
+            },
         ))
         .merge(jobs::stream_router())
         .route_layer(middleware::from_fn_with_state(state.clone(), require_token));
@@ -136,6 +139,7 @@ pub fn app(state: AppState) -> Router {
         .merge(api)
         .merge(open)
         .fallback(not_found)
+        .method_not_allowed_fallback(method_not_allowed)
         .with_state(state)
         .layer(middleware::from_fn(count_requests))
         .layer(middleware::from_fn(
@@ -152,6 +156,14 @@ pub fn app(state: AppState) -> Router {
 
 async fn not_found(req: Request) -> ApiError {
     ApiError::NotFound(format!("route {} {}", req.method(), req.uri().path()))
+}
+
+async fn method_not_allowed(req: Request) -> ApiError {
+    ApiError::MethodNotAllowed(format!(
+        "{} is not allowed on {}",
+        req.method(),
+        req.uri().path()
+    ))
 }
 
 async fn require_token(State(app): State<AppState>, req: Request, next: Next) -> Response {

@@ -331,6 +331,11 @@ fn run_inner(
             RunOutcome::Cancelled
         });
     }
+    if !rep.cost_final.is_finite() || trained.params.iter().any(|v| !v.is_finite()) {
+        return Ok(RunOutcome::Failed(
+            "training diverged: the cost or the parameters are not finite".into(),
+        ));
+    }
     let test = match &spec.test_dataset_id {
         Some(id) => Some(load(store, id)?.1),
         None => None,

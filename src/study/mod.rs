@@ -64,7 +64,7 @@ pub struct StudySpec {
 
 /// The paper's grid: sigma = 0, 0.001, ..., 0.01.
 pub fn paper_sigmas() -> Vec<f64> {
-    (0..=10).map(|i| i as f64 * 0.001).collect()
+    (0..=10).map(|i| i as f64 / 1000.0).collect()
 }
 
 impl Default for StudySpec {

@@ -4,7 +4,9 @@
 //! and kept in a `OnceLock`. A response is checked by finding the path template that
 //! matches the concrete path, the operation for the method, the response for the status
 //! (or `NXX`, or `default`), the media type for the Content-Type, and — for JSON media
-//! types — validating the body with `jsonschema` against that response's schema.
+//! types — validating the body with `jsonschema` against that response's schema. Answers
+//! outside the operations (an unmatched path, an undocumented method) are checked against
+//! the document's `x-global-responses` the same way.
 //!
 //! How `$ref`s are resolved: the whole OpenAPI document is used as the JSON Schema
 //! (draft 2020-12) with a root `"$ref": "#/<JSON pointer of the response schema>"`. Every
@@ -268,12 +270,34 @@ fn preview(body: &[u8]) -> String {
     }
 }
 
+/// The `responses` object that governs `method path`, as a JSON pointer: the operation's,
+/// or for `HEAD` without an operation the `GET` operation's (HEAD is answered like GET
+/// without a body), or one of the document's `x-global-responses` (`unmatched-path` when no
+/// template matches, `undocumented-method` when the template has no such operation).
+pub fn responses_pointer(method: &str, path: &str) -> String {
+    let Some(template) = match_path(path) else {
+        return "/x-global-responses/unmatched-path".into();
+    };
+    let op = |m: &str| format!("/paths/{}/{m}", escape_pointer(&template));
+    let method = method.to_ascii_lowercase();
+    for m in [method.as_str()]
+        .into_iter()
+        .chain((method == "head").then_some("get"))
+    {
+        if spec().pointer(&op(m)).is_some() {
+            return format!("{}/responses", op(m));
+        }
+    }
+    "/x-global-responses/undocumented-method".into()
+}
+
 /// Panics with a clear message unless the response (status, Content-Type, body) is one the
 /// document allows for `method path`.
 ///
-/// Besides the documented operations, the contract's global rules are checked: a path no
-/// template matches must answer `404` problem+json (`Problem`); an undocumented method on a
-/// documented path must answer `405` with an empty body.
+/// Besides the documented operations, the contract's global rules
+/// (`x-global-responses`) are checked: a path no template matches must answer `404`
+/// problem+json, an undocumented method on a documented path `405` problem+json; a `HEAD`
+/// on a `GET` operation answers as the `GET` does, without a body.
 pub fn check_response(
     method: &str,
     path: &str,
@@ -282,59 +306,23 @@ pub fn check_response(
     body: &[u8],
 ) {
     let what = format!("{method} {path} -> {status}");
-    let Some(template) = match_path(path) else {
-        assert_eq!(
-            status,
-            404,
-            "{what}: no path template of {SPEC_PATH} matches {path:?}, so the answer must be 404; body: {}",
+    let Some((resp_pointer, resp)) = documented_response(method, path, status) else {
+        let responses_pointer = responses_pointer(method, path);
+        let listed: Vec<&String> = spec()
+            .pointer(&responses_pointer)
+            .and_then(Value::as_object)
+            .unwrap_or_else(|| panic!("{SPEC_PATH}: no responses at #{responses_pointer}"))
+            .keys()
+            .filter(|k| k.as_str() != "description")
+            .collect();
+        panic!(
+            "{what}: status {status} is not documented at #{responses_pointer} of {SPEC_PATH} (documented: {listed:?}); body: {}",
             preview(body)
         );
-        check_media(
-            &what,
-            "/components/schemas/Problem",
-            "application/problem+json",
-            content_type,
-            body,
-        );
-        return;
     };
-    let op_pointer = format!(
-        "/paths/{}/{}",
-        escape_pointer(&template),
-        method.to_ascii_lowercase()
-    );
-    if spec().pointer(&op_pointer).is_none() {
-        assert_eq!(
-            status, 405,
-            "{what}: {SPEC_PATH} has no {method} operation on {template}, so the answer must be 405"
-        );
-        assert!(
-            body.is_empty(),
-            "{what}: a 405 answer has an empty body, got: {}",
-            preview(body)
-        );
-        return;
-    }
-    let responses_pointer = format!("{op_pointer}/responses");
-    let responses = spec()
-        .pointer(&responses_pointer)
-        .and_then(Value::as_object)
-        .unwrap_or_else(|| panic!("{SPEC_PATH}: {method} {template} has no responses"));
-    let code = status.to_string();
-    let range = format!("{}XX", status / 100);
-    let key = [code.as_str(), range.as_str(), "default"]
-        .into_iter()
-        .find(|k| responses.contains_key(*k))
-        .unwrap_or_else(|| {
-            let listed: Vec<&String> = responses.keys().collect();
-            panic!(
-                "{what}: status {status} is not documented for {method} {template} (documented: {listed:?}); body: {}",
-                preview(body)
-            )
-        });
-    let (resp_pointer, resp) = deref(format!("{responses_pointer}/{}", escape_pointer(key)));
     let content = resp.get("content").and_then(Value::as_object);
-    let Some(content) = content.filter(|c| !c.is_empty()) else {
+    let head = method.eq_ignore_ascii_case("head");
+    let Some(content) = content.filter(|c| !c.is_empty() && !head) else {
         assert!(
             body.is_empty(),
             "{what}: the documented response has no content, but the body is: {}",
@@ -428,19 +416,14 @@ fn check_event_stream(what: &str, schema_pointer: &str, body: &[u8]) {
 }
 
 /// The documented response object (after `$ref`s) for `method path status` and its JSON
-/// pointer; `None` when the path, the operation or the status (also as `NXX`/`default`)
-/// is not documented.
+/// pointer, from the responses [`responses_pointer`] names; `None` when the status (also
+/// as `NXX`/`default`) is not documented there.
 pub fn documented_response(
     method: &str,
     path: &str,
     status: u16,
 ) -> Option<(String, &'static Value)> {
-    let template = match_path(path)?;
-    let responses_pointer = format!(
-        "/paths/{}/{}/responses",
-        escape_pointer(&template),
-        method.to_ascii_lowercase()
-    );
+    let responses_pointer = responses_pointer(method, path);
     let responses = spec().pointer(&responses_pointer)?.as_object()?;
     let code = status.to_string();
     let range = format!("{}XX", status / 100);

@@ -1,0 +1,140 @@
+//! The Monte-Carlo study end to end over HTTP (rows, summaries, figures), its survival of a
+//! restart, and reproducibility: the same seed gives the same rows, over HTTP and in-process.
+
+mod common;
+
+use std::time::{Duration, Instant};
+
+use common::Server;
+use ivnn::study::{StudySpec, reproduce};
+use serde_json::{Value, json};
+
+fn small_study() -> Value {
+    json!({
+        "sigmas": [0.0, 0.005],
+        "realizations": 2,
+        "criteria": ["ls", "iv"],
+        "seed": 1,
+        "simulation": {"reference": {"segments": [{"dwell": 0.1}, {"move": 0.05}, {"dwell": 0.1}, {"move": -0.05}, {"dwell": 0.1}]}},
+        "optimizer": {"max_iterations": 15},
+        "phi0_optimizer": {"max_iterations": 150}
+    })
+}
+
+fn wait_study(s: &Server, id: &str) -> Value {
+    let start = Instant::now();
+    loop {
+        let v = s.get(&format!("/v1/studies/{id}")).json();
+        if ["succeeded", "failed", "cancelled"].contains(&v["status"].as_str().unwrap()) {
+            return v;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(300),
+            "study did not finish: {}",
+            v["progress"]
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
+#[test]
+fn small_study_over_http_survives_a_restart_and_matches_in_process() {
+    let s = Server::start(&["--workers", "2"]);
+    let resp = s.post("/v1/studies", &small_study());
+    assert_eq!(resp.status, 202, "{}", String::from_utf8_lossy(&resp.body));
+    let id = resp.json()["id"].as_str().unwrap().to_string();
+    assert_eq!(
+        resp.location.as_deref(),
+        Some(format!("/v1/studies/{id}").as_str())
+    );
+    assert_eq!(resp.json()["progress"]["total"], 9);
+    // Kill the server while the study runs; a new process finishes it.
+    std::thread::sleep(Duration::from_millis(400));
+    let dir = s.kill();
+    let s = Server::start_in(&dir, &["--workers", "2"]);
+    let v = wait_study(&s, &id);
+    assert_eq!(v["status"], "succeeded", "{v}");
+    assert_eq!(v["progress"]["done"], 9);
+    let rows = v["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 8);
+    for r in rows {
+        assert_eq!(r["status"], "succeeded");
+        for key in [
+            "w0_31",
+            "parameter_distance",
+            "test_residual_norm",
+            "tracking_error_norm",
+            "iterations",
+        ] {
+            assert!(r[key].is_number(), "{key}: {r}");
+        }
+    }
+    let summary = v["summary"].as_array().unwrap();
+    assert_eq!(summary.len(), 2 * 2 * 5);
+    assert!(summary.iter().all(|m| m["n"] == 2));
+    // Figures: well-formed SVG with one marker per run (+1 in the legend).
+    for (name, url) in v["figures"].as_object().unwrap() {
+        let f = s.get(url.as_str().unwrap());
+        assert_eq!(f.status, 200, "{name}");
+        assert_eq!(f.content_type.as_deref(), Some("image/svg+xml"));
+        let svg = String::from_utf8(f.body).unwrap();
+        assert!(
+            svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"),
+            "{name}"
+        );
+        assert_eq!(svg.matches("<circle").count(), 4 + 1, "{name}: IV markers");
+        assert_eq!(svg.matches("<polygon").count(), 4 + 1, "{name}: LS markers");
+        assert!(svg.contains("noise standard deviation σ [N]"));
+    }
+    s.get(&format!("/v1/studies/{id}/figures/nope.svg"))
+        .assert_problem(404, None);
+    s.get("/v1/studies/study_nope").assert_problem(404, None);
+    s.post("/v1/studies", &json!({"sigmas": []}))
+        .assert_problem(422, Some("/sigmas"));
+    s.post("/v1/studies", &json!({"realizations": 0}))
+        .assert_problem(422, Some("/realizations"));
+    s.post("/v1/studies", &json!({"sigmas": [-1.0]}))
+        .assert_problem(422, Some("/sigmas/0"));
+
+    // The same study in-process: the same numbers.
+    let spec: StudySpec = serde_json::from_value(small_study()).unwrap();
+    let local = reproduce::run(&spec, 2, |_, _| {}).unwrap();
+    let again = reproduce::run(&spec, 1, |_, _| {}).unwrap();
+    assert_eq!(local.rows, again.rows, "same seed, different rows");
+    for (http, mine) in rows.iter().zip(&local.rows) {
+        assert_eq!(http["sigma"].as_f64().unwrap(), mine.sigma);
+        assert_eq!(http["criterion"].as_str().unwrap(), mine.criterion.as_str());
+        assert_eq!(http["w0_31"].as_f64(), mine.w0_31, "{http}");
+        assert_eq!(http["test_residual_norm"].as_f64(), mine.test_residual_norm);
+        assert_eq!(
+            http["iterations"].as_u64().map(|i| i as usize),
+            mine.iterations
+        );
+    }
+}
+
+#[test]
+fn cancelling_a_study_cancels_its_jobs() {
+    let s = Server::start(&["--workers", "1"]);
+    let mut spec = small_study();
+    spec["phi0_optimizer"] = json!({"max_iterations": 100000, "ftol": 0, "xtol": 0, "gtol": 0});
+    let v = s.post("/v1/studies", &spec).json();
+    let id = v["id"].as_str().unwrap();
+    let phi0 = v["phi0_job_id"].as_str().unwrap();
+    s.wait_until(phi0, Duration::from_secs(30), |j| j["status"] == "running");
+    let c = s.delete(&format!("/v1/studies/{id}"));
+    assert_eq!(c.status, 202);
+    let v = wait_study(&s, id);
+    assert_eq!(v["status"], "cancelled");
+    assert_eq!(
+        s.wait_job(phi0, Duration::from_secs(10))["status"],
+        "cancelled"
+    );
+    assert!(
+        v["rows"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|r| r["status"] == "cancelled")
+    );
+}
