@@ -24,6 +24,16 @@ pub struct Config {
     /// Bearer token required on every /v1 route (health, readiness and metrics stay open).
     #[arg(long, env = "IVNN_API_TOKEN", hide_env_values = true)]
     pub api_token: Option<String>,
+    /// Seconds a worker holds a running job without renewing it; past that the job is
+    /// taken over (its process is presumed dead).
+    #[arg(long, env = "IVNN_LEASE_SECONDS", default_value_t = 30)]
+    pub lease_seconds: u64,
+    /// Attempts after which a job whose worker keeps dying fails.
+    #[arg(long, env = "IVNN_MAX_ATTEMPTS", default_value_t = 3)]
+    pub max_attempts: u32,
+    /// Allows binding a non-loopback address without --api-token.
+    #[arg(long, env = "IVNN_INSECURE_NO_AUTH")]
+    pub insecure_no_auth: bool,
     /// Seconds a request may take before it is answered 408 (event streams excepted).
     #[arg(long, env = "IVNN_REQUEST_TIMEOUT", default_value_t = 60)]
     pub request_timeout: u64,

@@ -180,12 +180,24 @@ fn serve(config: Config) -> ExitCode {
 }
 
 async fn run(config: Config) -> Result<(), String> {
-    let store = ivnn::store::sqlite::SqliteStore::open(&config.data_dir).map_err(|e| {
-        format!(
-            "cannot open the store in {}: {e}",
-            config.data_dir.display()
-        )
-    })?;
+    if !config.bind.ip().is_loopback() && config.api_token.is_none() && !config.insecure_no_auth {
+        return Err(format!(
+            "refusing to serve {} without --api-token (IVNN_API_TOKEN): anyone who can reach it could use it; pass --insecure-no-auth to do it anyway",
+            config.bind
+        ));
+    }
+    let policy = ivnn::store::sqlite::LeasePolicy {
+        lease_ms: (config.lease_seconds.max(1) * 1000) as i64,
+        max_attempts: config.max_attempts.max(1),
+    };
+    let clock = Arc::new(ivnn::store::sqlite::SystemClock);
+    let store = ivnn::store::sqlite::SqliteStore::open_with(&config.data_dir, clock, policy)
+        .map_err(|e| {
+            format!(
+                "cannot open the store in {}: {e}",
+                config.data_dir.display()
+            )
+        })?;
     let store: Arc<dyn ivnn::store::Store> = Arc::new(store);
     let listener = tokio::net::TcpListener::bind(config.bind)
         .await

@@ -534,3 +534,74 @@ fn api_token_guards_v1_but_not_health() {
     assert_eq!(spec.status, 200);
     assert!(String::from_utf8_lossy(&spec.body).contains("openapi: 3.1"));
 }
+
+#[test]
+fn idempotency_key_replays_the_first_response() {
+    let s = Server::start(&[]);
+    let body =
+        json!({"ts": 0.001, "u": [1, 2, 3, 4, 5], "y": [0, 1, 2, 3, 4], "r": [0, 1, 2, 3, 4]})
+            .to_string();
+    let send = |key: &str, body: &str| {
+        s.request_headers(
+            "POST",
+            "/v1/datasets",
+            Some("application/json"),
+            Some(body.as_bytes()),
+            &[("idempotency-key", key)],
+        )
+    };
+    let first = send("k-1", &body);
+    assert_eq!(first.status, 201);
+    let again = send("k-1", &body);
+    assert_eq!(again.status, 201);
+    assert_eq!(again.json()["id"], first.json()["id"]);
+    assert_eq!(again.location, first.location);
+    assert_eq!(count_datasets(&s), 1, "a replay stored a second dataset");
+    let other = json!({"ts": 0.001, "u": [9, 9, 9], "y": [0, 1, 2]}).to_string();
+    send("k-1", &other).assert_problem(422, Some("/headers/Idempotency-Key"));
+    assert_eq!(send("k-2", &other).status, 201);
+    assert_eq!(count_datasets(&s), 2);
+    // Jobs: one job per key.
+    let ds = first.json()["id"].as_str().unwrap().to_string();
+    let job = json!({"dataset_id": ds, "criterion": "ls", "optimizer": {"max_iterations": 5}})
+        .to_string();
+    let a = s.request_headers(
+        "POST",
+        "/v1/jobs",
+        Some("application/json"),
+        Some(job.as_bytes()),
+        &[("idempotency-key", "job-1")],
+    );
+    let b = s.request_headers(
+        "POST",
+        "/v1/jobs",
+        Some("application/json"),
+        Some(job.as_bytes()),
+        &[("idempotency-key", "job-1")],
+    );
+    assert_eq!(a.status, 202);
+    assert_eq!(a.json()["id"], b.json()["id"]);
+    assert_eq!(
+        s.get("/v1/jobs").json()["items"].as_array().unwrap().len(),
+        1
+    );
+}
+
+#[test]
+fn refuses_a_public_bind_without_a_token() {
+    let dir = std::env::temp_dir().join(format!("ivnn-bind-{}", std::process::id()));
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_ivnn"))
+        .args(["--bind", "0.0.0.0:0", "--data-dir"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("--api-token") && err.contains("--insecure-no-auth"),
+        "{err}"
+    );
+    // The opt-out flag is accepted (here on loopback, where it changes nothing).
+    let s = Server::start_in(&dir, &["--insecure-no-auth"]);
+    assert_eq!(s.get("/healthz").status, 200);
+}

@@ -4,6 +4,7 @@
 pub mod datasets;
 pub mod error;
 pub mod extract;
+pub mod idempotency;
 pub mod jobs;
 pub mod models;
 pub mod simulations;
@@ -126,6 +127,10 @@ pub fn app(state: AppState) -> Router {
                     Err(_) => ApiError::Timeout(timeout.as_secs()).into_response(),
                 }
             },
+        ))
+        .route_layer(middleware::from_fn_with_state(
+            state.clone(),
+            idempotency::idempotency,
         ))
         .merge(jobs::stream_router())
         .route_layer(middleware::from_fn_with_state(state.clone(), require_token));

@@ -244,6 +244,35 @@ pub enum StoreError {
     Corrupt(String),
 }
 
+/// A response kept for an `Idempotency-Key`, replayed to a retry of the same request.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StoredResponse {
+    /// HTTP status.
+    pub status: u16,
+    /// Content-Type.
+    pub content_type: Option<String>,
+    /// Location.
+    pub location: Option<String>,
+    /// Body bytes.
+    pub body: Vec<u8>,
+}
+
+/// What the store knows of an idempotency key when a request arrives.
+#[derive(Debug, Clone, PartialEq)]
+pub enum IdempotencyState {
+    /// Unseen: the request runs (the key is now reserved).
+    Fresh,
+    /// The first request with this key is still running.
+    InFlight,
+    /// Seen with another request body.
+    Mismatch,
+    /// Seen with this body: the stored answer.
+    Done(StoredResponse),
+}
+
+/// How long idempotency keys are kept, ms (24 h).
+pub const IDEMPOTENCY_TTL_MS: i64 = 24 * 3600 * 1000;
+
 /// Named columns of a dataset, in stored order.
 pub type ColumnSet = Vec<(String, Vec<f64>)>;
 
@@ -305,4 +334,16 @@ pub trait Store: Send + Sync + 'static {
     fn study_jobs(&self, id: &str) -> StoreResult<Vec<JobWithResult>>;
     /// Cancels a study: its queued jobs at once, its running ones by flag (returned).
     fn cancel_study(&self, id: &str) -> StoreResult<Vec<String>>;
+    /// Looks up (and, if unseen, reserves) an idempotency key for a request scope
+    /// (`METHOD path`) and body hash; keys older than 24 h are forgotten.
+    fn idempotency_begin(
+        &self,
+        key: &str,
+        scope: &str,
+        hash: &str,
+    ) -> StoreResult<IdempotencyState>;
+    /// Stores the answer for a reserved key.
+    fn idempotency_finish(&self, key: &str, scope: &str, resp: &StoredResponse) -> StoreResult<()>;
+    /// Releases a reserved key without an answer (the request failed on the server side).
+    fn idempotency_abort(&self, key: &str, scope: &str) -> StoreResult<()>;
 }

@@ -2,20 +2,56 @@
 //! Dataset columns are little-endian f64 blobs, one row per column.
 
 use std::path::Path;
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 
 use rusqlite::{Connection, OptionalExtension, params};
 
 use super::{
-    CancelOutcome, ColumnSet, DatasetMeta, DatasetSource, DeleteOutcome, JobProgress, JobRecord,
-    JobStatus, JobWithResult, NewDataset, NewJob, NewStudy, Store, StoreError, StoreResult,
-    StudyRecord,
+    CancelOutcome, ColumnSet, DatasetMeta, DatasetSource, DeleteOutcome, IDEMPOTENCY_TTL_MS,
+    IdempotencyState, JobProgress, JobRecord, JobStatus, JobWithResult, NewDataset, NewJob,
+    NewStudy, Store, StoreError, StoreResult, StoredResponse, StudyRecord,
 };
 
 /// SQLite-backed [`Store`]. One connection behind a mutex: every call is short (a point
 /// query or one transaction), so contention stays low at the request rates of this service.
 pub struct SqliteStore {
     conn: Mutex<Connection>,
+    clock: Arc<dyn Clock>,
+    leases: LeasePolicy,
+}
+
+/// Milliseconds since the Unix epoch, injectable so lease tests rewind time instead of
+/// sleeping.
+pub trait Clock: Send + Sync {
+    /// Now, ms since the epoch.
+    fn now_ms(&self) -> i64;
+}
+
+/// The system clock.
+pub struct SystemClock;
+
+impl Clock for SystemClock {
+    fn now_ms(&self) -> i64 {
+        chrono::Utc::now().timestamp_millis()
+    }
+}
+
+/// How long a worker holds a job without renewing it, and how often a job may be lost.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct LeasePolicy {
+    /// Lease length, ms; renewed with every progress write.
+    pub lease_ms: i64,
+    /// Attempts after which a job whose worker keeps dying fails.
+    pub max_attempts: u32,
+}
+
+impl Default for LeasePolicy {
+    fn default() -> Self {
+        Self {
+            lease_ms: 30_000,
+            max_attempts: 3,
+        }
+    }
 }
 
 const SCHEMA: &str = r#"
@@ -56,10 +92,23 @@ CREATE TABLE IF NOT EXISTS jobs (
     cancel_requested INTEGER NOT NULL DEFAULT 0,
     result TEXT,
     depends_on TEXT,
-    study_id TEXT
+    study_id TEXT,
+    lease_until INTEGER
 );
 CREATE INDEX IF NOT EXISTS jobs_status ON jobs(status, seq);
 CREATE INDEX IF NOT EXISTS jobs_study ON jobs(study_id, seq);
+CREATE TABLE IF NOT EXISTS idempotency (
+    key TEXT NOT NULL,
+    scope TEXT NOT NULL,
+    hash TEXT NOT NULL,
+    status INTEGER NOT NULL DEFAULT 0,
+    content_type TEXT,
+    location TEXT,
+    body BLOB,
+    created_ms INTEGER NOT NULL,
+    PRIMARY KEY (key, scope)
+);
+CREATE INDEX IF NOT EXISTS idempotency_age ON idempotency(created_ms);
 CREATE TABLE IF NOT EXISTS studies (
     seq INTEGER PRIMARY KEY AUTOINCREMENT,
     id TEXT NOT NULL UNIQUE,
@@ -171,8 +220,13 @@ const META_COLUMNS: &str = "id, name, n, ts, columns, source, simulation, create
 
 impl SqliteStore {
     /// Opens (creating if needed) `ivnn.sqlite3` in `dir`, in WAL mode with full fsync and
-    /// a busy timeout.
+    /// a busy timeout, with the system clock and default leases.
     pub fn open(dir: &Path) -> StoreResult<Self> {
+        Self::open_with(dir, Arc::new(SystemClock), LeasePolicy::default())
+    }
+
+    /// As [`SqliteStore::open`] with a given clock and lease policy.
+    pub fn open_with(dir: &Path, clock: Arc<dyn Clock>, leases: LeasePolicy) -> StoreResult<Self> {
         std::fs::create_dir_all(dir)
             .map_err(|e| StoreError::Corrupt(format!("cannot create {}: {e}", dir.display())))?;
         let conn = Connection::open(dir.join("ivnn.sqlite3"))?;
@@ -183,6 +237,8 @@ impl SqliteStore {
         conn.execute_batch(SCHEMA)?;
         Ok(Self {
             conn: Mutex::new(conn),
+            clock,
+            leases,
         })
     }
 
@@ -379,19 +435,27 @@ impl Store for SqliteStore {
             "UPDATE jobs SET status = 'failed', finished_at = ?1, error = 'the job it starts from (' || depends_on || ') did not succeed' WHERE status = 'queued' AND depends_on IN (SELECT id FROM jobs WHERE status IN ('failed', 'cancelled'))",
             [now()],
         )?;
+        let now_ms = self.clock.now_ms();
+        // A running job whose lease ran out lost its worker: it is claimed again, unless it
+        // has used up its attempts.
+        tx.execute(
+            "UPDATE jobs SET status = 'failed', finished_at = ?2, error = 'its worker was lost ' || attempt || ' times (lease expired); giving up' WHERE status = 'running' AND lease_until < ?1 AND attempt >= ?3",
+            params![now_ms, now(), self.leases.max_attempts],
+        )?;
         let id: Option<String> = tx
             .query_row(
-                "SELECT id FROM jobs j WHERE status = 'queued' AND (depends_on IS NULL OR EXISTS (SELECT 1 FROM jobs d WHERE d.id = j.depends_on AND d.status = 'succeeded')) ORDER BY seq LIMIT 1",
-                [],
+                "SELECT id FROM jobs j WHERE (status = 'queued' AND (depends_on IS NULL OR EXISTS (SELECT 1 FROM jobs d WHERE d.id = j.depends_on AND d.status = 'succeeded'))) OR (status = 'running' AND lease_until < ?1) ORDER BY seq LIMIT 1",
+                [now_ms],
                 |r| r.get(0),
             )
             .optional()?;
         let Some(id) = id else {
+            tx.commit()?;
             return Ok(None);
         };
         tx.execute(
-            "UPDATE jobs SET status = 'running', attempt = attempt + 1, started_at = ?2, iteration = 0, cost = NULL WHERE id = ?1",
-            params![id, now()],
+            "UPDATE jobs SET status = 'running', attempt = attempt + 1, started_at = ?2, iteration = 0, cost = NULL, lease_until = ?3 WHERE id = ?1",
+            params![id, now(), now_ms + self.leases.lease_ms],
         )?;
         let job = Self::job_where(&tx, &id)?;
         tx.commit()?;
@@ -401,8 +465,15 @@ impl Store for SqliteStore {
     fn update_progress(&self, id: &str, attempt: u32, p: JobProgress) -> StoreResult<bool> {
         let conn = self.conn();
         let n = conn.execute(
-            "UPDATE jobs SET iteration = ?3, max_iterations = ?4, cost = ?5 WHERE id = ?1 AND attempt = ?2 AND status = 'running'",
-            params![id, attempt, p.iteration as i64, p.max_iterations as i64, p.cost],
+            "UPDATE jobs SET iteration = ?3, max_iterations = ?4, cost = ?5, lease_until = ?6 WHERE id = ?1 AND attempt = ?2 AND status = 'running'",
+            params![
+                id,
+                attempt,
+                p.iteration as i64,
+                p.max_iterations as i64,
+                p.cost,
+                self.clock.now_ms() + self.leases.lease_ms
+            ],
         )?;
         Ok(n == 1)
     }
@@ -433,7 +504,7 @@ impl Store for SqliteStore {
     fn release_job(&self, id: &str, attempt: u32) -> StoreResult<bool> {
         let conn = self.conn();
         let n = conn.execute(
-            "UPDATE jobs SET status = 'queued', started_at = NULL WHERE id = ?1 AND attempt = ?2 AND status = 'running'",
+            "UPDATE jobs SET status = 'queued', started_at = NULL, lease_until = NULL WHERE id = ?1 AND attempt = ?2 AND status = 'running'",
             params![id, attempt],
         )?;
         Ok(n == 1)
@@ -462,10 +533,13 @@ impl Store for SqliteStore {
         Ok(CancelOutcome::Accepted(job))
     }
 
+    /// One server owns a data folder, so at its start no job can have a live worker: their
+    /// leases are expired at once, and the next claims take them (with attempt + 1, or
+    /// failing them when their attempts are used up).
     fn requeue_running(&self) -> StoreResult<usize> {
         let conn = self.conn();
         Ok(conn.execute(
-            "UPDATE jobs SET status = 'queued', started_at = NULL WHERE status = 'running'",
+            "UPDATE jobs SET lease_until = 0 WHERE status = 'running'",
             [],
         )?)
     }
@@ -564,6 +638,66 @@ impl Store for SqliteStore {
         Ok(running)
     }
 
+    fn idempotency_begin(
+        &self,
+        key: &str,
+        scope: &str,
+        hash: &str,
+    ) -> StoreResult<IdempotencyState> {
+        let now_ms = self.clock.now_ms();
+        let mut conn = self.conn();
+        let tx = conn.transaction_with_behavior(rusqlite::TransactionBehavior::Immediate)?;
+        tx.execute(
+            "DELETE FROM idempotency WHERE created_ms < ?1",
+            [now_ms - IDEMPOTENCY_TTL_MS],
+        )?;
+        type Row = (String, i64, Option<String>, Option<String>, Option<Vec<u8>>);
+        let row: Option<Row> = tx
+            .query_row(
+                "SELECT hash, status, content_type, location, body FROM idempotency WHERE key = ?1 AND scope = ?2",
+                params![key, scope],
+                |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?, r.get(4)?)),
+            )
+            .optional()?;
+        let state = match row {
+            None => {
+                tx.execute(
+                    "INSERT INTO idempotency (key, scope, hash, created_ms) VALUES (?1, ?2, ?3, ?4)",
+                    params![key, scope, hash, now_ms],
+                )?;
+                IdempotencyState::Fresh
+            }
+            Some((h, _, _, _, _)) if h != hash => IdempotencyState::Mismatch,
+            Some((_, 0, _, _, _)) => IdempotencyState::InFlight,
+            Some((_, status, content_type, location, body)) => {
+                IdempotencyState::Done(StoredResponse {
+                    status: status as u16,
+                    content_type,
+                    location,
+                    body: body.unwrap_or_default(),
+                })
+            }
+        };
+        tx.commit()?;
+        Ok(state)
+    }
+
+    fn idempotency_finish(&self, key: &str, scope: &str, resp: &StoredResponse) -> StoreResult<()> {
+        self.conn().execute(
+            "UPDATE idempotency SET status = ?3, content_type = ?4, location = ?5, body = ?6 WHERE key = ?1 AND scope = ?2",
+            params![key, scope, resp.status, resp.content_type, resp.location, resp.body],
+        )?;
+        Ok(())
+    }
+
+    fn idempotency_abort(&self, key: &str, scope: &str) -> StoreResult<()> {
+        self.conn().execute(
+            "DELETE FROM idempotency WHERE key = ?1 AND scope = ?2 AND status = 0",
+            params![key, scope],
+        )?;
+        Ok(())
+    }
+
     fn count_jobs(&self) -> StoreResult<Vec<(JobStatus, u64)>> {
         let conn = self.conn();
         let mut stmt = conn.prepare("SELECT status, COUNT(*) FROM jobs GROUP BY status")?;
@@ -631,6 +765,112 @@ mod tests {
         assert_eq!(s.delete_dataset(&meta.id).unwrap(), DeleteOutcome::Deleted);
         assert_eq!(s.delete_dataset(&meta.id).unwrap(), DeleteOutcome::NotFound);
         assert!(s.get_columns(&meta.id).unwrap().is_none());
+        std::fs::remove_dir_all(dir).ok();
+    }
+
+    struct FakeClock(std::sync::atomic::AtomicI64);
+    impl Clock for FakeClock {
+        fn now_ms(&self) -> i64 {
+            self.0.load(std::sync::atomic::Ordering::SeqCst)
+        }
+    }
+
+    #[test]
+    fn expired_leases_are_taken_over_and_the_old_worker_is_fenced() {
+        let dir =
+            std::env::temp_dir().join(format!("ivnn-lease-{}", uuid::Uuid::new_v4().simple()));
+        let clock = Arc::new(FakeClock(std::sync::atomic::AtomicI64::new(1_000_000)));
+        let policy = LeasePolicy {
+            lease_ms: 30_000,
+            max_attempts: 3,
+        };
+        let s = SqliteStore::open_with(&dir, clock.clone(), policy).unwrap();
+        let tick = |ms: i64| clock.0.fetch_add(ms, std::sync::atomic::Ordering::SeqCst);
+        let a = s.insert_job(job("ds_x")).unwrap();
+        let first = s.claim_next().unwrap().unwrap();
+        assert_eq!(first.attempt, 1);
+        let p = JobProgress {
+            iteration: 1,
+            max_iterations: 10,
+            cost: Some(2.0),
+        };
+        // Renewing keeps it: 25 s, renew, 25 s more is still inside the lease.
+        tick(25_000);
+        assert!(s.update_progress(&a.id, 1, p).unwrap());
+        tick(25_000);
+        assert!(s.claim_next().unwrap().is_none());
+        // No renewal for longer than the lease: another worker takes it over.
+        tick(30_001);
+        let second = s.claim_next().unwrap().unwrap();
+        assert_eq!((second.id.as_str(), second.attempt), (a.id.as_str(), 2));
+        // The first worker can no longer write progress or a result.
+        assert!(!s.update_progress(&a.id, 1, p).unwrap());
+        assert!(
+            !s.finish_job(&a.id, 1, JobStatus::Succeeded, None, None)
+                .unwrap()
+        );
+        // Two more lost workers: the third expiry fails it with a reason.
+        tick(30_001);
+        assert_eq!(s.claim_next().unwrap().unwrap().attempt, 3);
+        tick(30_001);
+        assert!(s.claim_next().unwrap().is_none());
+        let gone = s.get_job(&a.id).unwrap().unwrap();
+        assert_eq!(gone.status, JobStatus::Failed);
+        assert!(gone.error.unwrap().contains("lost 3 times"));
+        assert!(
+            !s.finish_job(&a.id, 3, JobStatus::Succeeded, None, None)
+                .unwrap()
+        );
+        std::fs::remove_dir_all(dir).ok();
+    }
+
+    #[test]
+    fn idempotency_keys_replay_refuse_and_expire() {
+        let dir = std::env::temp_dir().join(format!("ivnn-idem-{}", uuid::Uuid::new_v4().simple()));
+        let clock = Arc::new(FakeClock(std::sync::atomic::AtomicI64::new(5_000_000)));
+        let s = SqliteStore::open_with(&dir, clock.clone(), LeasePolicy::default()).unwrap();
+        let scope = "POST /v1/datasets";
+        assert_eq!(
+            s.idempotency_begin("k", scope, "h1").unwrap(),
+            IdempotencyState::Fresh
+        );
+        assert_eq!(
+            s.idempotency_begin("k", scope, "h1").unwrap(),
+            IdempotencyState::InFlight
+        );
+        let resp = StoredResponse {
+            status: 201,
+            content_type: Some("application/json".into()),
+            location: Some("/v1/datasets/ds_1".into()),
+            body: b"{}".to_vec(),
+        };
+        s.idempotency_finish("k", scope, &resp).unwrap();
+        assert_eq!(
+            s.idempotency_begin("k", scope, "h1").unwrap(),
+            IdempotencyState::Done(resp)
+        );
+        assert_eq!(
+            s.idempotency_begin("k", scope, "h2").unwrap(),
+            IdempotencyState::Mismatch
+        );
+        // Another route is another scope.
+        assert_eq!(
+            s.idempotency_begin("k", "POST /v1/jobs", "h2").unwrap(),
+            IdempotencyState::Fresh
+        );
+        s.idempotency_abort("k", "POST /v1/jobs").unwrap();
+        assert_eq!(
+            s.idempotency_begin("k", "POST /v1/jobs", "h3").unwrap(),
+            IdempotencyState::Fresh
+        );
+        // After 24 h the key is forgotten.
+        clock
+            .0
+            .fetch_add(IDEMPOTENCY_TTL_MS + 1, std::sync::atomic::Ordering::SeqCst);
+        assert_eq!(
+            s.idempotency_begin("k", scope, "h2").unwrap(),
+            IdempotencyState::Fresh
+        );
         std::fs::remove_dir_all(dir).ok();
     }
 

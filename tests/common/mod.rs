@@ -154,6 +154,25 @@ impl Server {
         self.request_with(method, path, content_type, body, self.token.as_deref())
     }
 
+    /// As [`Server::request`] with extra headers.
+    pub fn request_headers(
+        &self,
+        method: &str,
+        path: &str,
+        content_type: Option<&str>,
+        body: Option<&[u8]>,
+        headers: &[(&str, &str)],
+    ) -> Resp {
+        self.send(
+            method,
+            path,
+            content_type,
+            body,
+            self.token.as_deref(),
+            headers,
+        )
+    }
+
     /// As [`Server::request`] with an explicit bearer token (or none).
     pub fn request_with(
         &self,
@@ -163,6 +182,18 @@ impl Server {
         body: Option<&[u8]>,
         token: Option<&str>,
     ) -> Resp {
+        self.send(method, path, content_type, body, token, &[])
+    }
+
+    fn send(
+        &self,
+        method: &str,
+        path: &str,
+        content_type: Option<&str>,
+        body: Option<&[u8]>,
+        token: Option<&str>,
+        headers: &[(&str, &str)],
+    ) -> Resp {
         let url = format!("{}{}", self.base, path);
         let mut builder = ureq::http::Request::builder().method(method).uri(&url);
         if let Some(ct) = content_type {
@@ -170,6 +201,9 @@ impl Server {
         }
         if let Some(t) = token {
             builder = builder.header("authorization", format!("Bearer {t}"));
+        }
+        for (k, v) in headers {
+            builder = builder.header(*k, *v);
         }
         let req = builder
             .body(body.map(<[u8]>::to_vec).unwrap_or_default())
