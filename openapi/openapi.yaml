@@ -476,8 +476,18 @@ paths:
           content:
             text/event-stream:
               schema:
-                type: string
-                description: 'Server-Sent Events; each `data:` line is a `Job` document.'
+                type: object
+                description: 'One Server-Sent Event (OpenAPI 3.1 has `schema` describe each event of a stream); its `data:` is a `Job` document as JSON.'
+                required: [event, data]
+                properties:
+                  event:
+                    type: string
+                    enum: [progress, end]
+                  data:
+                    type: string
+                    contentMediaType: application/json
+                    contentSchema:
+                      $ref: '#/components/schemas/Job'
               x-event-data-schema:
                 $ref: '#/components/schemas/Job'
               example: |
@@ -781,7 +791,8 @@ paths:
           content:
             application/yaml:
               schema:
-                type: string
+                type: object
+                description: The document, a YAML mapping.
 components:
   securitySchemes:
     bearerAuth:
@@ -1174,14 +1185,14 @@ components:
           items:
             type: number
         r:
-          type: array
+          type: [array, "null"]
           minItems: 3
           maxItems: 10000000
           description: Reference r(1..N), m. Needed for IV training with reference instruments.
           items:
             type: number
         name:
-          type: string
+          type: [string, "null"]
           description: A name for the dataset.
     Dataset:
       type: object

@@ -181,6 +181,14 @@ async fn upload(
     QueryParams(q): QueryParams<UploadQuery>,
     req: Request,
 ) -> Result<Response, ApiError> {
+    if let Some(ts) = q.ts
+        && !(ts.is_finite() && ts > 0.0)
+    {
+        return Err(ApiError::field(
+            "/ts",
+            "sample time must be positive and finite (s)",
+        ));
+    }
     let limit = req
         .extensions()
         .get::<BodyLimit>()

@@ -42,6 +42,12 @@ pub fn media_type(req: &Request) -> Option<String> {
 
 /// Decodes JSON, naming the failing field by JSON pointer.
 pub fn decode_json<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
+    // Every request body of this API is an object; serde would also take a positional array.
+    if let Some(first) = bytes.iter().find(|b| !b.is_ascii_whitespace())
+        && *first != b'{'
+    {
+        return Err(ApiError::field("", "the body must be a JSON object"));
+    }
     let de = &mut serde_json::Deserializer::from_slice(bytes);
     match serde_path_to_error::deserialize::<_, T>(de) {
         Ok(v) => Ok(v),
@@ -141,10 +147,21 @@ where
         let q = parts.uri.query().unwrap_or("");
         serde_urlencoded::from_str(q).map(QueryParams).map_err(|e| {
             let msg = e.to_string();
+            // Name the parameter: the unknown one, or the first that fails on its own (every
+            // query type here has only optional fields).
+            let pairs: Vec<(String, String)> = serde_urlencoded::from_str(q).unwrap_or_default();
             let field = msg
                 .strip_prefix("unknown field `")
                 .and_then(|r| r.split('`').next())
                 .map(|f| format!("/{f}"))
+                .or_else(|| {
+                    pairs.iter().find_map(|(k, v)| {
+                        let one = serde_urlencoded::to_string([(k, v)]).ok()?;
+                        serde_urlencoded::from_str::<T>(&one)
+                            .is_err()
+                            .then(|| format!("/{k}"))
+                    })
+                })
                 .unwrap_or_default();
             ApiError::Validation(vec![FieldError {
                 field,

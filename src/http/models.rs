@@ -122,7 +122,14 @@ async fn evaluate(
     let r = req.r;
     let f = blocking(move || -> Result<Vec<f64>, ApiError> {
         let (net, _) = resolve(app.store.as_ref(), &reference, "")?;
-        Ok(net.evaluate(&r))
+        let f = net.evaluate(&r);
+        match f.iter().position(|v| !v.is_finite()) {
+            Some(i) => Err(ApiError::field(
+                format!("/r/{i}"),
+                "the model's output overflows here; the reference is far outside what it was trained on",
+            )),
+            None => Ok(f),
+        }
     })
     .await?;
     Ok(Json(EvaluateResponse { f }))
