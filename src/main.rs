@@ -32,8 +32,8 @@ enum Command {
         #[arg(long, default_value = "ivnn-study")]
         out: std::path::PathBuf,
         /// Training threads (default: the number of cores).
-        #[arg(long = "threads", value_name = "N")]
-        threads: Option<usize>,
+        #[arg(long, value_name = "N")]
+        workers: Option<usize>,
         /// Seed all run seeds derive from (and phi0's init seed).
         #[arg(long, default_value_t = 1)]
         seed: u64,
@@ -58,12 +58,10 @@ fn main() -> ExitCode {
         Command::Reproduce {
             quick,
             out,
-            threads,
+            workers,
             seed,
         } => {
-            let workers = threads
-                .or(cli.config.workers)
-                .unwrap_or_else(|| cli.config.worker_count());
+            let workers = workers.unwrap_or_else(|| cli.config.worker_count());
             reproduce(quick, &out, workers, seed)
         }
         Command::Simulate { sigma, seed } => {
