@@ -132,6 +132,7 @@ paths:
       parameters:
         - $ref: '#/components/parameters/UploadTs'
         - $ref: '#/components/parameters/UploadName'
+        - $ref: '#/components/parameters/IdempotencyKey'
       requestBody:
         required: true
         content:
@@ -248,6 +249,8 @@ paths:
         `f` (N). Every field is optional and defaults to the paper's setting (an empty
         object `{}` simulates the paper's noiseless experiment, N = 5435 samples at
         ts = 1 ms). The settings used are stored in the dataset's `simulation`.
+      parameters:
+        - $ref: '#/components/parameters/IdempotencyKey'
       requestBody:
         required: true
         content:
@@ -324,6 +327,8 @@ paths:
         stored dataset (`dataset_id`) or an inline `simulation`, which is run and stored as
         a dataset first (exactly one of the two). Answers `429` with `Retry-After` when
         `--max-queue` jobs are queued already.
+      parameters:
+        - $ref: '#/components/parameters/IdempotencyKey'
       requestBody:
         required: true
         content:
@@ -513,6 +518,8 @@ paths:
         Computes the feedforward `f = F(r)` (N) of a model — given inline or as the result
         of a succeeded job — on the reference samples `r` (m). Values before the start are
         padded with `r(1)`, so `f` has the length of `r`.
+      parameters:
+        - $ref: '#/components/parameters/IdempotencyKey'
       requestBody:
         required: true
         content:
@@ -564,6 +571,8 @@ paths:
         (11 noise levels x 20 realizations x LS and IV: 440 runs). Nothing is stored when
         the request is invalid. Answers `429` with `Retry-After` when the study's jobs
         (runs + 1) do not fit under `--max-queue` besides the jobs queued already.
+      parameters:
+        - $ref: '#/components/parameters/IdempotencyKey'
       requestBody:
         required: true
         content:
@@ -803,6 +812,19 @@ components:
         (or `IVNN_API_TOKEN`); then send `Authorization: Bearer T`. Without a configured
         token the header is not needed (and ignored).
   parameters:
+    IdempotencyKey:
+      name: Idempotency-Key
+      in: header
+      required: false
+      description: |
+        Makes the POST safe to retry (IETF Idempotency-Key draft): a retry with the same key and
+        the same body gets the first response again, with `Idempotent-Replayed: true`, and
+        creates nothing; the same key with another body is answered 422; a retry while the first
+        request still runs is answered 409. Keys are kept 24 h; server errors are not kept.
+      schema:
+        type: string
+        minLength: 1
+        maxLength: 255
     Id:
       name: id
       in: path
