@@ -1,6 +1,7 @@
 # syntax=docker/dockerfile:1
 # Build: docker build -t ivnn .
 # Run:   docker run -p 8080:8080 -v ivnn-data:/data -e IVNN_API_TOKEN=change-me ivnn
+# (a non-loopback bind without a token is refused; IVNN_INSECURE_NO_AUTH=true opts out)
 
 FROM rust:1.95-bookworm AS build
 WORKDIR /src
