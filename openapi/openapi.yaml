@@ -1207,14 +1207,14 @@ components:
           items:
             type: number
         r:
-          type: [array, "null"]
+          type: array
           minItems: 3
           maxItems: 10000000
           description: Reference r(1..N), m. Needed for IV training with reference instruments.
           items:
             type: number
         name:
-          type: [string, "null"]
+          type: string
           description: A name for the dataset.
     Dataset:
       type: object

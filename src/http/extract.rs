@@ -48,6 +48,17 @@ pub fn decode_json<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
     {
         return Err(ApiError::field("", "the body must be a JSON object"));
     }
+    // An explicit `null` is refused rather than read as "absent": the contract has no
+    // nullable request fields. A quick scan finds one; only then is the body parsed to name it.
+    if has_null_literal(bytes)
+        && let Ok(v) = serde_json::from_slice::<serde_json::Value>(bytes)
+        && let Some(at) = first_null(&v, String::new())
+    {
+        return Err(ApiError::field(
+            at,
+            "null is not allowed here; omit the field instead",
+        ));
+    }
     let de = &mut serde_json::Deserializer::from_slice(bytes);
     match serde_path_to_error::deserialize::<_, T>(de) {
         Ok(v) => Ok(v),
@@ -69,6 +80,43 @@ pub fn decode_json<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
                 _ => ApiError::Malformed(fe),
             })
         }
+    }
+}
+
+/// Whether the JSON text has a `null` literal outside strings.
+fn has_null_literal(bytes: &[u8]) -> bool {
+    let mut in_str = false;
+    let mut esc = false;
+    for (i, &b) in bytes.iter().enumerate() {
+        if in_str {
+            if esc {
+                esc = false;
+            } else if b == b'\\' {
+                esc = true;
+            } else if b == b'"' {
+                in_str = false;
+            }
+        } else if b == b'"' {
+            in_str = true;
+        } else if b == b'n' && bytes[i..].starts_with(b"null") {
+            return true;
+        }
+    }
+    false
+}
+
+/// JSON pointer of the first `null` in a document.
+fn first_null(v: &serde_json::Value, at: String) -> Option<String> {
+    match v {
+        serde_json::Value::Null => Some(at),
+        serde_json::Value::Array(a) => a
+            .iter()
+            .enumerate()
+            .find_map(|(i, x)| first_null(x, format!("{at}/{i}"))),
+        serde_json::Value::Object(o) => o
+            .iter()
+            .find_map(|(k, x)| first_null(x, format!("{at}/{}", escape(k)))),
+        _ => None,
     }
 }
 
