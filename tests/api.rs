@@ -605,3 +605,35 @@ fn refuses_a_public_bind_without_a_token() {
     let s = Server::start_in(&dir, &["--insecure-no-auth"]);
     assert_eq!(s.get("/healthz").status, 200);
 }
+
+#[test]
+fn a_full_queue_is_not_replayed_for_an_idempotency_key() {
+    let s = Server::start(&["--workers", "1", "--max-queue", "1"]);
+    let ds = s.post("/v1/simulations", &short_sim(0.0, 0)).json();
+    let id = ds["id"].as_str().unwrap();
+    let first = s.post("/v1/jobs", &long_job(id)).json();
+    s.wait_until(
+        first["id"].as_str().unwrap(),
+        Duration::from_secs(30),
+        |j| j["status"] == "running",
+    );
+    assert_eq!(s.post("/v1/jobs", &long_job(id)).status, 202);
+    let body = long_job(id).to_string();
+    let send = || {
+        s.request_headers(
+            "POST",
+            "/v1/jobs",
+            Some("application/json"),
+            Some(body.as_bytes()),
+            &[("idempotency-key", "busy")],
+        )
+    };
+    let busy = send();
+    busy.assert_problem(429, None);
+    assert!(busy.retry_after.is_some());
+    // Once there is room, the same key runs the request instead of replaying the 429.
+    for j in s.get("/v1/jobs").json()["items"].as_array().unwrap() {
+        s.delete(&format!("/v1/jobs/{}", j["id"].as_str().unwrap()));
+    }
+    assert_eq!(send().status, 202);
+}

@@ -1,7 +1,7 @@
 //! `Idempotency-Key` on the POSTs that create something (IETF draft): the same key and body
 //! replay the first response (`Idempotent-Replayed: true`); the same key with another body
 //! is `422`; a retry while the first request still runs is `409`. Keys expire after 24 h.
-//! Server errors are not stored, so a retry after a 5xx runs again.
+//! Server errors, 408 and 429 are not stored, so a retry after them runs again.
 
 use axum::body::{Body, to_bytes};
 use axum::extract::{Request, State};
@@ -93,9 +93,11 @@ pub async fn idempotency(State(app): State<AppState>, req: Request, next: Next) 
                 body: rbytes.to_vec(),
             };
             let store = app.store.clone();
-            // Server errors and timeouts are not answers to keep: a retry must run again.
+            // Server errors, timeouts and a full queue are not answers to keep: they say
+            // "not now", so a retry must run again.
             let server_error = rparts.status.is_server_error()
-                || rparts.status == axum::http::StatusCode::REQUEST_TIMEOUT;
+                || rparts.status == axum::http::StatusCode::REQUEST_TIMEOUT
+                || rparts.status == axum::http::StatusCode::TOO_MANY_REQUESTS;
             let outcome = blocking(move || {
                 if server_error {
                     store.idempotency_abort(&key, &scope)
