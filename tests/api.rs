@@ -486,18 +486,26 @@ fn sigterm_gives_running_jobs_back_to_the_queue() {
     );
 }
 
-#[test]
-fn full_queue_answers_429_with_retry_after() {
+/// A server with `--max-queue 1`, one job running and one queued: the next job is refused.
+/// Returns the server and the dataset id.
+fn full_queue() -> (Server, String) {
     let s = Server::start(&["--workers", "1", "--max-queue", "1"]);
     let ds = s.post("/v1/simulations", &short_sim(0.0, 0)).json();
-    let id = ds["id"].as_str().unwrap();
-    let first = s.post("/v1/jobs", &long_job(id)).json();
+    let id = ds["id"].as_str().unwrap().to_string();
+    let first = s.post("/v1/jobs", &long_job(&id)).json();
     s.wait_until(
         first["id"].as_str().unwrap(),
         Duration::from_secs(30),
         |j| j["status"] == "running",
     );
-    assert_eq!(s.post("/v1/jobs", &long_job(id)).status, 202);
+    assert_eq!(s.post("/v1/jobs", &long_job(&id)).status, 202);
+    (s, id)
+}
+
+#[test]
+fn full_queue_answers_429_with_retry_after() {
+    let (s, id) = full_queue();
+    let id = id.as_str();
     let third = s.post("/v1/jobs", &long_job(id));
     third.assert_problem(429, None);
     assert!(third.retry_after.is_some());
@@ -608,16 +616,8 @@ fn refuses_a_public_bind_without_a_token() {
 
 #[test]
 fn a_full_queue_is_not_replayed_for_an_idempotency_key() {
-    let s = Server::start(&["--workers", "1", "--max-queue", "1"]);
-    let ds = s.post("/v1/simulations", &short_sim(0.0, 0)).json();
-    let id = ds["id"].as_str().unwrap();
-    let first = s.post("/v1/jobs", &long_job(id)).json();
-    s.wait_until(
-        first["id"].as_str().unwrap(),
-        Duration::from_secs(30),
-        |j| j["status"] == "running",
-    );
-    assert_eq!(s.post("/v1/jobs", &long_job(id)).status, 202);
+    let (s, id) = full_queue();
+    let id = id.as_str();
     let body = long_job(id).to_string();
     let send = || {
         s.request_headers(

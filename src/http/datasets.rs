@@ -260,15 +260,7 @@ async fn list(
     QueryParams(q): QueryParams<PageQuery>,
 ) -> Result<Json<Page<DatasetMeta>>, ApiError> {
     let limit = q.limit()?;
-    let after = q.after.clone();
-    if let Some(a) = &after
-        && app.store.get_dataset(a)?.is_none()
-    {
-        return Err(ApiError::field(
-            "/after",
-            format!("no dataset {a}: pass the next_after of the previous page"),
-        ));
-    }
+    let after = q.cursor("dataset", |a| Ok(app.store.get_dataset(a)?.is_some()))?;
     let items = blocking(move || app.store.list_datasets(after.as_deref(), limit + 1)).await?;
     Ok(Json(Page::new(items, limit, |d| d.id.clone())))
 }

@@ -437,12 +437,7 @@ async fn submit(
     let state = app.clone();
     let job = blocking(move || -> Result<JobRecord, ApiError> {
         let store = state.store.as_ref();
-        let queued = store
-            .count_jobs()?
-            .into_iter()
-            .find(|(s, _)| *s == JobStatus::Queued)
-            .map_or(0, |(_, n)| n);
-        if queued as usize >= max_queue {
+        if super::queued_jobs(store)? >= max_queue {
             return Err(ApiError::QueueFull {
                 retry_after: 5,
                 max_queue,
@@ -479,15 +474,7 @@ async fn list(
     QueryParams(q): QueryParams<PageQuery>,
 ) -> Result<Json<Page<JobView>>, ApiError> {
     let limit = q.limit()?;
-    let after = q.after.clone();
-    if let Some(a) = &after
-        && app.store.get_job(a)?.is_none()
-    {
-        return Err(ApiError::field(
-            "/after",
-            format!("no job {a}: pass the next_after of the previous page"),
-        ));
-    }
+    let after = q.cursor("job", |a| Ok(app.store.get_job(a)?.is_some()))?;
     let items = blocking(move || app.store.list_jobs(after.as_deref(), limit + 1)).await?;
     let page = Page::new(items, limit, |j| j.id.clone());
     Ok(Json(page.map(JobView::from)))

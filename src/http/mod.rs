@@ -45,6 +45,15 @@ pub struct AppState {
     pub shutdown: tokio::sync::watch::Receiver<bool>,
 }
 
+/// Jobs waiting for a worker (what `--max-queue` bounds).
+pub fn queued_jobs(store: &dyn Store) -> Result<usize, ApiError> {
+    Ok(store
+        .count_jobs()?
+        .into_iter()
+        .find(|(s, _)| *s == crate::store::JobStatus::Queued)
+        .map_or(0, |(_, n)| n as usize))
+}
+
 /// Runs a blocking store or compute call off the async runtime's threads.
 pub async fn blocking<T, E>(
     f: impl FnOnce() -> Result<T, E> + Send + 'static,
@@ -73,6 +82,22 @@ pub struct PageQuery {
 }
 
 impl PageQuery {
+    /// The `after` cursor, refused when it names nothing (`exists` looks it up), so a
+    /// stale cursor cannot silently restart the listing from the first page.
+    pub fn cursor(
+        &self,
+        what: &str,
+        exists: impl FnOnce(&str) -> Result<bool, crate::store::StoreError>,
+    ) -> Result<Option<String>, ApiError> {
+        match &self.after {
+            Some(a) if !exists(a)? => Err(ApiError::field(
+                "/after",
+                format!("no {what} {a}: pass the next_after of the previous page"),
+            )),
+            other => Ok(other.clone()),
+        }
+    }
+
     /// The checked page size.
     pub fn limit(&self) -> Result<usize, ApiError> {
         match self.limit {

@@ -105,12 +105,7 @@ fn create_study(
         ));
     }
     let runs = spec.runs();
-    let queued = store
-        .count_jobs()?
-        .into_iter()
-        .find(|(s, _)| *s == JobStatus::Queued)
-        .map_or(0, |(_, n)| n as usize);
-    if queued + runs.len() + 1 > max_queue {
+    if super::queued_jobs(store)? + runs.len() + 1 > max_queue {
         return Err(ApiError::QueueFull {
             retry_after: 30,
             max_queue,
