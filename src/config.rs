@@ -37,6 +37,17 @@ pub struct Config {
     /// Seconds a request may take before it is answered 408 (event streams excepted).
     #[arg(long, env = "IVNN_REQUEST_TIMEOUT", default_value_t = 60)]
     pub request_timeout: u64,
+    /// Seconds a client has to send a request's headers (and the longest a keep-alive
+    /// connection may sit idle); a client trickling them is disconnected.
+    #[arg(long, env = "IVNN_HEADER_READ_TIMEOUT", default_value_t = 30)]
+    pub header_read_timeout: u64,
+    /// Most HTTP connections served at once; further clients wait to be accepted.
+    #[arg(long, env = "IVNN_MAX_CONNECTIONS", default_value_t = 1024)]
+    pub max_connections: usize,
+    /// Seconds from SIGTERM until the process exits at the latest: requests in flight may
+    /// finish and running jobs go back to the queue within it.
+    #[arg(long, env = "IVNN_SHUTDOWN_GRACE", default_value_t = 10)]
+    pub shutdown_grace: u64,
 }
 
 impl Config {

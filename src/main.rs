@@ -203,27 +203,46 @@ async fn run(config: Config) -> Result<(), String> {
     let addr = listener.local_addr().map_err(|e| e.to_string())?;
     let workers = config.worker_count();
     let pool = ivnn::jobs::WorkerPool::start(Arc::clone(&store), workers);
+    let grace = std::time::Duration::from_secs(config.shutdown_grace);
+    let limits = ivnn::http::server::ConnectionLimits {
+        header_read_timeout: std::time::Duration::from_secs(config.header_read_timeout.max(1)),
+        max_connections: config.max_connections,
+        grace,
+    };
     let (tx, rx) = tokio::sync::watch::channel(false);
     let state = ivnn::http::AppState {
         store,
         pool: Arc::clone(&pool),
         config: Arc::new(config),
-        shutdown: rx,
+        shutdown: rx.clone(),
     };
     let app = ivnn::http::app(state);
     // Tests and operators read this line to learn the port (with --bind 127.0.0.1:0).
     println!("ivnn listening on http://{addr}");
     tracing::info!(%addr, workers, "serving");
-    let served = axum::serve(listener, app)
-        .with_graceful_shutdown(async move {
-            shutdown_signal().await;
-            tracing::info!("shutting down: no new requests, ending event streams");
-            let _ = tx.send(true);
-        })
-        .await;
-    tracing::info!("giving running jobs back to the queue");
-    let _ = tokio::task::spawn_blocking(move || pool.shutdown()).await;
-    served.map_err(|e| e.to_string())
+    tokio::spawn(async move {
+        shutdown_signal().await;
+        tracing::info!(
+            grace_s = grace.as_secs(),
+            "shutting down: no new requests, ending event streams, giving running jobs back"
+        );
+        let _ = tx.send(true);
+    });
+    // The workers stop while the connections drain; both are bounded by the grace period.
+    let mut down = rx.clone();
+    let workers_stopped = tokio::spawn(async move {
+        let _ = down.wait_for(|d| *d).await;
+        tokio::task::spawn_blocking(move || pool.shutdown_within(grace)).await
+    });
+    ivnn::http::server::serve(listener, app, limits, rx).await;
+    match workers_stopped.await {
+        Ok(Ok(forced)) if !forced.is_empty() => {
+            tracing::warn!(jobs = ?forced, "gave jobs back to the queue mid-iteration");
+        }
+        Ok(Ok(_)) => tracing::info!("running jobs are back in the queue"),
+        Ok(Err(e)) | Err(e) => return Err(format!("stopping the workers failed: {e}")),
+    }
+    Ok(())
 }
 
 async fn shutdown_signal() {

@@ -7,6 +7,7 @@ pub mod extract;
 pub mod idempotency;
 pub mod jobs;
 pub mod models;
+pub mod server;
 pub mod simulations;
 pub mod studies;
 

@@ -18,10 +18,16 @@ use spec::JobSpec;
 /// How often a running job's progress is written to the store.
 pub const PROGRESS_INTERVAL: Duration = Duration::from_millis(250);
 
+/// A job a worker is training: its cancellation flag and the attempt it holds the lease by.
+struct Running {
+    cancel: Arc<AtomicBool>,
+    attempt: u32,
+}
+
 /// The worker pool and the cancellation flags of running jobs.
 pub struct WorkerPool {
     store: Arc<dyn Store>,
-    running: Mutex<HashMap<String, Arc<AtomicBool>>>,
+    running: Mutex<HashMap<String, Running>>,
     wake: (Mutex<u64>, Condvar),
     shutdown: AtomicBool,
     handles: Mutex<Vec<JoinHandle<()>>>,
@@ -66,8 +72,8 @@ impl WorkerPool {
 
     /// Asks a running job to stop at its next iteration.
     pub fn cancel(&self, id: &str) {
-        if let Some(flag) = self.lock_running().get(id) {
-            flag.store(true, Ordering::Relaxed);
+        if let Some(run) = self.lock_running().get(id) {
+            run.cancel.store(true, Ordering::Relaxed);
         }
     }
 
@@ -81,14 +87,55 @@ impl WorkerPool {
     pub fn shutdown(&self) {
         self.shutdown.store(true, Ordering::SeqCst);
         self.notify();
-        let handles: Vec<_> =
-            std::mem::take(&mut *self.handles.lock().unwrap_or_else(|p| p.into_inner()));
-        for h in handles {
+        for h in self.take_handles() {
             let _ = h.join();
         }
     }
 
-    fn lock_running(&self) -> std::sync::MutexGuard<'_, HashMap<String, Arc<AtomicBool>>> {
+    /// Stops the workers within `grace`: running jobs stop at their next iteration and go
+    /// back to the queue; a job still running when `grace` is over (an iteration longer than
+    /// the grace period) is given back to the queue by the store directly, fenced by its
+    /// attempt, so whatever its worker writes later is refused. Returns the ids given back
+    /// that way; worker threads still busy are left to end with the process.
+    pub fn shutdown_within(&self, grace: Duration) -> Vec<String> {
+        self.shutdown.store(true, Ordering::SeqCst);
+        self.notify();
+        let deadline = std::time::Instant::now() + grace;
+        let mut handles = self.take_handles();
+        loop {
+            handles.retain(|h| !h.is_finished());
+            if handles.is_empty() || std::time::Instant::now() >= deadline {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let stuck: Vec<(String, u32)> = self
+            .lock_running()
+            .iter()
+            .map(|(id, run)| (id.clone(), run.attempt))
+            .collect();
+        let mut released = Vec::new();
+        for (id, attempt) in stuck {
+            match self.store.release_job(&id, attempt) {
+                Ok(true) => {
+                    tracing::warn!(job = %id, attempt, "grace period over: job given back to the queue mid-iteration");
+                    released.push(id);
+                }
+                Ok(false) => {} // it ended (or was released) in the meantime
+                Err(e) => {
+                    tracing::error!(job = %id, error = %e, "could not give a job back; its lease will expire")
+                }
+            }
+        }
+        *self.handles.lock().unwrap_or_else(|p| p.into_inner()) = handles;
+        released
+    }
+
+    fn take_handles(&self) -> Vec<JoinHandle<()>> {
+        std::mem::take(&mut *self.handles.lock().unwrap_or_else(|p| p.into_inner()))
+    }
+
+    fn lock_running(&self) -> std::sync::MutexGuard<'_, HashMap<String, Running>> {
         self.running.lock().unwrap_or_else(|p| p.into_inner())
     }
 
@@ -116,8 +163,13 @@ impl WorkerPool {
         let span = tracing::info_span!("job", id = %job.id, attempt = job.attempt);
         let _enter = span.enter();
         let flag = Arc::new(AtomicBool::new(job.cancel_requested));
-        self.lock_running()
-            .insert(job.id.clone(), Arc::clone(&flag));
+        self.lock_running().insert(
+            job.id.clone(),
+            Running {
+                cancel: Arc::clone(&flag),
+                attempt: job.attempt,
+            },
+        );
         tracing::info!("training started");
         let outcome = match serde_json::from_value::<JobSpec>(job.spec.clone()) {
             Ok(spec) => runner::run(
