@@ -26,14 +26,16 @@ info:
     **Conventions.**
     - Request bodies are `application/json` (a dataset upload may also be `text/csv`).
       Unknown fields are rejected with `422` wherever a schema below says
-      `additionalProperties: false`. In requests, an optional field given as `null` is
-      treated as absent.
+      `additionalProperties: false`. Request fields are never nullable: an explicit `null`
+      is refused with `422` naming it; omit an optional field instead.
     - Errors are RFC 9457 `application/problem+json` documents (`Problem`); validation
       errors (`400`, `422`) carry a list of `{field, reason}` where `field` is a JSON pointer
       into the request body (or `/name` of a query parameter; empty for the whole body).
       Bad input changes nothing.
     - A request that exceeds the request timeout (`--request-timeout`, default 60 s; event
-      streams excepted) is answered `408` problem+json. An undocumented method on a
+      streams excepted) is answered `408` problem+json, and then nothing of it is stored
+      (a request whose write had begun is answered with its result instead), so a retry
+      is safe. An undocumented method on a
       documented path is answered `405` problem+json with an `Allow` header listing the
       path's methods (`HEAD` is answered like `GET`, without a body); any undocumented
       path is answered `404` problem+json. These global answers are listed under
@@ -973,7 +975,7 @@ components:
                   type:
                     const: https://ivnn.dev/problems/not-found
     RequestTimeout:
-      description: The request took longer than `--request-timeout` seconds (default 60); its work may still finish.
+      description: The request took longer than `--request-timeout` seconds (default 60); nothing it would have created or changed was stored.
       headers:
         x-request-id:
           $ref: '#/components/headers/RequestId'

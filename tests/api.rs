@@ -637,3 +637,28 @@ fn a_full_queue_is_not_replayed_for_an_idempotency_key() {
     }
     assert_eq!(send().status, 202);
 }
+
+#[test]
+fn a_timed_out_request_stores_nothing() {
+    // Creating a study of 100 realizations simulates 1100 datasets: about 5 s of work, so
+    // the 1 s request timeout answers 408 first. That 408 must mean "nothing stored": the
+    // creation stops and writes none of its datasets or jobs (without the write gate it
+    // would finish in the background and leave a study the client was told failed).
+    let s = Server::start(&["--request-timeout", "1", "--max-queue", "100000"]);
+    let t0 = std::time::Instant::now();
+    let r = s.post("/v1/studies", &json!({"realizations": 100}));
+    r.assert_problem(408, None);
+    assert!(t0.elapsed() < Duration::from_secs(3), "{:?}", t0.elapsed());
+    std::thread::sleep(Duration::from_secs(6));
+    assert_eq!(count_datasets(&s), 0);
+    assert_eq!(
+        s.get("/v1/jobs").json()["items"].as_array().unwrap().len(),
+        0
+    );
+    // A request that starts writing before the deadline is answered with its result.
+    let r = s.post(
+        "/v1/studies",
+        &json!({"realizations": 1, "sigmas": [0.001]}),
+    );
+    assert_eq!(r.status, 202, "{}", r.json());
+}

@@ -9,7 +9,7 @@ use serde::Deserialize;
 
 use super::error::{ApiError, FieldError};
 use super::extract::{BodyLimit, QueryParams, body_bytes, decode_json, media_type};
-use super::{AppState, Page, PageQuery, blocking};
+use super::{AppState, Page, PageQuery, WriteGate, blocking};
 use crate::store::{DatasetMeta, DatasetSource, DeleteOutcome, NewDataset};
 
 /// Most samples per dataset column (10 million: 2.8 h at 1 kHz, 80 MB per column).
@@ -178,6 +178,7 @@ fn ts_from_t(t: &[f64]) -> Result<f64, ApiError> {
 
 async fn upload(
     State(app): State<AppState>,
+    gate: WriteGate,
     QueryParams(q): QueryParams<UploadQuery>,
     req: Request,
 ) -> Result<Response, ApiError> {
@@ -232,6 +233,7 @@ async fn upload(
         }
     };
     validate_columns(ts, &columns)?;
+    gate.enter_or_timeout()?;
     let meta = blocking(move || {
         app.store.insert_dataset(NewDataset {
             name,
@@ -308,9 +310,11 @@ async fn show(
 
 async fn remove(
     State(app): State<AppState>,
+    gate: WriteGate,
     Path(id): Path<String>,
 ) -> Result<StatusCode, ApiError> {
     let key = id.clone();
+    gate.enter_or_timeout()?;
     match blocking(move || app.store.delete_dataset(&key)).await? {
         DeleteOutcome::Deleted => Ok(StatusCode::NO_CONTENT),
         DeleteOutcome::NotFound => Err(ApiError::NotFound(format!("dataset {id}"))),

@@ -17,10 +17,12 @@ use super::error::{ApiError, FieldError};
 use super::extract::{JsonBody, QueryParams};
 use super::models::{ModelRef, job_model, network_from, resolve};
 use super::simulations::SimulationRequest;
-use super::{AppState, Page, PageQuery, blocking};
+use super::{AppState, Page, PageQuery, WriteGate, blocking};
 use crate::jobs::spec::{CriterionKind, InitSpec, InstrumentSpec, JobSpec};
 use crate::nn::{InputTransform, ModelDocument, Network};
-use crate::store::{CancelOutcome, JobProgress, JobRecord, JobStatus, NewJob, Store};
+use crate::store::{
+    CancelOutcome, JobProgress, JobRecord, JobStatus, NewBatch, NewJob, Store, StoreError, new_id,
+};
 use crate::train::{InstrumentKind, LmOptions};
 
 /// The routes that answer at once.
@@ -431,6 +433,7 @@ fn resolve_request(
 
 async fn submit(
     State(app): State<AppState>,
+    gate: WriteGate,
     JsonBody(req): JsonBody<JobRequest>,
 ) -> Result<Response, ApiError> {
     let max_queue = app.config.max_queue;
@@ -444,19 +447,40 @@ async fn submit(
             });
         }
         let (mut spec, simulated) = resolve_request(store, req)?;
+        // An inline simulation's dataset and the job are written together or not at all.
+        let mut batch = NewBatch {
+            max_queued: Some(max_queue),
+            ..NewBatch::default()
+        };
         if let Some(ds) = simulated {
-            spec.dataset_id = store.insert_dataset(ds)?.id;
+            spec.dataset_id = new_id("ds");
+            batch.datasets.push((spec.dataset_id.clone(), ds));
         }
-        let job = store.insert_job(NewJob {
-            criterion: spec.criterion.as_str().to_string(),
-            dataset_id: spec.dataset_id.clone(),
-            uses: spec.datasets(),
-            spec: serde_json::to_value(&spec).map_err(|e| ApiError::Internal(e.to_string()))?,
-            max_iterations: spec.optimizer.max_iterations,
-            depends_on: None,
-            study_id: None,
-        })?;
-        Ok(job)
+        batch.jobs.push((
+            new_id("job"),
+            NewJob {
+                criterion: spec.criterion.as_str().to_string(),
+                dataset_id: spec.dataset_id.clone(),
+                uses: spec.datasets(),
+                spec: serde_json::to_value(&spec).map_err(|e| ApiError::Internal(e.to_string()))?,
+                max_iterations: spec.optimizer.max_iterations,
+                depends_on: None,
+                study_id: None,
+            },
+        ));
+        gate.enter_or_timeout()?;
+        match store.write_batch(batch) {
+            Ok(b) => b
+                .jobs
+                .into_iter()
+                .next()
+                .ok_or_else(|| ApiError::Internal("a written batch lost its job".into())),
+            Err(StoreError::QueueFull { max, .. }) => Err(ApiError::QueueFull {
+                retry_after: 5,
+                max_queue: max,
+            }),
+            Err(e) => Err(e.into()),
+        }
     })
     .await?;
     app.pool.notify();
@@ -513,9 +537,14 @@ async fn result(State(app): State<AppState>, Path(id): Path<String>) -> Result<R
     }
 }
 
-async fn cancel(State(app): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
+async fn cancel(
+    State(app): State<AppState>,
+    gate: WriteGate,
+    Path(id): Path<String>,
+) -> Result<Response, ApiError> {
     let store = app.store.clone();
     let key = id.clone();
+    gate.enter_or_timeout()?;
     match blocking(move || store.request_cancel(&key)).await? {
         CancelOutcome::NotFound => Err(ApiError::NotFound(format!("job {id}"))),
         CancelOutcome::Accepted(job) => {

@@ -70,6 +70,92 @@ where
     }
 }
 
+/// Decides, for a request under the request timeout, whether it answers 408 or writes:
+/// a handler calls [`WriteGate::enter`] right before its store write, and once it has, the
+/// timeout waits for the write and its response instead of answering 408. So a 408 always
+/// means nothing was stored, and a retry (with the same Idempotency-Key or without) cannot
+/// create a duplicate.
+#[derive(Clone, Debug, Default)]
+pub struct WriteGate(Arc<std::sync::atomic::AtomicU8>);
+
+impl WriteGate {
+    const OPEN: u8 = 0;
+    const WRITING: u8 = 1;
+    const EXPIRED: u8 = 2;
+
+    /// Claims the right to write; false when the request already timed out (its 408 is
+    /// sent, so the handler must write nothing).
+    pub fn enter(&self) -> bool {
+        self.swap_from_open(Self::WRITING) || self.state() == Self::WRITING
+    }
+
+    /// Whether the request timed out: long computations stop early.
+    pub fn expired(&self) -> bool {
+        self.state() == Self::EXPIRED
+    }
+
+    /// The timeout fired: true when no write has started, so 408 may be answered.
+    fn expire(&self) -> bool {
+        self.swap_from_open(Self::EXPIRED)
+    }
+
+    fn state(&self) -> u8 {
+        self.0.load(std::sync::atomic::Ordering::SeqCst)
+    }
+
+    fn swap_from_open(&self, to: u8) -> bool {
+        use std::sync::atomic::Ordering::SeqCst;
+        self.0
+            .compare_exchange(Self::OPEN, to, SeqCst, SeqCst)
+            .is_ok()
+    }
+
+    /// Fails with the timeout's error when the request already timed out.
+    pub fn enter_or_timeout(&self) -> Result<(), ApiError> {
+        if self.enter() {
+            Ok(())
+        } else {
+            Err(ApiError::Internal(
+                "the request timed out before its write".into(),
+            ))
+        }
+    }
+}
+
+impl<S: Send + Sync> axum::extract::FromRequestParts<S> for WriteGate {
+    type Rejection = std::convert::Infallible;
+
+    async fn from_request_parts(
+        parts: &mut axum::http::request::Parts,
+        _: &S,
+    ) -> Result<Self, Self::Rejection> {
+        // Outside the timeout layer (never, for write routes) an open gate of its own.
+        Ok(parts
+            .extensions
+            .get::<WriteGate>()
+            .cloned()
+            .unwrap_or_default())
+    }
+}
+
+/// Answers 408 after `timeout` unless the handler has begun its write (see [`WriteGate`]).
+async fn request_timeout(timeout: Duration, mut req: Request, next: Next) -> Response {
+    let gate = WriteGate::default();
+    req.extensions_mut().insert(gate.clone());
+    let handler = next.run(req);
+    tokio::pin!(handler);
+    tokio::select! {
+        resp = &mut handler => resp,
+        _ = tokio::time::sleep(timeout) => {
+            if gate.expire() {
+                ApiError::Timeout(timeout.as_secs()).into_response()
+            } else {
+                handler.await
+            }
+        }
+    }
+}
+
 /// Cursor pagination: `?limit=N&after=ID`.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -146,14 +232,9 @@ pub fn app(state: AppState) -> Router {
         .merge(jobs::router())
         .merge(models::router())
         .merge(studies::router())
-        .layer(middleware::from_fn(
-            move |req: Request, next: Next| async move {
-                match tokio::time::timeout(timeout, next.run(req)).await {
-                    Ok(resp) => resp,
-                    Err(_) => ApiError::Timeout(timeout.as_secs()).into_response(),
-                }
-            },
-        ))
+        .layer(middleware::from_fn(move |req: Request, next: Next| {
+            request_timeout(timeout, req, next)
+        }))
         .route_layer(middleware::from_fn_with_state(
             state.clone(),
             idempotency::idempotency,

@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 use super::error::ApiError;
 use super::extract::JsonBody;
 use super::models::{ModelRef, resolve};
-use super::{AppState, blocking};
+use super::{AppState, WriteGate, blocking};
 use crate::control::PlantParams;
 use crate::control::TransferFunction;
 use crate::control::simulation::{DisturbanceSpec, ReferenceSpec, SimulationSpec};
@@ -133,10 +133,12 @@ pub fn run(
 
 async fn simulate(
     State(app): State<AppState>,
+    gate: WriteGate,
     JsonBody(req): JsonBody<SimulationRequest>,
 ) -> Result<Response, ApiError> {
     let meta = blocking(move || -> Result<_, ApiError> {
         let ds = run(app.store.as_ref(), &req, "")?;
+        gate.enter_or_timeout()?;
         Ok(app.store.insert_dataset(ds)?)
     })
     .await?;

@@ -12,11 +12,12 @@ use serde::Serialize;
 
 use super::error::ApiError;
 use super::extract::JsonBody;
-use super::{AppState, blocking};
+use super::{AppState, WriteGate, blocking};
 use crate::jobs::spec::{CriterionKind, InitSpec, JobMetrics, JobSpec, StudyRun};
 use crate::nn::{InputTransform, Network};
 use crate::store::{
-    DatasetSource, JobStatus, NewDataset, NewJob, NewStudy, Store, StudyRecord, new_id,
+    Batch, DatasetSource, JobStatus, NewBatch, NewDataset, NewJob, NewStudy, Store, StoreError,
+    StudyRecord, new_id,
 };
 use crate::study::figures::{Figure, render};
 use crate::study::{PlannedRun, Row, StudySpec, Summary, summarize};
@@ -81,6 +82,7 @@ fn create_study(
     store: &dyn Store,
     spec: StudySpec,
     max_queue: usize,
+    gate: &WriteGate,
 ) -> Result<StudyRecord, ApiError> {
     spec.validate().map_err(|(f, r)| ApiError::field(f, r))?;
     spec.simulation
@@ -111,13 +113,21 @@ fn create_study(
             max_queue,
         });
     }
-    // Everything is checked: now write. The noiseless data is simulated first (it is also
-    // the test set), then phi0, then the runs.
+    // Everything is checked: simulate the data (the noiseless set is also the test set),
+    // then write datasets, phi0, the runs and the study in one transaction.
     let id = new_id("study");
-    let clean = store.insert_dataset(dataset(&spec, 0.0, 0, format!("{id} noiseless"))?)?;
+    let mut batch = NewBatch {
+        max_queued: Some(max_queue),
+        ..NewBatch::default()
+    };
+    let clean_id = new_id("ds");
+    batch.datasets.push((
+        clean_id.clone(),
+        dataset(&spec, 0.0, 0, format!("{id} noiseless"))?,
+    ));
     let base = JobSpec {
         criterion: CriterionKind::Ls,
-        dataset_id: clean.id.clone(),
+        dataset_id: clean_id.clone(),
         instruments: None,
         lags: spec.model.lags,
         hidden: spec.model.hidden.clone(),
@@ -132,9 +142,11 @@ fn create_study(
         study_run: None,
         init_job_id: None,
     };
-    let insert = |job: &JobSpec, depends_on: Option<String>| -> Result<String, ApiError> {
-        Ok(store
-            .insert_job(NewJob {
+    let mut push_job = |job: &JobSpec, depends_on: Option<String>| -> Result<String, ApiError> {
+        let job_id = new_id("job");
+        batch.jobs.push((
+            job_id.clone(),
+            NewJob {
                 criterion: job.criterion.as_str().to_string(),
                 dataset_id: job.dataset_id.clone(),
                 uses: job.datasets(),
@@ -142,23 +154,28 @@ fn create_study(
                 max_iterations: job.optimizer.max_iterations,
                 depends_on,
                 study_id: Some(id.clone()),
-            })?
-            .id)
+            },
+        ));
+        Ok(job_id)
     };
-    let phi0 = insert(&base, None)?;
+    let phi0 = push_job(&base, None)?;
+    let mut run_datasets = Vec::new();
     let mut current: Option<(usize, usize, String)> = None;
     for run in &runs {
         let key = (run.sigma_index, run.realization);
         let ds_id = match &current {
             Some((s, r, ds)) if (*s, *r) == key => ds.clone(),
             _ => {
+                if gate.expired() {
+                    // The client has its 408 already: stop simulating for nobody.
+                    return Err(ApiError::Timeout(0));
+                }
                 let seed = spec.noise_seed(run.sigma_index, run.realization);
                 let name = format!("{id} sigma={} realization={}", run.sigma, run.realization);
-                let ds = store
-                    .insert_dataset(dataset(&spec, run.sigma, seed, name)?)?
-                    .id;
-                current = Some((key.0, key.1, ds.clone()));
-                ds
+                let ds_id = new_id("ds");
+                run_datasets.push((ds_id.clone(), dataset(&spec, run.sigma, seed, name)?));
+                current = Some((key.0, key.1, ds_id.clone()));
+                ds_id
             }
         };
         let job = JobSpec {
@@ -169,7 +186,7 @@ fn create_study(
                 job_id: phi0.clone(),
             },
             optimizer: spec.optimizer,
-            test_dataset_id: Some(clean.id.clone()),
+            test_dataset_id: Some(clean_id.clone()),
             reference_job_id: Some(phi0.clone()),
             study_run: Some(StudyRun {
                 sigma: run.sigma,
@@ -178,23 +195,38 @@ fn create_study(
             }),
             ..base.clone()
         };
-        insert(&job, Some(phi0.clone()))?;
+        push_job(&job, Some(phi0.clone()))?;
     }
-    Ok(store.insert_study(NewStudy {
+    batch.datasets.extend(run_datasets);
+    batch.study = Some(NewStudy {
         id,
         spec: serde_json::to_value(&spec).map_err(|e| ApiError::Internal(e.to_string()))?,
         phi0_job_id: phi0,
-        test_dataset_id: clean.id,
-    })?)
+        test_dataset_id: clean_id,
+    });
+    gate.enter_or_timeout()?;
+    match store.write_batch(batch) {
+        Ok(Batch {
+            study: Some(study), ..
+        }) => Ok(study),
+        Ok(_) => Err(ApiError::Internal("a written batch lost its study".into())),
+        Err(StoreError::QueueFull { max, .. }) => Err(ApiError::QueueFull {
+            retry_after: 30,
+            max_queue: max,
+        }),
+        Err(e) => Err(e.into()),
+    }
 }
 
 async fn create(
     State(app): State<AppState>,
+    gate: WriteGate,
     JsonBody(spec): JsonBody<StudySpec>,
 ) -> Result<Response, ApiError> {
     let max_queue = app.config.max_queue;
     let state = app.clone();
-    let study = blocking(move || create_study(state.store.as_ref(), spec, max_queue)).await?;
+    let study =
+        blocking(move || create_study(state.store.as_ref(), spec, max_queue, &gate)).await?;
     app.pool.notify();
     let state = app.clone();
     let sid = study.id.clone();
@@ -316,9 +348,14 @@ async fn show(
     Ok(Json(blocking(move || view(app.store.as_ref(), &id)).await?))
 }
 
-async fn cancel(State(app): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
+async fn cancel(
+    State(app): State<AppState>,
+    gate: WriteGate,
+    Path(id): Path<String>,
+) -> Result<Response, ApiError> {
     let state = app.clone();
     let key = id.clone();
+    gate.enter_or_timeout()?;
     let v = blocking(move || -> Result<StudyView, ApiError> {
         let store = state.store.as_ref();
         store

@@ -242,6 +242,45 @@ pub enum StoreError {
     /// A stored value is not what the schema promises.
     #[error("corrupt record: {0}")]
     Corrupt(String),
+    /// A batch would push the queue past its limit; nothing of it was written.
+    #[error("{queued} jobs are queued; {adding} more would exceed the limit of {max}")]
+    QueueFull {
+        /// Jobs queued when the batch was refused.
+        queued: usize,
+        /// Jobs the batch would have added.
+        adding: usize,
+        /// The limit (`--max-queue`).
+        max: usize,
+    },
+}
+
+/// What one request creates — datasets, jobs, perhaps a study — written in one
+/// transaction, so a crash, a full queue or a failed insert leaves all of it or none.
+/// Ids are chosen by the caller ([`new_id`]) because the jobs name their datasets, each
+/// other (`depends_on`) and the study.
+#[derive(Debug, Default)]
+pub struct NewBatch {
+    /// Datasets with their ids (`ds_...`).
+    pub datasets: Vec<(String, NewDataset)>,
+    /// Jobs with their ids (`job_...`), enqueued in this order.
+    pub jobs: Vec<(String, NewJob)>,
+    /// The study the jobs belong to.
+    pub study: Option<NewStudy>,
+    /// Refuse the whole batch ([`StoreError::QueueFull`]) when the queued jobs plus these
+    /// would exceed this many; checked inside the transaction, so concurrent requests
+    /// cannot overshoot it together.
+    pub max_queued: Option<usize>,
+}
+
+/// What a [`NewBatch`] became.
+#[derive(Debug)]
+pub struct Batch {
+    /// The datasets, in the batch's order.
+    pub datasets: Vec<DatasetMeta>,
+    /// The jobs, in the batch's order.
+    pub jobs: Vec<JobRecord>,
+    /// The study.
+    pub study: Option<StudyRecord>,
 }
 
 /// A response kept for an `Idempotency-Key`, replayed to a retry of the same request.
@@ -285,8 +324,20 @@ pub type StoreResult<T> = Result<T, StoreError>;
 /// The persistence operations the service needs. Implementations must be safe to call
 /// from many threads; every write is one transaction.
 pub trait Store: Send + Sync + 'static {
+    /// Writes a batch in one transaction (see [`NewBatch`]).
+    fn write_batch(&self, batch: NewBatch) -> StoreResult<Batch>;
     /// Stores a dataset and its columns atomically.
-    fn insert_dataset(&self, ds: NewDataset) -> StoreResult<DatasetMeta>;
+    fn insert_dataset(&self, ds: NewDataset) -> StoreResult<DatasetMeta> {
+        let batch = self.write_batch(NewBatch {
+            datasets: vec![(new_id("ds"), ds)],
+            ..NewBatch::default()
+        })?;
+        batch
+            .datasets
+            .into_iter()
+            .next()
+            .ok_or_else(|| StoreError::Corrupt("a written batch lost its dataset".into()))
+    }
     /// Metadata of one dataset.
     fn get_dataset(&self, id: &str) -> StoreResult<Option<DatasetMeta>>;
     /// All columns of one dataset, in the stored order.
@@ -296,7 +347,17 @@ pub trait Store: Send + Sync + 'static {
     /// Deletes a dataset unless an unfinished job uses it.
     fn delete_dataset(&self, id: &str) -> StoreResult<DeleteOutcome>;
     /// Enqueues a job.
-    fn insert_job(&self, job: NewJob) -> StoreResult<JobRecord>;
+    fn insert_job(&self, job: NewJob) -> StoreResult<JobRecord> {
+        let batch = self.write_batch(NewBatch {
+            jobs: vec![(new_id("job"), job)],
+            ..NewBatch::default()
+        })?;
+        batch
+            .jobs
+            .into_iter()
+            .next()
+            .ok_or_else(|| StoreError::Corrupt("a written batch lost its job".into()))
+    }
     /// One job.
     fn get_job(&self, id: &str) -> StoreResult<Option<JobRecord>>;
     /// Jobs in creation order after the cursor.
@@ -326,8 +387,6 @@ pub trait Store: Send + Sync + 'static {
     fn requeue_running(&self) -> StoreResult<usize>;
     /// Number of jobs in each state.
     fn count_jobs(&self) -> StoreResult<Vec<(JobStatus, u64)>>;
-    /// Records a study (its jobs are inserted with its id).
-    fn insert_study(&self, study: NewStudy) -> StoreResult<StudyRecord>;
     /// One study.
     fn get_study(&self, id: &str) -> StoreResult<Option<StudyRecord>>;
     /// The jobs of a study in creation order, with their results.

@@ -7,9 +7,9 @@ use std::sync::{Arc, Mutex};
 use rusqlite::{Connection, OptionalExtension, params};
 
 use super::{
-    CancelOutcome, ColumnSet, DatasetMeta, DatasetSource, DeleteOutcome, IDEMPOTENCY_TTL_MS,
-    IdempotencyState, JobProgress, JobRecord, JobStatus, JobWithResult, NewDataset, NewJob,
-    NewStudy, Store, StoreError, StoreResult, StoredResponse, StudyRecord,
+    Batch, CancelOutcome, ColumnSet, DatasetMeta, DatasetSource, DeleteOutcome, IDEMPOTENCY_TTL_MS,
+    IdempotencyState, JobProgress, JobRecord, JobStatus, JobWithResult, NewBatch, NewDataset,
+    NewJob, NewStudy, Store, StoreError, StoreResult, StoredResponse, StudyRecord,
 };
 
 /// SQLite-backed [`Store`]. One connection behind a mutex: every call is short (a point
@@ -124,8 +124,6 @@ CREATE TABLE IF NOT EXISTS studies (
 pub fn now() -> String {
     chrono::Utc::now().to_rfc3339_opts(chrono::SecondsFormat::Millis, true)
 }
-
-use super::new_id;
 
 fn encode(x: &[f64]) -> Vec<u8> {
     let mut out = Vec::with_capacity(x.len() * 8);
@@ -256,42 +254,157 @@ impl SqliteStore {
     }
 }
 
-impl Store for SqliteStore {
-    fn insert_dataset(&self, ds: NewDataset) -> StoreResult<DatasetMeta> {
-        let n = ds.columns.first().map_or(0, |c| c.1.len());
-        let meta = DatasetMeta {
-            id: new_id("ds"),
-            name: ds.name,
-            n,
-            ts: ds.ts,
-            columns: ds.columns.iter().map(|c| c.0.clone()).collect(),
-            source: ds.source,
-            simulation: ds.simulation,
-            created_at: now(),
-        };
-        let mut conn = self.conn();
-        let tx = conn.transaction()?;
+/// Inserts a dataset's row and its columns.
+fn insert_dataset_rows(
+    tx: &rusqlite::Transaction<'_>,
+    id: String,
+    ds: NewDataset,
+    created_at: &str,
+) -> StoreResult<DatasetMeta> {
+    let n = ds.columns.first().map_or(0, |c| c.1.len());
+    let meta = DatasetMeta {
+        id,
+        name: ds.name,
+        n,
+        ts: ds.ts,
+        columns: ds.columns.iter().map(|c| c.0.clone()).collect(),
+        source: ds.source,
+        simulation: ds.simulation,
+        created_at: created_at.to_string(),
+    };
+    tx.execute(
+        "INSERT INTO datasets (id, name, n, ts, columns, source, simulation, created_at) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)",
+        params![
+            meta.id,
+            meta.name,
+            n as i64,
+            meta.ts,
+            serde_json::to_string(&meta.columns)?,
+            meta.source.as_str(),
+            meta.simulation.as_ref().map(serde_json::to_string).transpose()?,
+            meta.created_at
+        ],
+    )?;
+    for (position, (name, data)) in ds.columns.iter().enumerate() {
         tx.execute(
-            "INSERT INTO datasets (id, name, n, ts, columns, source, simulation, created_at) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)",
-            params![
-                meta.id,
-                meta.name,
-                n as i64,
-                meta.ts,
-                serde_json::to_string(&meta.columns)?,
-                meta.source.as_str(),
-                meta.simulation.as_ref().map(serde_json::to_string).transpose()?,
-                meta.created_at
-            ],
+            "INSERT INTO dataset_columns (dataset_id, position, name, data) VALUES (?1, ?2, ?3, ?4)",
+            params![meta.id, position as i64, name, encode(data)],
         )?;
-        for (position, (name, data)) in ds.columns.iter().enumerate() {
-            tx.execute(
-                "INSERT INTO dataset_columns (dataset_id, position, name, data) VALUES (?1, ?2, ?3, ?4)",
-                params![meta.id, position as i64, name, encode(data)],
+    }
+    Ok(meta)
+}
+
+/// Inserts a queued job.
+fn insert_job_row(
+    tx: &rusqlite::Transaction<'_>,
+    id: String,
+    job: NewJob,
+    created_at: &str,
+) -> StoreResult<JobRecord> {
+    let mut uses = job.uses.clone();
+    uses.push(job.dataset_id.clone());
+    tx.execute(
+        "INSERT INTO jobs (id, status, criterion, dataset_id, uses, spec, created_at, max_iterations, depends_on, study_id) VALUES (?1, 'queued', ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9)",
+        params![
+            id,
+            job.criterion,
+            job.dataset_id,
+            serde_json::to_string(&uses)?,
+            serde_json::to_string(&job.spec)?,
+            created_at,
+            job.max_iterations as i64,
+            job.depends_on,
+            job.study_id
+        ],
+    )?;
+    Ok(JobRecord {
+        id,
+        status: JobStatus::Queued,
+        criterion: job.criterion,
+        dataset_id: job.dataset_id,
+        spec: job.spec,
+        attempt: 0,
+        created_at: created_at.to_string(),
+        started_at: None,
+        finished_at: None,
+        progress: JobProgress {
+            iteration: 0,
+            max_iterations: job.max_iterations,
+            cost: None,
+        },
+        error: None,
+        cancel_requested: false,
+    })
+}
+
+/// Inserts a study's row.
+fn insert_study_row(
+    tx: &rusqlite::Transaction<'_>,
+    study: NewStudy,
+    created_at: &str,
+) -> StoreResult<StudyRecord> {
+    let rec = StudyRecord {
+        id: study.id,
+        spec: study.spec,
+        phi0_job_id: study.phi0_job_id,
+        test_dataset_id: study.test_dataset_id,
+        cancelled: false,
+        created_at: created_at.to_string(),
+    };
+    tx.execute(
+        "INSERT INTO studies (id, spec, phi0_job_id, test_dataset_id, created_at) VALUES (?1, ?2, ?3, ?4, ?5)",
+        params![
+            rec.id,
+            serde_json::to_string(&rec.spec)?,
+            rec.phi0_job_id,
+            rec.test_dataset_id,
+            rec.created_at
+        ],
+    )?;
+    Ok(rec)
+}
+
+impl Store for SqliteStore {
+    fn write_batch(&self, batch: NewBatch) -> StoreResult<Batch> {
+        let mut conn = self.conn();
+        // IMMEDIATE: the write lock is taken before the queue is counted.
+        let tx = conn.transaction_with_behavior(rusqlite::TransactionBehavior::Immediate)?;
+        if let Some(max) = batch.max_queued {
+            let queued: i64 = tx.query_row(
+                "SELECT COUNT(*) FROM jobs WHERE status = 'queued'",
+                [],
+                |r| r.get(0),
             )?;
+            let queued = queued as usize;
+            if queued + batch.jobs.len() > max {
+                return Err(StoreError::QueueFull {
+                    queued,
+                    adding: batch.jobs.len(),
+                    max,
+                });
+            }
         }
+        let created_at = now();
+        let datasets = batch
+            .datasets
+            .into_iter()
+            .map(|(id, ds)| insert_dataset_rows(&tx, id, ds, &created_at))
+            .collect::<StoreResult<Vec<_>>>()?;
+        let jobs = batch
+            .jobs
+            .into_iter()
+            .map(|(id, job)| insert_job_row(&tx, id, job, &created_at))
+            .collect::<StoreResult<Vec<_>>>()?;
+        let study = batch
+            .study
+            .map(|st| insert_study_row(&tx, st, &created_at))
+            .transpose()?;
         tx.commit()?;
-        Ok(meta)
+        Ok(Batch {
+            datasets,
+            jobs,
+            study,
+        })
     }
 
     fn get_dataset(&self, id: &str) -> StoreResult<Option<DatasetMeta>> {
@@ -358,48 +471,6 @@ impl Store for SqliteStore {
         tx.execute("DELETE FROM datasets WHERE id = ?1", [id])?;
         tx.commit()?;
         Ok(DeleteOutcome::Deleted)
-    }
-
-    fn insert_job(&self, job: NewJob) -> StoreResult<JobRecord> {
-        let id = new_id("job");
-        let created_at = now();
-        let mut uses = job.uses.clone();
-        uses.push(job.dataset_id.clone());
-        {
-            let conn = self.conn();
-            conn.execute(
-                "INSERT INTO jobs (id, status, criterion, dataset_id, uses, spec, created_at, max_iterations, depends_on, study_id) VALUES (?1, 'queued', ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9)",
-                params![
-                    id,
-                    job.criterion,
-                    job.dataset_id,
-                    serde_json::to_string(&uses)?,
-                    serde_json::to_string(&job.spec)?,
-                    created_at,
-                    job.max_iterations as i64,
-                    job.depends_on,
-                    job.study_id
-                ],
-            )?;
-        }
-        Ok(JobRecord {
-            id,
-            status: JobStatus::Queued,
-            criterion: job.criterion,
-            dataset_id: job.dataset_id,
-            spec: job.spec,
-            attempt: 0,
-            created_at,
-            started_at: None,
-            finished_at: None,
-            progress: JobProgress {
-                iteration: 0,
-                max_iterations: job.max_iterations,
-                cost: None,
-            },
-            error: None,
-            cancel_requested: false,
-        })
     }
 
     fn get_job(&self, id: &str) -> StoreResult<Option<JobRecord>> {
@@ -542,28 +613,6 @@ impl Store for SqliteStore {
             "UPDATE jobs SET lease_until = 0 WHERE status = 'running'",
             [],
         )?)
-    }
-
-    fn insert_study(&self, study: NewStudy) -> StoreResult<StudyRecord> {
-        let rec = StudyRecord {
-            id: study.id,
-            spec: study.spec,
-            phi0_job_id: study.phi0_job_id,
-            test_dataset_id: study.test_dataset_id,
-            cancelled: false,
-            created_at: now(),
-        };
-        self.conn().execute(
-            "INSERT INTO studies (id, spec, phi0_job_id, test_dataset_id, created_at) VALUES (?1, ?2, ?3, ?4, ?5)",
-            params![
-                rec.id,
-                serde_json::to_string(&rec.spec)?,
-                rec.phi0_job_id,
-                rec.test_dataset_id,
-                rec.created_at
-            ],
-        )?;
-        Ok(rec)
     }
 
     fn get_study(&self, id: &str) -> StoreResult<Option<StudyRecord>> {
@@ -716,6 +765,7 @@ impl Store for SqliteStore {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::store::new_id;
 
     fn store() -> (SqliteStore, std::path::PathBuf) {
         let dir =
@@ -733,6 +783,96 @@ mod tests {
             depends_on: None,
             study_id: None,
         }
+    }
+
+    fn small_dataset() -> NewDataset {
+        NewDataset {
+            name: None,
+            ts: 1e-3,
+            source: DatasetSource::Upload,
+            simulation: None,
+            columns: vec![("u".into(), vec![1.0; 8]), ("y".into(), vec![2.0; 8])],
+        }
+    }
+
+    fn totals(s: &SqliteStore) -> (usize, usize, i64, i64) {
+        let studies: i64 = s
+            .conn()
+            .query_row("SELECT COUNT(*) FROM studies", [], |r| r.get(0))
+            .unwrap();
+        let columns: i64 = s
+            .conn()
+            .query_row("SELECT COUNT(*) FROM dataset_columns", [], |r| r.get(0))
+            .unwrap();
+        (
+            s.list_datasets(None, 1000).unwrap().len(),
+            s.list_jobs(None, 1000).unwrap().len(),
+            studies,
+            columns,
+        )
+    }
+
+    #[test]
+    fn a_batch_is_written_whole_or_not_at_all() {
+        let (s, dir) = store();
+        let study = |phi0: &str| NewStudy {
+            id: new_id("study"),
+            spec: serde_json::json!({}),
+            phi0_job_id: phi0.into(),
+            test_dataset_id: "ds_a".into(),
+        };
+        // The last job reuses the first one's id: the insert fails after the datasets, the
+        // first jobs and (in statement order) before the study — and nothing stays.
+        let clash = new_id("job");
+        let bad = NewBatch {
+            datasets: vec![
+                ("ds_a".into(), small_dataset()),
+                ("ds_b".into(), small_dataset()),
+            ],
+            jobs: vec![
+                (clash.clone(), job("ds_a")),
+                (new_id("job"), job("ds_b")),
+                (clash.clone(), job("ds_b")),
+            ],
+            study: Some(study(&clash)),
+            max_queued: None,
+        };
+        assert!(matches!(s.write_batch(bad), Err(StoreError::Sqlite(_))));
+        assert_eq!(totals(&s), (0, 0, 0, 0));
+        // Past the queue limit: refused as a whole, nothing written.
+        s.insert_job(job("ds_x")).unwrap();
+        let over = NewBatch {
+            datasets: vec![("ds_c".into(), small_dataset())],
+            jobs: vec![(new_id("job"), job("ds_c")), (new_id("job"), job("ds_c"))],
+            study: None,
+            max_queued: Some(2),
+        };
+        match s.write_batch(over) {
+            Err(StoreError::QueueFull {
+                queued,
+                adding,
+                max,
+            }) => {
+                assert_eq!((queued, adding, max), (1, 2, 2));
+            }
+            other => panic!("expected QueueFull, got {other:?}"),
+        }
+        assert_eq!(totals(&s), (0, 1, 0, 0));
+        // The same batch within the limit is written entirely, ids as given.
+        let phi0 = new_id("job");
+        let ok = NewBatch {
+            datasets: vec![("ds_a".into(), small_dataset())],
+            jobs: vec![(phi0.clone(), job("ds_a")), (new_id("job"), job("ds_a"))],
+            study: Some(study(&phi0)),
+            max_queued: Some(3),
+        };
+        let b = s.write_batch(ok).unwrap();
+        assert_eq!(b.jobs[0].id, phi0);
+        assert_eq!(b.datasets[0].id, "ds_a");
+        assert_eq!(totals(&s), (1, 3, 1, 2));
+        let st = b.study.unwrap();
+        assert_eq!(s.get_study(&st.id).unwrap().unwrap(), st);
+        std::fs::remove_dir_all(dir).ok();
     }
 
     #[test]
