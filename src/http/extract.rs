@@ -62,24 +62,65 @@ pub fn decode_json<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
     let de = &mut serde_json::Deserializer::from_slice(bytes);
     match serde_path_to_error::deserialize::<_, T>(de) {
         Ok(v) => Ok(v),
-        Err(err) => {
-            let mut field = pointer(err.path());
-            let inner = err.into_inner();
-            let msg = inner.to_string();
-            // Point at an unknown field itself, whichever way the path reports it.
-            if let Some(rest) = msg.strip_prefix("unknown field `")
-                && let Some(name) = rest.split('`').next()
-                && !field.ends_with(&format!("/{}", escape(name)))
-            {
-                field = format!("{field}/{}", escape(name));
-            }
-            let reason = strip_position(&msg);
-            let fe = FieldError { field, reason };
-            Err(match inner.classify() {
-                serde_json::error::Category::Data => ApiError::Validation(vec![fe]),
-                _ => ApiError::Malformed(fe),
-            })
+        // JSON has one number type: `7.0` is the integer 7 to JSON Schema and to most
+        // clients' encoders. Only when a float met an integer field is the body parsed
+        // again with integral floats read as integers (so the common path stays one pass).
+        Err(err)
+            if err
+                .inner()
+                .to_string()
+                .starts_with("invalid type: floating point")
+                && let Ok(v) = serde_json::from_slice::<serde_json::Value>(bytes) =>
+        {
+            serde_path_to_error::deserialize::<_, T>(integral_floats_as_integers(v))
+                .map_err(field_error)
         }
+        Err(err) => Err(field_error(err)),
+    }
+}
+
+/// The problem for a body that does not decode, naming the field by JSON pointer.
+fn field_error(err: serde_path_to_error::Error<serde_json::Error>) -> ApiError {
+    let mut field = pointer(err.path());
+    let inner = err.into_inner();
+    let msg = inner.to_string();
+    // Point at an unknown field itself, whichever way the path reports it.
+    if let Some(rest) = msg.strip_prefix("unknown field `")
+        && let Some(name) = rest.split('`').next()
+        && !field.ends_with(&format!("/{}", escape(name)))
+    {
+        field = format!("{field}/{}", escape(name));
+    }
+    let reason = strip_position(&msg);
+    let fe = FieldError { field, reason };
+    match inner.classify() {
+        serde_json::error::Category::Data => ApiError::Validation(vec![fe]),
+        _ => ApiError::Malformed(fe),
+    }
+}
+
+/// Rewrites every float with an integral value that an f64 holds exactly (|x| <= 2^53, not
+/// -0.0) as an integer. Float fields read such a number back bit-identically, so only
+/// integer fields see a difference: they accept it.
+fn integral_floats_as_integers(v: serde_json::Value) -> serde_json::Value {
+    use serde_json::Value;
+    const EXACT: f64 = 9_007_199_254_740_992.0; // 2^53
+    match v {
+        Value::Number(n) if n.is_f64() => match n.as_f64() {
+            Some(x)
+                if x.fract() == 0.0 && x.abs() <= EXACT && !(x == 0.0 && x.is_sign_negative()) =>
+            {
+                Value::Number((x as i64).into())
+            }
+            _ => Value::Number(n),
+        },
+        Value::Array(a) => Value::Array(a.into_iter().map(integral_floats_as_integers).collect()),
+        Value::Object(o) => Value::Object(
+            o.into_iter()
+                .map(|(k, x)| (k, integral_floats_as_integers(x)))
+                .collect(),
+        ),
+        other => other,
     }
 }
 
@@ -216,5 +257,55 @@ where
                 reason: format!("query string: {msg}"),
             }])
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(Debug, serde::Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct Req {
+        n: usize,
+        x: f64,
+        w: Vec<f64>,
+    }
+
+    fn problem_field(e: ApiError) -> (u16, String) {
+        match e {
+            ApiError::Validation(v) => (422, v[0].field.clone()),
+            ApiError::Malformed(f) => (400, f.field),
+            other => panic!("unexpected {other:?}"),
+        }
+    }
+
+    #[test]
+    fn integral_floats_fill_integer_fields_and_floats_stay_bit_exact() {
+        let w: [f64; 5] = [1.0, 2.5, 1e300, 9_007_199_254_740_994.0, -3.0];
+        let body = format!(r#"{{"n": 7.0, "x": -0.0, "w": {}}}"#, serde_json::json!(w));
+        let r: Req = decode_json(body.as_bytes()).unwrap();
+        assert_eq!(r.n, 7);
+        assert_eq!(r.x.to_bits(), (-0.0f64).to_bits());
+        for (a, b) in r.w.iter().zip(&w) {
+            assert_eq!(a.to_bits(), b.to_bits());
+        }
+        // The same body with integers is read the same way on the one-pass path.
+        let r: Req = decode_json(br#"{"n": 7, "x": 0.5, "w": []}"#).unwrap();
+        assert_eq!((r.n, r.x), (7, 0.5));
+    }
+
+    #[test]
+    fn non_integral_or_negative_numbers_still_name_the_integer_field() {
+        for (body, field) in [
+            (r#"{"n": 7.5, "x": 1, "w": []}"#, "/n"),
+            (r#"{"n": -7.0, "x": 1, "w": []}"#, "/n"),
+            (r#"{"n": 1e30, "x": 1, "w": []}"#, "/n"),
+            (r#"{"n": 7.0, "x": 1, "w": [], "extra": 1.0}"#, "/extra"),
+            (r#"{"n": 7.0, "x": "a", "w": []}"#, "/x"),
+        ] {
+            let e = decode_json::<Req>(body.as_bytes()).unwrap_err();
+            assert_eq!(problem_field(e), (422, field.to_string()), "{body}");
+        }
     }
 }
