@@ -19,9 +19,13 @@ RUN useradd --system --uid 10001 --home-dir /data --shell /usr/sbin/nologin ivnn
  && mkdir -p /data && chown ivnn /data
 COPY --from=build /src/target/release/ivnn /usr/local/bin/ivnn
 USER ivnn
+# `docker stop` sends SIGTERM and kills after 10 s: the grace period ends before that, so
+# running jobs are handed back to the queue, not cut off (raise both together).
 ENV IVNN_BIND=0.0.0.0:8080 \
     IVNN_DATA_DIR=/data \
+    IVNN_SHUTDOWN_GRACE=8 \
     RUST_LOG=info
+STOPSIGNAL SIGTERM
 VOLUME /data
 EXPOSE 8080
 HEALTHCHECK --interval=30s --timeout=5s --start-period=10s --retries=3 \
