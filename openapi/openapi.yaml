@@ -1962,7 +1962,7 @@ components:
         attempt:
           type: integer
           minimum: 0
-          description: How many times a worker has started it (a job interrupted by a restart runs again).
+          description: How many times a worker has started it. A job interrupted by a restart or a crash runs again and continues from its last checkpoint (`--checkpoint-seconds`), ending exactly where an uninterrupted run would.
         created_at:
           type: string
           format: date-time
@@ -2100,7 +2100,7 @@ components:
         training_seconds:
           type: number
           minimum: 0
-          description: Wall-clock training time, s.
+          description: Wall-clock training time, s (over all attempts, up to the last checkpoint of each interrupted one).
     # ---------------------------------------------------------------- studies
     StudyRequest:
       type: object

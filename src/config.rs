@@ -31,6 +31,10 @@ pub struct Config {
     /// Attempts after which a job whose worker keeps dying fails.
     #[arg(long, env = "IVNN_MAX_ATTEMPTS", default_value_t = 3)]
     pub max_attempts: u32,
+    /// Seconds between two saves of a running job's optimizer state (0: after every
+    /// iteration); a job interrupted by a crash or a restart resumes from its last save.
+    #[arg(long, env = "IVNN_CHECKPOINT_SECONDS", default_value_t = 10)]
+    pub checkpoint_seconds: u64,
     /// Allows binding a non-loopback address without --api-token.
     #[arg(long, env = "IVNN_INSECURE_NO_AUTH")]
     pub insecure_no_auth: bool,

@@ -202,7 +202,11 @@ async fn run(config: Config) -> Result<(), String> {
         .map_err(|e| format!("cannot listen on {}: {e}", config.bind))?;
     let addr = listener.local_addr().map_err(|e| e.to_string())?;
     let workers = config.worker_count();
-    let pool = ivnn::jobs::WorkerPool::start(Arc::clone(&store), workers);
+    let pool = ivnn::jobs::WorkerPool::start_with(
+        Arc::clone(&store),
+        workers,
+        std::time::Duration::from_secs(config.checkpoint_seconds),
+    );
     let grace = std::time::Duration::from_secs(config.shutdown_grace);
     let limits = ivnn::http::server::ConnectionLimits {
         header_read_timeout: std::time::Duration::from_secs(config.header_read_timeout.max(1)),

@@ -662,3 +662,57 @@ fn a_timed_out_request_stores_nothing() {
     );
     assert_eq!(r.status, 202, "{}", r.json());
 }
+
+#[test]
+fn a_killed_job_resumes_from_its_checkpoint_and_ends_bit_identical() {
+    let flags = ["--workers", "1", "--checkpoint-seconds", "0"];
+    let s = Server::start(&flags);
+    let ds = s.post(
+        "/v1/simulations",
+        &json!({"disturbance": {"sigma": 0.002}, "seed": 3}),
+    );
+    let ds_id = ds.json()["id"].as_str().unwrap().to_string();
+    let spec = json!({
+        "dataset_id": ds_id, "criterion": "iv",
+        "optimizer": {"max_iterations": 600, "ftol": 0, "xtol": 0, "gtol": 0}
+    });
+    // The uninterrupted run.
+    let whole = s.post("/v1/jobs", &spec).json();
+    let whole = s.wait_job(whole["id"].as_str().unwrap(), Duration::from_secs(120));
+    assert_eq!(whole["status"], "succeeded", "{whole}");
+    let whole = s
+        .get(&format!(
+            "/v1/jobs/{}/result",
+            whole["id"].as_str().unwrap()
+        ))
+        .json();
+    // The same job, killed mid-run and restarted on the same folder.
+    let job = s.post("/v1/jobs", &spec).json();
+    let id = job["id"].as_str().unwrap().to_string();
+    let seen = s.wait_until(&id, Duration::from_secs(60), |j| {
+        j["progress"]["iteration"].as_u64() > Some(150)
+    });
+    let seen = seen["progress"]["iteration"].as_u64().unwrap();
+    let dir = s.kill();
+    let s = Server::start_in(&dir, &flags);
+    // It continues where it was (not from iteration 0)...
+    let resumed = s.wait_until(&id, Duration::from_secs(30), |j| {
+        j["attempt"] == 2 && j["status"] != "queued"
+    });
+    let at = resumed["progress"]["iteration"].as_u64().unwrap();
+    assert!(at + 1 >= seen, "resumed at {at}, killed after {seen}");
+    // ...and ends exactly where the uninterrupted run ended.
+    let done = s.wait_job(&id, Duration::from_secs(120));
+    assert_eq!(done["status"], "succeeded", "{done}");
+    let got = s.get(&format!("/v1/jobs/{id}/result")).json();
+    assert_eq!(got["model"], whole["model"]);
+    for key in [
+        "iterations",
+        "termination",
+        "cost_final",
+        "cost_history",
+        "j_iv",
+    ] {
+        assert_eq!(got["metrics"][key], whole["metrics"][key], "{key}");
+    }
+}

@@ -18,6 +18,9 @@ use spec::JobSpec;
 /// How often a running job's progress is written to the store.
 pub const PROGRESS_INTERVAL: Duration = Duration::from_millis(250);
 
+/// How often a running job's optimizer state is saved by default (`--checkpoint-seconds`).
+pub const CHECKPOINT_INTERVAL: Duration = Duration::from_secs(10);
+
 /// A job a worker is training: its cancellation flag and the attempt it holds the lease by.
 struct Running {
     cancel: Arc<AtomicBool>,
@@ -31,12 +34,23 @@ pub struct WorkerPool {
     wake: (Mutex<u64>, Condvar),
     shutdown: AtomicBool,
     handles: Mutex<Vec<JoinHandle<()>>>,
+    checkpoint_every: Duration,
 }
 
 impl WorkerPool {
-    /// Starts `workers` threads. Jobs left running by a process that died are queued again
-    /// first, so they run (with the next attempt number).
+    /// Starts `workers` threads that checkpoint running jobs every [`CHECKPOINT_INTERVAL`].
     pub fn start(store: Arc<dyn Store>, workers: usize) -> Arc<Self> {
+        Self::start_with(store, workers, CHECKPOINT_INTERVAL)
+    }
+
+    /// Starts `workers` threads that save a running job's optimizer state every
+    /// `checkpoint_every`, so a later attempt resumes from it. Jobs left running by a process
+    /// that died are queued again first, so they run (with the next attempt number).
+    pub fn start_with(
+        store: Arc<dyn Store>,
+        workers: usize,
+        checkpoint_every: Duration,
+    ) -> Arc<Self> {
         match store.requeue_running() {
             Ok(0) => {}
             Ok(n) => tracing::warn!(jobs = n, "requeued jobs left running by an earlier process"),
@@ -48,6 +62,7 @@ impl WorkerPool {
             wake: (Mutex::new(0), Condvar::new()),
             shutdown: AtomicBool::new(false),
             handles: Mutex::new(Vec::new()),
+            checkpoint_every,
         });
         let mut handles = pool.handles.lock().expect("fresh mutex");
         for i in 0..workers.max(1) {
@@ -171,6 +186,27 @@ impl WorkerPool {
             },
         );
         tracing::info!("training started");
+        let resume = if job.attempt > 1 {
+            self.store.get_checkpoint(&job.id).unwrap_or_else(|e| {
+                tracing::error!(error = %e, "reading the checkpoint failed; starting afresh");
+                None
+            })
+        } else {
+            None
+        };
+        let mut save = |bytes: &[u8]| match self.store.save_checkpoint(&job.id, job.attempt, bytes)
+        {
+            Ok(ok) => ok,
+            Err(e) => {
+                tracing::error!(error = %e, "writing a checkpoint failed");
+                true
+            }
+        };
+        let checkpoints = runner::Checkpoints {
+            resume,
+            every: self.checkpoint_every,
+            save: &mut save,
+        };
         let outcome = match serde_json::from_value::<JobSpec>(job.spec.clone()) {
             Ok(spec) => runner::run(
                 self.store.as_ref(),
@@ -178,6 +214,7 @@ impl WorkerPool {
                 &flag,
                 &self.shutdown,
                 PROGRESS_INTERVAL,
+                checkpoints,
                 |p| match self.store.update_progress(&job.id, job.attempt, p) {
                     Ok(ok) => ok,
                     Err(e) => {

@@ -14,8 +14,9 @@ use crate::store::{JobProgress, Store};
 use crate::train::metrics::{norm, parameter_distance, residuals, tracking};
 use crate::train::{
     Criterion, InstrumentKind, InstrumentSource, Instruments, LeastSquares, LmOptions, LmReport,
-    Objective, Progress, Termination, levenberg_marquardt,
+    LmState, Objective, Progress, Termination, minimize,
 };
+use serde::{Deserialize, Serialize};
 
 /// How a run ended.
 #[derive(Debug)]
@@ -52,6 +53,26 @@ fn load(store: &dyn Store, id: &str) -> Result<(crate::store::DatasetMeta, Colum
     Ok((meta, Columns(cols)))
 }
 
+/// A saved optimizer state with the training time spent to reach it.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Checkpoint {
+    /// The optimizer's state after an iteration.
+    pub lm: LmState,
+    /// Seconds of training that led to it (earlier attempts included).
+    pub seconds: f64,
+}
+
+/// How a run saves and resumes its optimizer state.
+pub struct Checkpoints<'a> {
+    /// A checkpoint an earlier attempt saved (JSON of [`Checkpoint`]); the run continues
+    /// from it when it fits the job's network, and starts afresh otherwise.
+    pub resume: Option<Vec<u8>>,
+    /// Time between two saves while training; a run stopped for shutdown saves at once.
+    pub every: Duration,
+    /// Stores a checkpoint; returns false when the job was taken away (fenced).
+    pub save: &'a mut dyn FnMut(&[u8]) -> bool,
+}
+
 /// Runs a job. `report` is called with progress at most every `every`; it returns false
 /// when the job was taken away (fenced), which stops the run.
 pub fn run(
@@ -60,9 +81,18 @@ pub fn run(
     cancel: &AtomicBool,
     shutdown: &AtomicBool,
     every: Duration,
+    checkpoints: Checkpoints<'_>,
     mut report: impl FnMut(JobProgress) -> bool,
 ) -> RunOutcome {
-    match run_inner(store, spec, cancel, shutdown, every, &mut report) {
+    match run_inner(
+        store,
+        spec,
+        cancel,
+        shutdown,
+        every,
+        checkpoints,
+        &mut report,
+    ) {
         Ok(outcome) => outcome,
         Err(reason) => RunOutcome::Failed(reason),
     }
@@ -165,11 +195,26 @@ pub fn train(
     instruments: Option<&InstrumentSpec>,
     data: &TrainingData,
     opts: &LmOptions,
-    hook: impl FnMut(&Progress) -> ControlFlow<()>,
+    mut hook: impl FnMut(&Progress) -> ControlFlow<()>,
+) -> Result<(Network, LmReport), String> {
+    train_from(net, None, kind, instruments, data, opts, |p, _| hook(p))
+}
+
+/// As [`train`], continuing from a saved optimizer state when given (`net` is still the
+/// job's initial network: the criterion's instruments may be taken there); the hook also
+/// sees the state after each iteration, to save it.
+pub fn train_from(
+    net: &Network,
+    resume: Option<LmState>,
+    kind: CriterionKind,
+    instruments: Option<&InstrumentSpec>,
+    data: &TrainingData,
+    opts: &LmOptions,
+    hook: impl FnMut(&Progress, &LmState) -> ControlFlow<()>,
 ) -> Result<(Network, LmReport), String> {
     let criterion = criterion_for(kind, instruments, net, data)?;
     let obj = Objective::new(net, data.u, data.y, criterion, 1).map_err(|e| e.to_string())?;
-    let rep = levenberg_marquardt(&obj, net.params.clone(), opts, hook);
+    let rep = minimize(&obj, resume, net.params.clone(), opts, hook);
     let mut trained = net.clone();
     trained.params = rep.params.clone();
     Ok((trained, rep))
@@ -257,6 +302,7 @@ fn run_inner(
     cancel: &AtomicBool,
     shutdown: &AtomicBool,
     every: Duration,
+    checkpoints: Checkpoints<'_>,
     report: &mut dyn FnMut(JobProgress) -> bool,
 ) -> Result<RunOutcome, String> {
     let (meta, cols) = load(store, &spec.dataset_id)?;
@@ -279,21 +325,43 @@ fn run_inner(
     };
     let net = initial_network(store, spec, meta.ts)?;
     let opts = spec.optimizer;
+    let Checkpoints {
+        resume,
+        every: save_every,
+        save,
+    } = checkpoints;
+    let resume = resume.and_then(|bytes| match serde_json::from_slice::<Checkpoint>(&bytes) {
+        Ok(c) if c.lm.params.len() == net.n_params() && c.lm.diag.len() == net.n_params() => {
+            tracing::info!(iteration = c.lm.iterations, "resuming from a checkpoint");
+            Some(c)
+        }
+        Ok(_) => {
+            tracing::warn!("checkpoint does not fit the network; starting afresh");
+            None
+        }
+        Err(e) => {
+            tracing::warn!(error = %e, "checkpoint does not parse; starting afresh");
+            None
+        }
+    });
+    let seconds_before = resume.as_ref().map_or(0.0, |c| c.seconds);
     let started = Instant::now();
     let mut last_report = Instant::now() - every;
+    let mut last_save = Instant::now();
     let mut fenced = false;
     report(JobProgress {
-        iteration: 0,
+        iteration: resume.as_ref().map_or(0, |c| c.lm.iterations),
         max_iterations: opts.max_iterations,
-        cost: None,
+        cost: resume.as_ref().map(|c| c.lm.cost),
     });
-    let (trained, rep) = train(
+    let (trained, rep) = train_from(
         &net,
+        resume.map(|c| c.lm),
         spec.criterion,
         spec.instruments.as_ref(),
         &data,
         &opts,
-        |p| {
+        |p, st| {
             crate::telemetry::METRICS
                 .lm_iterations
                 .fetch_add(1, Ordering::Relaxed);
@@ -308,7 +376,24 @@ fn run_inner(
                     return ControlFlow::Break(());
                 }
             }
-            if cancel.load(Ordering::Relaxed) || shutdown.load(Ordering::Relaxed) {
+            let stopping = shutdown.load(Ordering::Relaxed);
+            // Saved periodically, and when shutdown stops the run here (it resumes exactly).
+            if (stopping || last_save.elapsed() >= save_every) && st.termination.is_none() {
+                last_save = Instant::now();
+                let c = Checkpoint {
+                    lm: st.clone(),
+                    seconds: seconds_before + started.elapsed().as_secs_f64(),
+                };
+                match serde_json::to_vec(&c) {
+                    Ok(bytes) if !save(&bytes) => {
+                        fenced = true;
+                        return ControlFlow::Break(());
+                    }
+                    Ok(_) => {}
+                    Err(e) => tracing::error!(error = %e, "checkpoint does not serialize"),
+                }
+            }
+            if cancel.load(Ordering::Relaxed) || stopping {
                 ControlFlow::Break(())
             } else {
                 ControlFlow::Continue(())
@@ -324,6 +409,7 @@ fn run_inner(
     }
     let seconds = started.elapsed().as_secs_f64();
     crate::telemetry::METRICS.add_training_seconds(seconds);
+    let seconds = seconds_before + seconds;
     if rep.termination == Termination::Cancelled || fenced {
         return Ok(if shutdown.load(Ordering::Relaxed) || fenced {
             RunOutcome::Interrupted

@@ -379,6 +379,11 @@ pub trait Store: Send + Sync + 'static {
         result: Option<&serde_json::Value>,
         error: Option<&str>,
     ) -> StoreResult<bool>;
+    /// Saves a running job's optimizer state (an opaque document) so a later attempt resumes
+    /// from it instead of from the start; false when fenced out. Cleared when the job ends.
+    fn save_checkpoint(&self, id: &str, attempt: u32, state: &[u8]) -> StoreResult<bool>;
+    /// The last optimizer state saved for a job.
+    fn get_checkpoint(&self, id: &str) -> StoreResult<Option<Vec<u8>>>;
     /// Gives a running job back to the queue (shutdown); false when fenced out.
     fn release_job(&self, id: &str, attempt: u32) -> StoreResult<bool>;
     /// Cancels a queued job at once, flags a running one.

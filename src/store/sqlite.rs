@@ -93,7 +93,8 @@ CREATE TABLE IF NOT EXISTS jobs (
     result TEXT,
     depends_on TEXT,
     study_id TEXT,
-    lease_until INTEGER
+    lease_until INTEGER,
+    checkpoint BLOB
 );
 CREATE INDEX IF NOT EXISTS jobs_status ON jobs(status, seq);
 CREATE INDEX IF NOT EXISTS jobs_study ON jobs(study_id, seq);
@@ -233,6 +234,15 @@ impl SqliteStore {
         conn.pragma_update(None, "synchronous", "FULL")?;
         conn.pragma_update(None, "foreign_keys", "ON")?;
         conn.execute_batch(SCHEMA)?;
+        // Stores written before checkpoints existed get the column.
+        let has_checkpoint: bool = conn.query_row(
+            "SELECT COUNT(*) FROM pragma_table_info('jobs') WHERE name = 'checkpoint'",
+            [],
+            |r| r.get::<_, i64>(0).map(|n| n > 0),
+        )?;
+        if !has_checkpoint {
+            conn.execute_batch("ALTER TABLE jobs ADD COLUMN checkpoint BLOB")?;
+        }
         Ok(Self {
             conn: Mutex::new(conn),
             clock,
@@ -510,7 +520,7 @@ impl Store for SqliteStore {
         // A running job whose lease ran out lost its worker: it is claimed again, unless it
         // has used up its attempts.
         tx.execute(
-            "UPDATE jobs SET status = 'failed', finished_at = ?2, error = 'its worker was lost ' || attempt || ' times (lease expired); giving up' WHERE status = 'running' AND lease_until < ?1 AND attempt >= ?3",
+            "UPDATE jobs SET status = 'failed', finished_at = ?2, error = 'its worker was lost ' || attempt || ' times (lease expired); giving up', checkpoint = NULL WHERE status = 'running' AND lease_until < ?1 AND attempt >= ?3",
             params![now_ms, now(), self.leases.max_attempts],
         )?;
         let id: Option<String> = tx
@@ -559,7 +569,7 @@ impl Store for SqliteStore {
     ) -> StoreResult<bool> {
         let conn = self.conn();
         let n = conn.execute(
-            "UPDATE jobs SET status = ?3, result = ?4, error = ?5, finished_at = ?6 WHERE id = ?1 AND attempt = ?2 AND status = 'running'",
+            "UPDATE jobs SET status = ?3, result = ?4, error = ?5, finished_at = ?6, checkpoint = NULL WHERE id = ?1 AND attempt = ?2 AND status = 'running'",
             params![
                 id,
                 attempt,
@@ -570,6 +580,24 @@ impl Store for SqliteStore {
             ],
         )?;
         Ok(n == 1)
+    }
+
+    fn save_checkpoint(&self, id: &str, attempt: u32, state: &[u8]) -> StoreResult<bool> {
+        let n = self.conn().execute(
+            "UPDATE jobs SET checkpoint = ?3 WHERE id = ?1 AND attempt = ?2 AND status = 'running'",
+            params![id, attempt, state],
+        )?;
+        Ok(n == 1)
+    }
+
+    fn get_checkpoint(&self, id: &str) -> StoreResult<Option<Vec<u8>>> {
+        Ok(self
+            .conn()
+            .query_row("SELECT checkpoint FROM jobs WHERE id = ?1", [id], |r| {
+                r.get::<_, Option<Vec<u8>>>(0)
+            })
+            .optional()?
+            .flatten())
     }
 
     fn release_job(&self, id: &str, attempt: u32) -> StoreResult<bool> {
@@ -590,7 +618,7 @@ impl Store for SqliteStore {
         match job.status {
             JobStatus::Queued => {
                 tx.execute(
-                    "UPDATE jobs SET status = 'cancelled', finished_at = ?2, cancel_requested = 1 WHERE id = ?1",
+                    "UPDATE jobs SET status = 'cancelled', finished_at = ?2, cancel_requested = 1, checkpoint = NULL WHERE id = ?1",
                     params![id, now()],
                 )?;
             }
@@ -670,7 +698,7 @@ impl Store for SqliteStore {
         let tx = conn.transaction_with_behavior(rusqlite::TransactionBehavior::Immediate)?;
         tx.execute("UPDATE studies SET cancelled = 1 WHERE id = ?1", [id])?;
         tx.execute(
-            "UPDATE jobs SET status = 'cancelled', finished_at = ?2, cancel_requested = 1 WHERE study_id = ?1 AND status = 'queued'",
+            "UPDATE jobs SET status = 'cancelled', finished_at = ?2, cancel_requested = 1, checkpoint = NULL WHERE study_id = ?1 AND status = 'queued'",
             params![id, now()],
         )?;
         tx.execute(
@@ -1011,6 +1039,49 @@ mod tests {
             s.idempotency_begin("k", scope, "h2").unwrap(),
             IdempotencyState::Fresh
         );
+        std::fs::remove_dir_all(dir).ok();
+    }
+
+    #[test]
+    fn checkpoints_are_fenced_cleared_at_the_end_and_migrated_into_old_stores() {
+        let (s, dir) = store();
+        let a = s.insert_job(job("ds_x")).unwrap();
+        assert!(
+            !s.save_checkpoint(&a.id, 1, b"queued").unwrap(),
+            "not running yet"
+        );
+        let run = s.claim_next().unwrap().unwrap();
+        assert!(s.save_checkpoint(&a.id, run.attempt, b"one").unwrap());
+        assert!(!s.save_checkpoint(&a.id, run.attempt + 1, b"other").unwrap());
+        assert_eq!(
+            s.get_checkpoint(&a.id).unwrap().as_deref(),
+            Some(&b"one"[..])
+        );
+        // A restart: the next attempt reads it and overwrites it; the old one is fenced.
+        assert!(s.release_job(&a.id, run.attempt).unwrap());
+        let again = s.claim_next().unwrap().unwrap();
+        assert_eq!(
+            s.get_checkpoint(&a.id).unwrap().as_deref(),
+            Some(&b"one"[..])
+        );
+        assert!(!s.save_checkpoint(&a.id, run.attempt, b"stale").unwrap());
+        assert!(s.save_checkpoint(&a.id, again.attempt, b"two").unwrap());
+        assert!(
+            s.finish_job(&a.id, again.attempt, JobStatus::Succeeded, None, None)
+                .unwrap()
+        );
+        assert_eq!(s.get_checkpoint(&a.id).unwrap(), None);
+        // A store from before checkpoints: the column is added when it is opened.
+        s.conn()
+            .execute_batch("ALTER TABLE jobs DROP COLUMN checkpoint")
+            .unwrap();
+        drop(s);
+        let s = SqliteStore::open(&dir).unwrap();
+        assert_eq!(
+            s.get_job(&a.id).unwrap().unwrap().status,
+            JobStatus::Succeeded
+        );
+        assert_eq!(s.get_checkpoint(&a.id).unwrap(), None);
         std::fs::remove_dir_all(dir).ok();
     }
 

@@ -130,6 +130,52 @@ const LAMBDA_MAX: f64 = 1e32;
 /// Rejected trials allowed in one iteration before it is counted as no progress.
 const MAX_REJECTS: usize = 60;
 
+/// Everything the iteration carries from one iteration to the next: a run continued from
+/// a saved state takes exactly the steps the uninterrupted run would have taken (the
+/// linearization is recomputed from `params`, deterministically). Saved by the job runner
+/// as a checkpoint, so a job interrupted by a crash or a restart resumes where it was.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LmState {
+    /// Current parameters (the best point visited).
+    pub params: Vec<f64>,
+    /// Cost at `params`, as the iteration computed it.
+    pub cost: f64,
+    /// Cost at the start of the run.
+    pub cost_initial: f64,
+    /// Running maximum of the Jacobian's column norms (MINPACK scaling `D`).
+    pub diag: Vec<f64>,
+    /// Damping lambda.
+    pub lambda: f64,
+    /// Nielsen's growth factor of the damping.
+    pub nu: f64,
+    /// Iterations done.
+    pub iterations: usize,
+    /// Trial points evaluated.
+    pub evaluations: usize,
+    /// Cost after each iteration.
+    pub cost_history: Vec<f64>,
+    /// Set once a stopping test has fired: a run resumed from this state ends at once.
+    pub termination: Option<Termination>,
+}
+
+impl LmState {
+    fn start(params: Vec<f64>, cost: f64) -> Self {
+        let p = params.len();
+        Self {
+            params,
+            cost,
+            cost_initial: cost,
+            diag: vec![0.0; p],
+            lambda: 1e-3,
+            nu: 2.0,
+            iterations: 0,
+            evaluations: 0,
+            cost_history: Vec::new(),
+            termination: None,
+        }
+    }
+}
+
 /// Minimizes the objective from `params`, calling `hook` after every iteration; the hook
 /// returns `Break` to stop the run (cancellation).
 pub fn levenberg_marquardt(
@@ -138,89 +184,103 @@ pub fn levenberg_marquardt(
     opts: &LmOptions,
     mut hook: impl FnMut(&Progress) -> ControlFlow<()>,
 ) -> LmReport {
-    let mut x = params;
-    let p = x.len();
-    assert_eq!(
-        p,
-        obj.n_params(),
-        "initial parameters have the wrong length"
-    );
-    let mut lin = obj.linearize(&x);
-    let cost_initial = lin.cost;
-    let mut cost = lin.cost;
-    let mut diag = vec![0.0; p];
-    let mut lambda = 1e-3;
-    let mut nu = 2.0;
-    let mut history = Vec::new();
-    let mut iterations = 0;
-    let mut fresh = true;
-    let mut evaluations = 0;
+    minimize(obj, None, params, opts, |p, _| hook(p))
+}
+
+/// Runs LM from a fresh start (`resume` = None, from `params`) or continues a saved state
+/// (`params` is then ignored). The hook also sees the state after each iteration, to save
+/// it; it returns `Break` to stop (the state it saw then resumes the run unchanged).
+pub fn minimize(
+    obj: &impl LeastSquares,
+    resume: Option<LmState>,
+    params: Vec<f64>,
+    opts: &LmOptions,
+    mut hook: impl FnMut(&Progress, &LmState) -> ControlFlow<()>,
+) -> LmReport {
+    let (mut st, mut fresh_lin) = match resume {
+        Some(st) => (st, None),
+        None => {
+            let lin = obj.linearize(&params);
+            (LmState::start(params, lin.cost), Some(lin))
+        }
+    };
+    let p = st.params.len();
+    assert_eq!(p, obj.n_params(), "parameters have the wrong length");
+    assert_eq!(st.diag.len(), p, "scaling has the wrong length");
     let termination = loop {
-        if cost == 0.0 {
+        if let Some(t) = st.termination {
+            break t;
+        }
+        if st.cost == 0.0 {
             break Termination::ZeroCost;
         }
-        if iterations >= opts.max_iterations {
+        if st.iterations >= opts.max_iterations {
             break Termination::MaxIterations;
         }
-        if !fresh {
-            lin = obj.linearize(&x);
-        }
-        fresh = false;
-        iterations += 1;
-        update_scaling(&lin, &mut diag);
-        if scaled_gradient(&lin, cost) <= opts.gtol {
-            history.push(cost);
+        let lin = match fresh_lin.take() {
+            Some(lin) => lin,
+            None => obj.linearize(&st.params),
+        };
+        st.iterations += 1;
+        update_scaling(&lin, &mut st.diag);
+        if scaled_gradient(&lin, st.cost) <= opts.gtol {
+            st.cost_history.push(st.cost);
             break Termination::Gtol;
         }
         let mut stop = None;
         let mut rejects = 0;
         loop {
-            let Some(step) = damped_step(&lin, &diag, lambda) else {
-                lambda *= nu;
-                nu *= 2.0;
+            let Some(step) = damped_step(&lin, &st.diag, st.lambda) else {
+                st.lambda *= st.nu;
+                st.nu *= 2.0;
                 rejects += 1;
-                if lambda > LAMBDA_MAX || rejects > MAX_REJECTS {
+                if st.lambda > LAMBDA_MAX || rejects > MAX_REJECTS {
                     stop = Some(Termination::NoProgress);
                     break;
                 }
                 continue;
             };
-            let trial: Vec<f64> = x.iter().zip(&step).map(|(a, b)| a + b).collect();
+            let trial: Vec<f64> = st.params.iter().zip(&step).map(|(a, b)| a + b).collect();
             let trial_cost = obj.cost(&trial);
-            evaluations += 1;
+            st.evaluations += 1;
             let dg: f64 = step.iter().zip(&lin.gradient).map(|(s, g)| s * g).sum();
-            let dd: f64 = step.iter().zip(&diag).map(|(s, d)| (s * d).powi(2)).sum();
-            let predicted = (-dg + lambda * dd).max(0.0);
-            let actual = cost - trial_cost;
+            let dd: f64 = step
+                .iter()
+                .zip(&st.diag)
+                .map(|(s, d)| (s * d).powi(2))
+                .sum();
+            let predicted = (-dg + st.lambda * dd).max(0.0);
+            let actual = st.cost - trial_cost;
             let rho = if predicted > 0.0 {
                 actual / predicted
             } else {
                 -1.0
             };
-            let xnorm = x
+            let xnorm = st
+                .params
                 .iter()
-                .zip(&diag)
+                .zip(&st.diag)
                 .map(|(a, d)| (a * d).powi(2))
                 .sum::<f64>()
                 .sqrt();
             let accepted = trial_cost.is_finite() && rho > 1e-4;
             if accepted {
-                x = trial;
-                cost = trial_cost;
-                lambda *= (1.0f64 / 3.0).max(1.0 - (2.0 * rho - 1.0).powi(3));
-                nu = 2.0;
+                st.params = trial;
+                st.cost = trial_cost;
+                st.lambda *= (1.0f64 / 3.0).max(1.0 - (2.0 * rho - 1.0).powi(3));
+                st.nu = 2.0;
             } else {
-                lambda *= nu;
-                nu *= 2.0;
+                st.lambda *= st.nu;
+                st.nu *= 2.0;
                 rejects += 1;
             }
             // MINPACK's tests, on this trial whether or not it was taken.
             let rel_actual = if trial_cost.is_finite() {
-                actual.abs() / cost.max(trial_cost)
+                actual.abs() / st.cost.max(trial_cost)
             } else {
                 f64::INFINITY
             };
-            let rel_pred = predicted / cost.max(f64::MIN_POSITIVE);
+            let rel_pred = predicted / st.cost.max(f64::MIN_POSITIVE);
             if rel_actual <= opts.ftol && rel_pred <= opts.ftol && rho <= 2.0 {
                 stop = Some(Termination::Ftol);
             } else if dd.sqrt() <= opts.xtol * xnorm {
@@ -229,18 +289,22 @@ pub fn levenberg_marquardt(
             if accepted || stop.is_some() {
                 break;
             }
-            if lambda > LAMBDA_MAX || rejects > MAX_REJECTS {
+            if st.lambda > LAMBDA_MAX || rejects > MAX_REJECTS {
                 stop = Some(Termination::NoProgress);
                 break;
             }
         }
-        history.push(cost);
-        let flow = hook(&Progress {
-            iteration: iterations,
-            max_iterations: opts.max_iterations,
-            cost,
-            lambda,
-        });
+        st.cost_history.push(st.cost);
+        st.termination = stop;
+        let flow = hook(
+            &Progress {
+                iteration: st.iterations,
+                max_iterations: opts.max_iterations,
+                cost: st.cost,
+                lambda: st.lambda,
+            },
+            &st,
+        );
         if let Some(t) = stop {
             break t;
         }
@@ -249,13 +313,13 @@ pub fn levenberg_marquardt(
         }
     };
     LmReport {
-        params: x,
-        iterations,
+        params: st.params,
+        iterations: st.iterations,
         termination,
-        cost_initial,
-        cost_final: cost,
-        cost_history: history,
-        evaluations,
+        cost_initial: st.cost_initial,
+        cost_final: st.cost,
+        cost_history: st.cost_history,
+        evaluations: st.evaluations,
     }
 }
 
@@ -350,6 +414,35 @@ mod tests {
         // The accepted cost never increases.
         assert!(costs.windows(2).all(|w| w[1] <= w[0]));
         assert_eq!(costs, rep.cost_history);
+    }
+
+    #[test]
+    fn a_run_resumed_from_any_saved_state_ends_exactly_like_the_uninterrupted_one() {
+        let opts = LmOptions::default();
+        let mut states = Vec::new();
+        let whole = minimize(&Rosenbrock, None, vec![-1.2, 1.0], &opts, |_, st| {
+            states.push(st.clone());
+            ControlFlow::Continue(())
+        });
+        assert!(states.len() > 10, "{} iterations", states.len());
+        for st in states {
+            // Through JSON, as a checkpoint is stored.
+            let saved: LmState =
+                serde_json::from_str(&serde_json::to_string(&st).unwrap()).unwrap();
+            assert_eq!(saved, st);
+            let k = st.iterations;
+            let rest = minimize(&Rosenbrock, Some(saved), vec![], &opts, |p, _| {
+                assert!(p.iteration > k);
+                ControlFlow::Continue(())
+            });
+            assert_eq!(rest.termination, whole.termination, "resumed after {k}");
+            assert_eq!(rest.iterations, whole.iterations);
+            assert_eq!(rest.evaluations, whole.evaluations);
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&rest.params), bits(&whole.params), "resumed after {k}");
+            assert_eq!(bits(&rest.cost_history), bits(&whole.cost_history));
+            assert_eq!(rest.cost_initial.to_bits(), whole.cost_initial.to_bits());
+        }
     }
 
     #[test]

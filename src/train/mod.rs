@@ -8,4 +8,7 @@ pub mod metrics;
 pub use criteria::{
     Criterion, CriterionError, InstrumentKind, InstrumentSource, Instruments, Objective,
 };
-pub use lm::{LeastSquares, LmOptions, LmReport, Progress, Termination, levenberg_marquardt};
+pub use lm::{
+    LeastSquares, LmOptions, LmReport, LmState, Progress, Termination, levenberg_marquardt,
+    minimize,
+};
