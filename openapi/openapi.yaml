@@ -33,9 +33,11 @@ info:
       into the request body (or `/name` of a query parameter; empty for the whole body).
       Bad input changes nothing.
     - A request that exceeds the request timeout (`--request-timeout`, default 60 s; event
-      streams excepted) is answered `408` problem+json, and then nothing of it is stored
-      (a request whose write had begun is answered with its result instead), so a retry
-      is safe. An undocumented method on a
+      streams excepted; the body is read within it) is answered `408` problem+json, and then
+      nothing of it is stored (a request whose write had begun is answered with its result
+      instead), so a retry is safe. A client that has not sent a request's headers within
+      `--header-read-timeout` (default 30 s) is disconnected, possibly after a bare `408`
+      status line from the HTTP layer. An undocumented method on a
       documented path is answered `405` problem+json with an `Allow` header listing the
       path's methods (`HEAD` is answered like `GET`, without a body); any undocumented
       path is answered `404` problem+json. These global answers are listed under
@@ -176,6 +178,8 @@ paths:
           $ref: '#/components/responses/Unauthorized'
         '408':
           $ref: '#/components/responses/RequestTimeout'
+        '409':
+          $ref: '#/components/responses/Conflict'
         '413':
           $ref: '#/components/responses/TooLarge'
         '415':
@@ -281,6 +285,8 @@ paths:
           $ref: '#/components/responses/Unauthorized'
         '408':
           $ref: '#/components/responses/RequestTimeout'
+        '409':
+          $ref: '#/components/responses/Conflict'
         '413':
           $ref: '#/components/responses/TooLarge'
         '415':
@@ -365,6 +371,8 @@ paths:
           $ref: '#/components/responses/Unauthorized'
         '408':
           $ref: '#/components/responses/RequestTimeout'
+        '409':
+          $ref: '#/components/responses/Conflict'
         '413':
           $ref: '#/components/responses/TooLarge'
         '415':
@@ -547,6 +555,8 @@ paths:
           $ref: '#/components/responses/Unauthorized'
         '408':
           $ref: '#/components/responses/RequestTimeout'
+        '409':
+          $ref: '#/components/responses/Conflict'
         '413':
           $ref: '#/components/responses/TooLarge'
         '415':
@@ -614,6 +624,8 @@ paths:
           $ref: '#/components/responses/Unauthorized'
         '408':
           $ref: '#/components/responses/RequestTimeout'
+        '409':
+          $ref: '#/components/responses/Conflict'
         '413':
           $ref: '#/components/responses/TooLarge'
         '415':
@@ -1007,7 +1019,7 @@ components:
                   type:
                     const: https://ivnn.dev/problems/method-not-allowed
     Conflict:
-      description: The resource is in a state that does not allow this request (see `detail`).
+      description: The resource is in a state that does not allow this request (see `detail`), or, for a POST with an `Idempotency-Key`, the first request with that key is still being processed (retry later).
       headers:
         x-request-id:
           $ref: '#/components/headers/RequestId'

@@ -1,6 +1,7 @@
 #!/usr/bin/env python3
 """Slow-client attack on a fresh server: N connections that trickle request headers one
-line per second and never finish them (slowloris), plus N that send half a body and stall,
+line per second and never finish them (slowloris), plus N that send the start of a body and then one byte a second (half of them with an
+Idempotency-Key),
 while a well-behaved client polls /healthz. Prints how long the slow connections were kept
 and the well-behaved client's latency percentiles. Usage:
     python3 scripts/slowloris.py [path/to/ivnn] [N] [header_read_timeout_s] [request_timeout_s]
@@ -27,8 +28,10 @@ for i in range(2 * N):
     if kind == "header":
         s.send(b"GET /healthz HTTP/1.1\r\nHost: x\r\n")
     else:
+        # Half of them under an Idempotency-Key (its layer reads the body too).
+        key = f"Idempotency-Key: slow-{i}\r\n".encode() if i % 2 else b""
         s.send(b"POST /v1/simulations HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
-               b"Content-Length: 1000\r\n\r\n{\"seed\": ")
+               + key + b"Content-Length: 1000\r\n\r\n{\"seed\": ")
     sel.register(s, selectors.EVENT_READ, (kind, time.time()))
     opened[s] = kind
 

@@ -26,31 +26,31 @@ pub struct Config {
     pub api_token: Option<String>,
     /// Seconds a worker holds a running job without renewing it; past that the job is
     /// taken over (its process is presumed dead).
-    #[arg(long, env = "IVNN_LEASE_SECONDS", default_value_t = 30)]
+    #[arg(long, env = "IVNN_LEASE_SECONDS", default_value_t = 30, value_parser = clap::value_parser!(u64).range(1..=86_400))]
     pub lease_seconds: u64,
     /// Attempts after which a job whose worker keeps dying fails.
-    #[arg(long, env = "IVNN_MAX_ATTEMPTS", default_value_t = 3)]
+    #[arg(long, env = "IVNN_MAX_ATTEMPTS", default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..=1000))]
     pub max_attempts: u32,
     /// Seconds between two saves of a running job's optimizer state (0: after every
     /// iteration); a job interrupted by a crash or a restart resumes from its last save.
-    #[arg(long, env = "IVNN_CHECKPOINT_SECONDS", default_value_t = 10)]
+    #[arg(long, env = "IVNN_CHECKPOINT_SECONDS", default_value_t = 10, value_parser = clap::value_parser!(u64).range(0..=86_400))]
     pub checkpoint_seconds: u64,
     /// Allows binding a non-loopback address without --api-token.
     #[arg(long, env = "IVNN_INSECURE_NO_AUTH")]
     pub insecure_no_auth: bool,
     /// Seconds a request may take before it is answered 408 (event streams excepted).
-    #[arg(long, env = "IVNN_REQUEST_TIMEOUT", default_value_t = 60)]
+    #[arg(long, env = "IVNN_REQUEST_TIMEOUT", default_value_t = 60, value_parser = clap::value_parser!(u64).range(1..=86_400))]
     pub request_timeout: u64,
     /// Seconds a client has to send a request's headers (and the longest a keep-alive
     /// connection may sit idle); a client trickling them is disconnected.
-    #[arg(long, env = "IVNN_HEADER_READ_TIMEOUT", default_value_t = 30)]
+    #[arg(long, env = "IVNN_HEADER_READ_TIMEOUT", default_value_t = 30, value_parser = clap::value_parser!(u64).range(1..=3600))]
     pub header_read_timeout: u64,
     /// Most HTTP connections served at once; further clients wait to be accepted.
-    #[arg(long, env = "IVNN_MAX_CONNECTIONS", default_value_t = 1024)]
+    #[arg(long, env = "IVNN_MAX_CONNECTIONS", default_value_t = 1024, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=1_000_000))]
     pub max_connections: usize,
     /// Seconds from SIGTERM until the process exits at the latest: requests in flight may
     /// finish and running jobs go back to the queue within it.
-    #[arg(long, env = "IVNN_SHUTDOWN_GRACE", default_value_t = 10)]
+    #[arg(long, env = "IVNN_SHUTDOWN_GRACE", default_value_t = 10, value_parser = clap::value_parser!(u64).range(0..=3600))]
     pub shutdown_grace: u64,
 }
 

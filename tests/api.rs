@@ -696,8 +696,10 @@ fn a_killed_job_resumes_from_its_checkpoint_and_ends_bit_identical() {
     let dir = s.kill();
     let s = Server::start_in(&dir, &flags);
     // It continues where it was (not from iteration 0)...
+    // (The claim shows iteration 0 until the worker has loaded the checkpoint and reported.)
     let resumed = s.wait_until(&id, Duration::from_secs(30), |j| {
-        j["attempt"] == 2 && j["status"] != "queued"
+        j["attempt"] == 2
+            && (j["progress"]["iteration"].as_u64() > Some(0) || j["status"] == "succeeded")
     });
     let at = resumed["progress"]["iteration"].as_u64().unwrap();
     assert!(at + 1 >= seen, "resumed at {at}, killed after {seen}");

@@ -124,3 +124,137 @@ fn sigterm_ends_within_the_grace_period_mid_iteration_and_keeps_the_job() {
     assert_eq!(j["attempt"], 2, "{j}");
     s.delete(&format!("/v1/jobs/{id}"));
 }
+
+/// Writes a request line, headers and `body` on a raw connection.
+fn send_raw(c: &mut TcpStream, head: &str, body: &[u8]) {
+    c.write_all(head.as_bytes()).unwrap();
+    c.write_all(body).unwrap();
+}
+
+#[test]
+fn a_body_trickled_under_an_idempotency_key_is_cut_off_by_the_request_timeout() {
+    let s = Server::start(&["--request-timeout", "2"]);
+    let mut c = connect(&s);
+    let t0 = Instant::now();
+    send_raw(
+        &mut c,
+        "POST /v1/simulations HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nIdempotency-Key: slow-1\r\nContent-Length: 1000\r\n\r\n",
+        b"{\"seed\": ",
+    );
+    // One byte every half second: the body would take minutes.
+    let writer = {
+        let mut w = c.try_clone().unwrap();
+        std::thread::spawn(move || {
+            for _ in 0..40 {
+                std::thread::sleep(Duration::from_millis(500));
+                if w.write_all(b"1").is_err() {
+                    break;
+                }
+            }
+        })
+    };
+    let (got, after) = read_to_close(c, t0);
+    let text = String::from_utf8_lossy(&got);
+    assert!(text.starts_with("HTTP/1.1 408"), "{text}");
+    assert!(after < Duration::from_secs(6), "answered after {after:?}");
+    writer.join().unwrap();
+    // The key was not kept: the same key with a whole body runs now.
+    let r = s.request_headers(
+        "POST",
+        "/v1/simulations",
+        Some("application/json"),
+        Some(br#"{"seed": 1}"#),
+        &[("idempotency-key", "slow-1")],
+    );
+    assert_eq!(r.status, 201, "{}", r.json());
+}
+
+#[test]
+fn a_keyed_request_whose_client_went_away_frees_its_key_and_stores_nothing() {
+    let s = Server::start(&["--max-queue", "100000"]);
+    // About 5 s of simulation before anything would be written.
+    let body = br#"{"realizations": 100}"#;
+    let mut c = connect(&s);
+    send_raw(
+        &mut c,
+        &format!(
+            "POST /v1/studies HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nIdempotency-Key: gone-1\r\nContent-Length: {}\r\n\r\n",
+            body.len()
+        ),
+        body,
+    );
+    std::thread::sleep(Duration::from_millis(500));
+    drop(c);
+    // The retry is told to wait while the abandoned work winds down, then runs afresh.
+    let t0 = Instant::now();
+    let mut statuses = Vec::new();
+    let r = loop {
+        let r = s.request_headers(
+            "POST",
+            "/v1/studies",
+            Some("application/json"),
+            Some(body),
+            &[("idempotency-key", "gone-1")],
+        );
+        statuses.push(r.status);
+        if r.status != 409 || t0.elapsed() > Duration::from_secs(30) {
+            break r;
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    assert_eq!(r.status, 202, "statuses {statuses:?}: {}", r.json());
+    assert_eq!(r.retry_after, None);
+    // Exactly one study's data was stored (the retry's: 1 + 11 x 100 datasets).
+    assert_eq!(count_all(&s, "/v1/datasets"), 1101);
+}
+
+/// Items of a paginated listing, all pages.
+fn count_all(s: &Server, path: &str) -> usize {
+    let mut n = 0;
+    let mut after: Option<String> = None;
+    loop {
+        let url = match &after {
+            Some(a) => format!("{path}?limit=500&after={a}"),
+            None => format!("{path}?limit=500"),
+        };
+        let page = s.get(&url).json();
+        n += page["items"].as_array().unwrap().len();
+        match page["next_after"].as_str() {
+            Some(a) => after = Some(a.to_string()),
+            None => return n,
+        }
+    }
+}
+
+#[test]
+fn sigterm_cuts_off_a_long_request_within_the_grace_period_and_it_stores_nothing() {
+    let s = Server::start(&["--shutdown-grace", "1", "--max-queue", "100000"]);
+    let base = s.base.clone();
+    let client = std::thread::spawn(move || {
+        let agent: ureq::Agent = ureq::Agent::config_builder()
+            .http_status_as_error(false)
+            .build()
+            .into();
+        // About 7 s of simulation before its write.
+        agent
+            .post(&format!("{base}/v1/studies"))
+            .content_type("application/json")
+            .send(r#"{"realizations": 150}"#)
+            .map(|r| r.status().as_u16())
+    });
+    std::thread::sleep(Duration::from_millis(1500));
+    let t0 = Instant::now();
+    let (status, dir) = s.terminate();
+    let took = t0.elapsed();
+    assert!(status.success(), "{status:?}");
+    assert!(
+        took < Duration::from_secs(4),
+        "exited {took:?} after SIGTERM"
+    );
+    // The client saw its connection end without an answer of success.
+    let answer = client.join().unwrap();
+    assert!(!matches!(answer, Ok(202)), "{answer:?}");
+    let s = Server::start_in(&dir, &[]);
+    assert_eq!(count_all(&s, "/v1/datasets"), 0);
+    assert_eq!(count_all(&s, "/v1/jobs"), 0);
+}

@@ -1205,22 +1205,45 @@ async fn the_application_answers_as_documented() {
     assert!(body.is_empty());
     app.stop();
 
-    // A full queue.
-    let full = App::start(&["--max-queue", "0"]);
+    // A full queue: jobs until one is refused (one may be running, two wait)...
+    let full = App::start(&["--max-queue", "2"]);
+    let long = json!({"simulation": {}, "criterion": "ls",
+        "optimizer": {"max_iterations": 100000, "ftol": 0, "xtol": 0, "gtol": 0}})
+    .to_string()
+    .into_bytes();
+    let mut refused = None;
+    for _ in 0..4 {
+        let (s, h, _) = full
+            .call(
+                "POST",
+                "/v1/jobs",
+                Some("application/json"),
+                long.clone(),
+                None,
+            )
+            .await;
+        if s == 429 {
+            refused = Some(h);
+            break;
+        }
+        assert_eq!(s, 202);
+    }
+    let h = refused.expect("the third queued job is refused");
+    assert_eq!(h["retry-after"], "5");
+    // ...then a two-job study waits for room (429), and one that can never fit is a 422.
+    let small = json!({"sigmas": [0.001], "realizations": 1, "criteria": ["ls"]});
     let (s, h, _) = full
         .call(
             "POST",
-            "/v1/jobs",
+            "/v1/studies",
             Some("application/json"),
-            json!({"simulation": {}, "criterion": "ls"})
-                .to_string()
-                .into_bytes(),
+            small.to_string().into_bytes(),
             None,
         )
         .await;
     assert_eq!(s, 429);
-    assert_eq!(h["retry-after"], "5");
-    let (s, h, _) = full
+    assert_eq!(h["retry-after"], "30");
+    let (s, _, body) = full
         .call(
             "POST",
             "/v1/studies",
@@ -1229,8 +1252,9 @@ async fn the_application_answers_as_documented() {
             None,
         )
         .await;
-    assert_eq!(s, 429);
-    assert!(h.contains_key("retry-after"));
+    assert_eq!(s, 422);
+    let body: Value = serde_json::from_slice(&body).unwrap();
+    assert_eq!(body["errors"][0]["field"], "/realizations", "{body}");
     full.stop();
 
     // A token.
@@ -1265,14 +1289,14 @@ async fn the_application_answers_as_documented() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_request_timeout_answers_408_with_a_problem() {
-    let app = App::start(&["--request-timeout", "0"]);
-    // A simulation of 200 000 samples takes far longer than the timer's 1 ms tick, so the
-    // zero timeout fires first. check_response verifies the 408 problem+json body.
-    let body = json!({"reference": {"segments": [{"dwell": 200.0}]}});
+    let app = App::start(&["--request-timeout", "1", "--max-queue", "100000"]);
+    // A study of 100 realizations simulates 1101 datasets (about 5 s) before its write, so
+    // the 1 s timeout fires first. check_response verifies the 408 problem+json body.
+    let body = json!({"realizations": 100});
     let (s, _, body) = app
         .call(
             "POST",
-            "/v1/simulations",
+            "/v1/studies",
             Some("application/json"),
             body.to_string().into_bytes(),
             None,

@@ -262,8 +262,11 @@ async fn list(
     QueryParams(q): QueryParams<PageQuery>,
 ) -> Result<Json<Page<DatasetMeta>>, ApiError> {
     let limit = q.limit()?;
-    let after = q.cursor("dataset", |a| Ok(app.store.get_dataset(a)?.is_some()))?;
-    let items = blocking(move || app.store.list_datasets(after.as_deref(), limit + 1)).await?;
+    let items = blocking(move || -> Result<_, ApiError> {
+        let after = q.cursor("dataset", |a| Ok(app.store.get_dataset(a)?.is_some()))?;
+        Ok(app.store.list_datasets(after.as_deref(), limit + 1)?)
+    })
+    .await?;
     Ok(Json(Page::new(items, limit, |d| d.id.clone())))
 }
 

@@ -40,6 +40,10 @@ pub enum ApiError {
     QueueFull {
         /// Seconds to wait.
         retry_after: u64,
+        /// Jobs waiting now.
+        queued: usize,
+        /// Jobs the request would add.
+        adding: usize,
         /// The limit.
         max_queue: usize,
     },
@@ -67,9 +71,29 @@ impl ApiError {
     }
 }
 
+impl ApiError {
+    /// `adding` more jobs do not fit next to the `queued` ones: retry later (longer for a
+    /// large batch, whose room takes longer to free).
+    pub fn queue_full(queued: usize, adding: usize, max_queue: usize) -> Self {
+        ApiError::QueueFull {
+            retry_after: if adding > 1 { 30 } else { 5 },
+            queued,
+            adding,
+            max_queue,
+        }
+    }
+}
+
 impl From<crate::store::StoreError> for ApiError {
     fn from(e: crate::store::StoreError) -> Self {
-        ApiError::Internal(e.to_string())
+        match e {
+            crate::store::StoreError::QueueFull {
+                queued,
+                adding,
+                max,
+            } => ApiError::queue_full(queued, adding, max),
+            e => ApiError::Internal(e.to_string()),
+        }
     }
 }
 
@@ -148,9 +172,13 @@ impl IntoResponse for ApiError {
             ApiError::MediaType(d) => (d.clone(), None),
             ApiError::QueueFull {
                 retry_after,
+                queued,
+                adding,
                 max_queue,
             } => (
-                format!("{max_queue} jobs are queued already; retry in {retry_after} s"),
+                format!(
+                    "{queued} jobs are queued and this request adds {adding}; at most {max_queue} may wait; retry in {retry_after} s"
+                ),
                 None,
             ),
             ApiError::Unauthorized => (

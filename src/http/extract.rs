@@ -49,15 +49,22 @@ pub fn decode_json<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
         return Err(ApiError::field("", "the body must be a JSON object"));
     }
     // An explicit `null` is refused rather than read as "absent": the contract has no
-    // nullable request fields. A quick scan finds one; only then is the body parsed to name it.
-    if has_null_literal(bytes)
-        && let Ok(v) = serde_json::from_slice::<serde_json::Value>(bytes)
-        && let Some(at) = first_null(&v, String::new())
-    {
-        return Err(ApiError::field(
-            at,
-            "null is not allowed here; omit the field instead",
-        ));
+    // nullable request fields. A quick scan finds one; only then is the body parsed to name
+    // it (a document tree costs ~10x the text, so not for a very large body).
+    if has_null_literal(bytes) {
+        let at = if bytes.len() <= SECOND_PASS_MAX_BYTES {
+            serde_json::from_slice::<serde_json::Value>(bytes)
+                .ok()
+                .and_then(|v| first_null(&v, String::new()))
+        } else {
+            Some(String::new())
+        };
+        if let Some(at) = at {
+            return Err(ApiError::field(
+                at,
+                "null is not allowed here; omit the field instead",
+            ));
+        }
     }
     let de = &mut serde_json::Deserializer::from_slice(bytes);
     match serde_path_to_error::deserialize::<_, T>(de) {
@@ -66,14 +73,24 @@ pub fn decode_json<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
         // clients' encoders. Only when a float met an integer field is the body parsed
         // again with integral floats read as integers (so the common path stays one pass).
         Err(err)
-            if err
-                .inner()
-                .to_string()
-                .starts_with("invalid type: floating point")
+            if bytes.len() <= SECOND_PASS_MAX_BYTES
+                && err
+                    .inner()
+                    .to_string()
+                    .starts_with("invalid type: floating point")
                 && let Ok(v) = serde_json::from_slice::<serde_json::Value>(bytes) =>
         {
-            serde_path_to_error::deserialize::<_, T>(integral_floats_as_integers(v))
-                .map_err(field_error)
+            // If the rewritten body fails at the same place, the first error is the one the
+            // client can recognize (the second would quote a value it did not send).
+            serde_path_to_error::deserialize::<_, T>(integral_floats_as_integers(v)).map_err(
+                |second| {
+                    if second.path().to_string() == err.path().to_string() {
+                        field_error(err)
+                    } else {
+                        field_error(second)
+                    }
+                },
+            )
         }
         Err(err) => Err(field_error(err)),
     }
@@ -123,6 +140,10 @@ fn integral_floats_as_integers(v: serde_json::Value) -> serde_json::Value {
         other => other,
     }
 }
+
+/// Largest body parsed a second time as a document tree (to name a `null`, or to read
+/// integral floats as integers): 16 MiB.
+const SECOND_PASS_MAX_BYTES: usize = 16 * 1024 * 1024;
 
 /// Whether the JSON text has a `null` literal outside strings.
 fn has_null_literal(bytes: &[u8]) -> bool {
@@ -270,6 +291,8 @@ mod tests {
         n: usize,
         x: f64,
         w: Vec<f64>,
+        #[serde(default)]
+        name: Option<String>,
     }
 
     fn problem_field(e: ApiError) -> (u16, String) {
@@ -285,7 +308,7 @@ mod tests {
         let w: [f64; 5] = [1.0, 2.5, 1e300, 9_007_199_254_740_994.0, -3.0];
         let body = format!(r#"{{"n": 7.0, "x": -0.0, "w": {}}}"#, serde_json::json!(w));
         let r: Req = decode_json(body.as_bytes()).unwrap();
-        assert_eq!(r.n, 7);
+        assert_eq!((r.n, r.name.as_deref()), (7, None));
         assert_eq!(r.x.to_bits(), (-0.0f64).to_bits());
         for (a, b) in r.w.iter().zip(&w) {
             assert_eq!(a.to_bits(), b.to_bits());
@@ -306,6 +329,14 @@ mod tests {
         ] {
             let e = decode_json::<Req>(body.as_bytes()).unwrap_err();
             assert_eq!(problem_field(e), (422, field.to_string()), "{body}");
+        }
+        // A float where a string belongs is reported as the client sent it.
+        match decode_json::<Req>(br#"{"n": 1, "x": 1, "w": [], "name": 7.0}"#) {
+            Err(ApiError::Validation(v)) => {
+                assert_eq!(v[0].field, "/name");
+                assert!(v[0].reason.contains("7.0"), "{}", v[0].reason);
+            }
+            other => panic!("{other:?}"),
         }
     }
 }

@@ -60,6 +60,26 @@ pub async fn idempotency(State(app): State<AppState>, req: Request, next: Next) 
         Err(_) => return ApiError::TooLarge(limit).into_response(),
     };
     let digest = hash(&content_type, &bytes);
+    // From the reservation of the key to its answer, the work runs as a task of its own: a
+    // client that goes away (or a request cut off at shutdown) cannot leave the key
+    // reserved with nothing to finish it. The handler then finds its write gate closed.
+    let task = tokio::spawn(keyed(app, key, scope, digest, parts, bytes, next));
+    match task.await {
+        Ok(resp) => resp,
+        Err(e) => ApiError::Internal(format!("idempotent request failed: {e}")).into_response(),
+    }
+}
+
+/// Reserves the key, runs the request, and keeps (or releases) its answer.
+async fn keyed(
+    app: AppState,
+    key: String,
+    scope: String,
+    digest: String,
+    parts: axum::http::request::Parts,
+    bytes: axum::body::Bytes,
+    next: Next,
+) -> Response {
     let store = app.store.clone();
     let (k, s) = (key.clone(), scope.clone());
     let state = match blocking(move || store.idempotency_begin(&k, &s, &digest)).await {

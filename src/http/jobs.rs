@@ -21,7 +21,7 @@ use super::{AppState, Page, PageQuery, WriteGate, blocking};
 use crate::jobs::spec::{CriterionKind, InitSpec, InstrumentSpec, JobSpec};
 use crate::nn::{InputTransform, ModelDocument, Network};
 use crate::store::{
-    CancelOutcome, JobProgress, JobRecord, JobStatus, NewBatch, NewJob, Store, StoreError, new_id,
+    CancelOutcome, JobProgress, JobRecord, JobStatus, NewBatch, NewJob, Store, new_id,
 };
 use crate::train::{InstrumentKind, LmOptions};
 
@@ -440,11 +440,9 @@ async fn submit(
     let state = app.clone();
     let job = blocking(move || -> Result<JobRecord, ApiError> {
         let store = state.store.as_ref();
-        if super::queued_jobs(store)? >= max_queue {
-            return Err(ApiError::QueueFull {
-                retry_after: 5,
-                max_queue,
-            });
+        let queued = super::queued_jobs(store)?;
+        if queued >= max_queue {
+            return Err(ApiError::queue_full(queued, 1, max_queue));
         }
         let (mut spec, simulated) = resolve_request(store, req)?;
         // An inline simulation's dataset and the job are written together or not at all.
@@ -469,18 +467,12 @@ async fn submit(
             },
         ));
         gate.enter_or_timeout()?;
-        match store.write_batch(batch) {
-            Ok(b) => b
-                .jobs
-                .into_iter()
-                .next()
-                .ok_or_else(|| ApiError::Internal("a written batch lost its job".into())),
-            Err(StoreError::QueueFull { max, .. }) => Err(ApiError::QueueFull {
-                retry_after: 5,
-                max_queue: max,
-            }),
-            Err(e) => Err(e.into()),
-        }
+        store
+            .write_batch(batch)?
+            .jobs
+            .into_iter()
+            .next()
+            .ok_or_else(|| ApiError::Internal("a written batch lost its job".into()))
     })
     .await?;
     app.pool.notify();
@@ -498,8 +490,11 @@ async fn list(
     QueryParams(q): QueryParams<PageQuery>,
 ) -> Result<Json<Page<JobView>>, ApiError> {
     let limit = q.limit()?;
-    let after = q.cursor("job", |a| Ok(app.store.get_job(a)?.is_some()))?;
-    let items = blocking(move || app.store.list_jobs(after.as_deref(), limit + 1)).await?;
+    let items = blocking(move || -> Result<_, ApiError> {
+        let after = q.cursor("job", |a| Ok(app.store.get_job(a)?.is_some()))?;
+        Ok(app.store.list_jobs(after.as_deref(), limit + 1)?)
+    })
+    .await?;
     let page = Page::new(items, limit, |j| j.id.clone());
     Ok(Json(page.map(JobView::from)))
 }
@@ -514,12 +509,17 @@ async fn show(
     State(app): State<AppState>,
     Path(id): Path<String>,
 ) -> Result<Json<JobView>, ApiError> {
-    // A point query on the primary key: answered on the runtime thread, well under 1 ms.
-    Ok(Json(get_job(app.store.as_ref(), &id)?.into()))
+    Ok(Json(
+        blocking(move || get_job(app.store.as_ref(), &id))
+            .await?
+            .into(),
+    ))
 }
 
 async fn result(State(app): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
-    let job = get_job(app.store.as_ref(), &id)?;
+    let store = app.store.clone();
+    let key = id.clone();
+    let job = blocking(move || get_job(store.as_ref(), &key)).await?;
     match job.status {
         JobStatus::Succeeded => {
             let r = blocking(move || app.store.get_result(&id)).await?;
@@ -565,7 +565,9 @@ async fn events(
     State(app): State<AppState>,
     Path(id): Path<String>,
 ) -> Result<Sse<impl Stream<Item = Result<Event, Infallible>>>, ApiError> {
-    let first = get_job(app.store.as_ref(), &id)?;
+    let store = app.store.clone();
+    let key = id.clone();
+    let first = blocking(move || get_job(store.as_ref(), &key)).await?;
     Ok(Sse::new(job_stream(app, id, first)).keep_alive(KeepAlive::default()))
 }
 
@@ -616,7 +618,8 @@ fn job_stream(
                         _ = tokio::time::sleep(POLL) => {}
                         _ = rx.wait_for(|down| *down) => return None,
                     }
-                    let job = match app.store.get_job(&id) {
+                    let (store, key) = (app.store.clone(), id.clone());
+                    let job = match blocking(move || store.get_job(&key)).await {
                         Ok(Some(j)) => j,
                         _ => return None,
                     };

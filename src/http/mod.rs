@@ -138,10 +138,21 @@ impl<S: Send + Sync> axum::extract::FromRequestParts<S> for WriteGate {
     }
 }
 
+/// Closes the gate when the request is dropped unanswered (the client went away, or the
+/// shutdown's grace period ended), so a handler still running detached writes nothing.
+struct ExpireOnDrop(WriteGate);
+
+impl Drop for ExpireOnDrop {
+    fn drop(&mut self) {
+        self.0.expire();
+    }
+}
+
 /// Answers 408 after `timeout` unless the handler has begun its write (see [`WriteGate`]).
 async fn request_timeout(timeout: Duration, mut req: Request, next: Next) -> Response {
     let gate = WriteGate::default();
     req.extensions_mut().insert(gate.clone());
+    let _expire = ExpireOnDrop(gate.clone());
     let handler = next.run(req);
     tokio::pin!(handler);
     tokio::select! {
@@ -232,13 +243,14 @@ pub fn app(state: AppState) -> Router {
         .merge(jobs::router())
         .merge(models::router())
         .merge(studies::router())
-        .layer(middleware::from_fn(move |req: Request, next: Next| {
-            request_timeout(timeout, req, next)
-        }))
         .route_layer(middleware::from_fn_with_state(
             state.clone(),
             idempotency::idempotency,
         ))
+        // Outside the idempotency layer, so its body read is under the deadline too.
+        .route_layer(middleware::from_fn(move |req: Request, next: Next| {
+            request_timeout(timeout, req, next)
+        }))
         .merge(jobs::stream_router())
         .route_layer(middleware::from_fn_with_state(state.clone(), require_token));
     let open = Router::new()
@@ -312,7 +324,8 @@ async fn healthz() -> Json<serde_json::Value> {
 
 async fn readyz(State(app): State<AppState>) -> Response {
     let down = *app.shutdown.borrow();
-    let store_ok = app.store.count_jobs().is_ok();
+    let store = app.store.clone();
+    let store_ok = blocking(move || store.count_jobs()).await.is_ok();
     let body = serde_json::json!({
         "status": if store_ok && !down { "ready" } else { "not ready" },
         "store": store_ok,
@@ -329,7 +342,8 @@ async fn readyz(State(app): State<AppState>) -> Response {
 }
 
 async fn metrics(State(app): State<AppState>) -> Result<Response, ApiError> {
-    let counts = app.store.count_jobs()?;
+    let store = app.store.clone();
+    let counts = blocking(move || store.count_jobs()).await?;
     Ok((
         [(header::CONTENT_TYPE, "text/plain; version=0.0.4")],
         crate::telemetry::METRICS.render(&counts),

@@ -16,8 +16,8 @@ use super::{AppState, WriteGate, blocking};
 use crate::jobs::spec::{CriterionKind, InitSpec, JobMetrics, JobSpec, StudyRun};
 use crate::nn::{InputTransform, Network};
 use crate::store::{
-    Batch, DatasetSource, JobStatus, NewBatch, NewDataset, NewJob, NewStudy, Store, StoreError,
-    StudyRecord, new_id,
+    Batch, DatasetSource, JobStatus, NewBatch, NewDataset, NewJob, NewStudy, Store, StudyRecord,
+    new_id,
 };
 use crate::study::figures::{Figure, render};
 use crate::study::{PlannedRun, Row, StudySpec, Summary, summarize};
@@ -78,6 +78,10 @@ fn dataset(spec: &StudySpec, sigma: f64, seed: u64, name: String) -> Result<NewD
     })
 }
 
+/// Most samples one study may simulate over all its datasets (it is written in one
+/// transaction, so it is held in memory at once: 1e7 samples x 4 columns = 320 MB).
+pub const MAX_STUDY_SAMPLES: usize = 10_000_000;
+
 fn create_study(
     store: &dyn Store,
     spec: StudySpec,
@@ -107,11 +111,28 @@ fn create_study(
         ));
     }
     let runs = spec.runs();
-    if super::queued_jobs(store)? + runs.len() + 1 > max_queue {
-        return Err(ApiError::QueueFull {
-            retry_after: 30,
-            max_queue,
-        });
+    let jobs = runs.len() + 1;
+    if jobs > max_queue {
+        // Waiting would not help: say so instead of 429.
+        return Err(ApiError::field(
+            "/realizations",
+            format!(
+                "the study is {jobs} jobs (phi0 and the runs); the queue holds at most {max_queue} (--max-queue)"
+            ),
+        ));
+    }
+    let datasets = spec.sigmas.len() * spec.realizations + 1;
+    if datasets.saturating_mul(n) > MAX_STUDY_SAMPLES {
+        return Err(ApiError::field(
+            "/realizations",
+            format!(
+                "the study simulates {datasets} datasets of {n} samples; at most {MAX_STUDY_SAMPLES} samples in all"
+            ),
+        ));
+    }
+    let queued = super::queued_jobs(store)?;
+    if queued + jobs > max_queue {
+        return Err(ApiError::queue_full(queued, jobs, max_queue));
     }
     // Everything is checked: simulate the data (the noiseless set is also the test set),
     // then write datasets, phi0, the runs and the study in one transaction.
@@ -205,16 +226,11 @@ fn create_study(
         test_dataset_id: clean_id,
     });
     gate.enter_or_timeout()?;
-    match store.write_batch(batch) {
-        Ok(Batch {
+    match store.write_batch(batch)? {
+        Batch {
             study: Some(study), ..
-        }) => Ok(study),
-        Ok(_) => Err(ApiError::Internal("a written batch lost its study".into())),
-        Err(StoreError::QueueFull { max, .. }) => Err(ApiError::QueueFull {
-            retry_after: 30,
-            max_queue: max,
-        }),
-        Err(e) => Err(e.into()),
+        } => Ok(study),
+        _ => Err(ApiError::Internal("a written batch lost its study".into())),
     }
 }
 

@@ -124,13 +124,11 @@ impl WorkerPool {
             }
             std::thread::sleep(Duration::from_millis(10));
         }
-        let stuck: Vec<(String, u32)> = self
-            .lock_running()
-            .iter()
-            .map(|(id, run)| (id.clone(), run.attempt))
-            .collect();
+        // Under the lock of the running set: a worker that has left it (its job ended and
+        // its result is being written) is not released from under that result.
+        let running = self.lock_running();
         let mut released = Vec::new();
-        for (id, attempt) in stuck {
+        for (id, attempt) in running.iter().map(|(id, run)| (id.clone(), run.attempt)) {
             match self.store.release_job(&id, attempt) {
                 Ok(true) => {
                     tracing::warn!(job = %id, attempt, "grace period over: job given back to the queue mid-iteration");
@@ -142,6 +140,7 @@ impl WorkerPool {
                 }
             }
         }
+        drop(running);
         *self.handles.lock().unwrap_or_else(|p| p.into_inner()) = handles;
         released
     }

@@ -243,6 +243,9 @@ impl SqliteStore {
         if !has_checkpoint {
             conn.execute_batch("ALTER TABLE jobs ADD COLUMN checkpoint BLOB")?;
         }
+        // One process owns the folder: a key reserved by a request of an earlier process
+        // (cut off by a crash) is in flight no longer, so its retry may run.
+        conn.execute("DELETE FROM idempotency WHERE status = 0", [])?;
         Ok(Self {
             conn: Mutex::new(conn),
             clock,
@@ -988,6 +991,40 @@ mod tests {
         assert!(
             !s.finish_job(&a.id, 3, JobStatus::Succeeded, None, None)
                 .unwrap()
+        );
+        std::fs::remove_dir_all(dir).ok();
+    }
+
+    #[test]
+    fn a_key_left_in_flight_by_an_earlier_process_is_released_when_the_store_opens() {
+        let (s, dir) = store();
+        let scope = "POST /v1/studies";
+        assert_eq!(
+            s.idempotency_begin("k", scope, "h").unwrap(),
+            IdempotencyState::Fresh
+        );
+        s.idempotency_begin("done", scope, "h").unwrap();
+        let answer = StoredResponse {
+            status: 202,
+            content_type: None,
+            location: None,
+            body: b"{}".to_vec(),
+        };
+        s.idempotency_finish("done", scope, &answer).unwrap();
+        assert_eq!(
+            s.idempotency_begin("k", scope, "h").unwrap(),
+            IdempotencyState::InFlight
+        );
+        drop(s);
+        let s = SqliteStore::open(&dir).unwrap();
+        assert_eq!(
+            s.idempotency_begin("k", scope, "h").unwrap(),
+            IdempotencyState::Fresh
+        );
+        // Kept answers survive the restart.
+        assert_eq!(
+            s.idempotency_begin("done", scope, "h").unwrap(),
+            IdempotencyState::Done(answer)
         );
         std::fs::remove_dir_all(dir).ok();
     }
