@@ -18,6 +18,16 @@ fn connect(s: &Server) -> TcpStream {
     c
 }
 
+/// Sends SIGTERM; asserts a clean exit within `limit`; returns the data folder.
+fn terminate_within(s: Server, limit: Duration) -> std::path::PathBuf {
+    let t0 = Instant::now();
+    let (status, dir) = s.terminate();
+    let took = t0.elapsed();
+    assert!(status.success(), "exit status {status:?}");
+    assert!(took < limit, "exited {took:?} after SIGTERM");
+    dir
+}
+
 /// Reads until the server closes the connection; returns what it sent and when it closed.
 fn read_to_close(mut c: TcpStream, since: Instant) -> (Vec<u8>, Duration) {
     let mut got = Vec::new();
@@ -110,14 +120,7 @@ fn sigterm_ends_within_the_grace_period_mid_iteration_and_keeps_the_job() {
     let id = job.json()["id"].as_str().unwrap().to_string();
     s.wait_until(&id, Duration::from_secs(30), |j| j["status"] == "running");
     std::thread::sleep(Duration::from_millis(500));
-    let t0 = Instant::now();
-    let (status, dir) = s.terminate();
-    let took = t0.elapsed();
-    assert!(status.success(), "exit status {status:?}");
-    assert!(
-        took < Duration::from_secs(4),
-        "exited {took:?} after SIGTERM"
-    );
+    let dir = terminate_within(s, Duration::from_secs(4));
     // Not lost, not failed: it is queued again and runs as attempt 2.
     let s = Server::start_in(&dir, &["--workers", "1"]);
     let j = s.wait_until(&id, Duration::from_secs(30), |j| j["status"] == "running");
@@ -243,14 +246,7 @@ fn sigterm_cuts_off_a_long_request_within_the_grace_period_and_it_stores_nothing
             .map(|r| r.status().as_u16())
     });
     std::thread::sleep(Duration::from_millis(1500));
-    let t0 = Instant::now();
-    let (status, dir) = s.terminate();
-    let took = t0.elapsed();
-    assert!(status.success(), "{status:?}");
-    assert!(
-        took < Duration::from_secs(4),
-        "exited {took:?} after SIGTERM"
-    );
+    let dir = terminate_within(s, Duration::from_secs(4));
     // The client saw its connection end without an answer of success.
     let answer = client.join().unwrap();
     assert!(!matches!(answer, Ok(202)), "{answer:?}");
