@@ -582,7 +582,10 @@ paths:
         field is optional and defaults to the paper's setting, so `{}` is the paper's study
         (11 noise levels x 20 realizations x LS and IV: 440 runs). Nothing is stored when
         the request is invalid. Answers `429` with `Retry-After` when the study's jobs
-        (runs + 1) do not fit under `--max-queue` besides the jobs queued already.
+        (runs + 1) do not fit under `--max-queue` besides the jobs queued already, and `422`
+        on `/realizations` when they could never fit (more than `--max-queue`) or when the
+        study would simulate more than 1e7 samples over all its datasets (it is written in
+        one transaction: all of it or nothing).
       parameters:
         - $ref: '#/components/parameters/IdempotencyKey'
       requestBody:
@@ -1019,7 +1022,7 @@ components:
                   type:
                     const: https://ivnn.dev/problems/method-not-allowed
     Conflict:
-      description: The resource is in a state that does not allow this request (see `detail`), or, for a POST with an `Idempotency-Key`, the first request with that key is still being processed (retry later).
+      description: The resource is in a state that does not allow this request (see `detail`), or, for a POST with an `Idempotency-Key`, the first request with that key is still being processed (retry later) or was cut off by a server restart before it was answered (it may or may not have taken effect, so check, then use a new key).
       headers:
         x-request-id:
           $ref: '#/components/headers/RequestId'
@@ -1079,7 +1082,7 @@ components:
                   type:
                     const: https://ivnn.dev/problems/validation
     QueueFull:
-      description: '`--max-queue` jobs are queued already; retry after `Retry-After` seconds.'
+      description: 'The jobs queued already and the ones this request adds would exceed `--max-queue`; nothing was stored; retry after `Retry-After` seconds.'
       headers:
         Retry-After:
           $ref: '#/components/headers/RetryAfter'
@@ -1974,7 +1977,7 @@ components:
         attempt:
           type: integer
           minimum: 0
-          description: How many times a worker has started it. A job interrupted by a restart or a crash runs again and continues from its last checkpoint (`--checkpoint-seconds`), ending exactly where an uninterrupted run would.
+          description: How many times a worker has started it. A job interrupted by a restart or a crash runs again and continues from its last checkpoint (`--checkpoint-seconds`), ending exactly where an uninterrupted run would (on the same build and machine; faer picks its SIMD kernels at run time).
         created_at:
           type: string
           format: date-time

@@ -96,6 +96,10 @@ async fn keyed(
             "a request with this Idempotency-Key is still being processed; retry later".into(),
         )
         .into_response(),
+        IdempotencyState::Interrupted => ApiError::Conflict(
+            "the first request with this Idempotency-Key was cut off by a server restart before it was answered; it may or may not have taken effect: check the listing, then use a new key".into(),
+        )
+        .into_response(),
         IdempotencyState::Done(stored) => replay(stored),
         IdempotencyState::Fresh => {
             let resp = next

@@ -303,6 +303,9 @@ pub enum IdempotencyState {
     Fresh,
     /// The first request with this key is still running.
     InFlight,
+    /// The first request with this key was cut off by the end of an earlier process before
+    /// its answer was kept: whether it took effect is unknown, so it is not run again.
+    Interrupted,
     /// Seen with another request body.
     Mismatch,
     /// Seen with this body: the stored answer.

@@ -243,9 +243,10 @@ impl SqliteStore {
         if !has_checkpoint {
             conn.execute_batch("ALTER TABLE jobs ADD COLUMN checkpoint BLOB")?;
         }
-        // One process owns the folder: a key reserved by a request of an earlier process
-        // (cut off by a crash) is in flight no longer, so its retry may run.
-        conn.execute("DELETE FROM idempotency WHERE status = 0", [])?;
+        // One process owns the folder: a key reserved by a request of an earlier process is
+        // in flight no longer. Its write may have committed before the process ended, so a
+        // retry must neither wait forever nor run again: it is marked interrupted (-1).
+        conn.execute("UPDATE idempotency SET status = -1 WHERE status = 0", [])?;
         Ok(Self {
             conn: Mutex::new(conn),
             clock,
@@ -749,6 +750,7 @@ impl Store for SqliteStore {
             }
             Some((h, _, _, _, _)) if h != hash => IdempotencyState::Mismatch,
             Some((_, 0, _, _, _)) => IdempotencyState::InFlight,
+            Some((_, -1, _, _, _)) => IdempotencyState::Interrupted,
             Some((_, status, content_type, location, body)) => {
                 IdempotencyState::Done(StoredResponse {
                     status: status as u16,
@@ -996,7 +998,7 @@ mod tests {
     }
 
     #[test]
-    fn a_key_left_in_flight_by_an_earlier_process_is_released_when_the_store_opens() {
+    fn a_key_left_in_flight_by_an_earlier_process_is_marked_interrupted_when_the_store_opens() {
         let (s, dir) = store();
         let scope = "POST /v1/studies";
         assert_eq!(
@@ -1019,6 +1021,15 @@ mod tests {
         let s = SqliteStore::open(&dir).unwrap();
         assert_eq!(
             s.idempotency_begin("k", scope, "h").unwrap(),
+            IdempotencyState::Interrupted
+        );
+        // The same key with another body is still a mismatch; a new key runs.
+        assert_eq!(
+            s.idempotency_begin("k", scope, "other").unwrap(),
+            IdempotencyState::Mismatch
+        );
+        assert_eq!(
+            s.idempotency_begin("k2", scope, "h").unwrap(),
             IdempotencyState::Fresh
         );
         // Kept answers survive the restart.

@@ -134,28 +134,65 @@ const MAX_REJECTS: usize = 60;
 /// a saved state takes exactly the steps the uninterrupted run would have taken (the
 /// linearization is recomputed from `params`, deterministically). Saved by the job runner
 /// as a checkpoint, so a job interrupted by a crash or a restart resumes where it was.
+///
+/// Its floats are serialized as their IEEE-754 bit patterns (u64), so a saved state is
+/// exact and an infinite initial cost (an overflowing start) survives the round trip.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct LmState {
     /// Current parameters (the best point visited).
+    #[serde(with = "f64_bits::vec")]
     pub params: Vec<f64>,
     /// Cost at `params`, as the iteration computed it.
+    #[serde(with = "f64_bits")]
     pub cost: f64,
     /// Cost at the start of the run.
+    #[serde(with = "f64_bits")]
     pub cost_initial: f64,
     /// Running maximum of the Jacobian's column norms (MINPACK scaling `D`).
+    #[serde(with = "f64_bits::vec")]
     pub diag: Vec<f64>,
     /// Damping lambda.
+    #[serde(with = "f64_bits")]
     pub lambda: f64,
     /// Nielsen's growth factor of the damping.
+    #[serde(with = "f64_bits")]
     pub nu: f64,
     /// Iterations done.
     pub iterations: usize,
     /// Trial points evaluated.
     pub evaluations: usize,
     /// Cost after each iteration.
+    #[serde(with = "f64_bits::vec")]
     pub cost_history: Vec<f64>,
     /// Set once a stopping test has fired: a run resumed from this state ends at once.
     pub termination: Option<Termination>,
+}
+
+/// Serde for f64 as its bit pattern: exact, and defined for NaN and infinities (which JSON
+/// numbers cannot carry).
+mod f64_bits {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(x: &f64, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_u64(x.to_bits())
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+        u64::deserialize(d).map(f64::from_bits)
+    }
+
+    /// The same for a vector.
+    pub mod vec {
+        use serde::{Deserialize, Deserializer, Serializer};
+
+        pub fn serialize<S: Serializer>(v: &[f64], s: S) -> Result<S::Ok, S::Error> {
+            s.collect_seq(v.iter().map(|x| x.to_bits()))
+        }
+
+        pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<f64>, D::Error> {
+            Vec::<u64>::deserialize(d).map(|v| v.into_iter().map(f64::from_bits).collect())
+        }
+    }
 }
 
 impl LmState {
@@ -443,6 +480,29 @@ mod tests {
             assert_eq!(bits(&rest.cost_history), bits(&whole.cost_history));
             assert_eq!(rest.cost_initial.to_bits(), whole.cost_initial.to_bits());
         }
+    }
+
+    #[test]
+    fn a_saved_state_keeps_non_finite_and_signed_zero_values_exactly() {
+        let st = LmState {
+            params: vec![-0.0, f64::MIN_POSITIVE, 1.0 / 3.0],
+            cost: 2.5,
+            cost_initial: f64::INFINITY,
+            diag: vec![f64::MAX, 1e-300, 0.0],
+            lambda: 1e-3,
+            nu: 2.0,
+            iterations: 4,
+            evaluations: 9,
+            cost_history: vec![f64::NAN, 3.0],
+            termination: None,
+        };
+        let back: LmState = serde_json::from_str(&serde_json::to_string(&st).unwrap()).unwrap();
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&back.params), bits(&st.params));
+        assert_eq!(bits(&back.diag), bits(&st.diag));
+        assert_eq!(bits(&back.cost_history), bits(&st.cost_history));
+        assert_eq!(back.cost_initial, f64::INFINITY);
+        assert_eq!((back.iterations, back.evaluations), (4, 9));
     }
 
     #[test]
