@@ -1,13 +1,13 @@
 #!/usr/bin/env python3
 """Crash soak: 8 short jobs on 2 workers, 6 SIGKILLs of the server 1.2 s apart with restarts on
 the same data folder (lease 5 s); prints the final job states and attempts. Usage:
-    python3 scripts/kill-soak.py [path/to/ivnn] [iterations per job (400)] [kills (6)] [max attempts (3)]
+    python3 scripts/kill-soak.py [path/to/ivnn] [iterations per job (400)] [kills (6)] [max attempts (3)] [checkpoint seconds (10)]
 """
 import subprocess, json, time, http.client, os, signal
 import sys, shutil, tempfile
-BIN=sys.argv[1] if len(sys.argv) > 1 else "target/release/ivnn"; ITERS=int(sys.argv[2]) if len(sys.argv) > 2 else 400; KILLS=int(sys.argv[3]) if len(sys.argv) > 3 else 6; ATTEMPTS=sys.argv[4] if len(sys.argv) > 4 else "3"; D=tempfile.mkdtemp(prefix="ivnn-killsoak-")
+BIN=sys.argv[1] if len(sys.argv) > 1 else "target/release/ivnn"; ITERS=int(sys.argv[2]) if len(sys.argv) > 2 else 400; KILLS=int(sys.argv[3]) if len(sys.argv) > 3 else 6; ATTEMPTS=sys.argv[4] if len(sys.argv) > 4 else "3"; CKPT=sys.argv[5] if len(sys.argv) > 5 else "10"; D=tempfile.mkdtemp(prefix="ivnn-killsoak-")
 def start():
-    p=subprocess.Popen([BIN,"--bind","127.0.0.1:0","--data-dir",D,"--workers","2","--lease-seconds","5","--max-attempts",ATTEMPTS],stdout=subprocess.PIPE,stderr=subprocess.DEVNULL,text=True)
+    p=subprocess.Popen([BIN,"--bind","127.0.0.1:0","--data-dir",D,"--workers","2","--lease-seconds","5","--max-attempts",ATTEMPTS,"--checkpoint-seconds",CKPT],stdout=subprocess.PIPE,stderr=subprocess.DEVNULL,text=True)
     line=p.stdout.readline(); port=int(line.strip().rsplit(":",1)[1]); return p,port
 def req(port,m,path,body=None):
     c=http.client.HTTPConnection("127.0.0.1",port,timeout=30)
