@@ -261,13 +261,16 @@ async fn list(
     State(app): State<AppState>,
     QueryParams(q): QueryParams<PageQuery>,
 ) -> Result<Json<Page<DatasetMeta>>, ApiError> {
-    let limit = q.limit()?;
-    let items = blocking(move || -> Result<_, ApiError> {
-        let after = q.cursor("dataset", |a| Ok(app.store.get_dataset(a)?.is_some()))?;
-        Ok(app.store.list_datasets(after.as_deref(), limit + 1)?)
-    })
-    .await?;
-    Ok(Json(Page::new(items, limit, |d| d.id.clone())))
+    let (a, b) = (app.store.clone(), app.store.clone());
+    let page = q
+        .fetch(
+            "dataset",
+            move |id| Ok(a.get_dataset(id)?.is_some()),
+            move |after, n| b.list_datasets(after, n),
+            |d| d.id.clone(),
+        )
+        .await?;
+    Ok(Json(page))
 }
 
 #[derive(Deserialize)]

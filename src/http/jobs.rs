@@ -440,6 +440,8 @@ async fn submit(
     let state = app.clone();
     let job = blocking(move || -> Result<JobRecord, ApiError> {
         let store = state.store.as_ref();
+        // A cheap early refusal before any simulation; the batch's check inside the
+        // transaction is the one that decides.
         let queued = super::queued_jobs(store)?;
         if queued >= max_queue {
             return Err(ApiError::queue_full(queued, 1, max_queue));
@@ -489,13 +491,15 @@ async fn list(
     State(app): State<AppState>,
     QueryParams(q): QueryParams<PageQuery>,
 ) -> Result<Json<Page<JobView>>, ApiError> {
-    let limit = q.limit()?;
-    let items = blocking(move || -> Result<_, ApiError> {
-        let after = q.cursor("job", |a| Ok(app.store.get_job(a)?.is_some()))?;
-        Ok(app.store.list_jobs(after.as_deref(), limit + 1)?)
-    })
-    .await?;
-    let page = Page::new(items, limit, |j| j.id.clone());
+    let (a, b) = (app.store.clone(), app.store.clone());
+    let page = q
+        .fetch(
+            "job",
+            move |id| Ok(a.get_job(id)?.is_some()),
+            move |after, n| b.list_jobs(after, n),
+            |j| j.id.clone(),
+        )
+        .await?;
     Ok(Json(page.map(JobView::from)))
 }
 

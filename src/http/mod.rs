@@ -76,7 +76,11 @@ where
 /// means nothing was stored, and a retry (with the same Idempotency-Key or without) cannot
 /// create a duplicate.
 #[derive(Clone, Debug, Default)]
-pub struct WriteGate(Arc<std::sync::atomic::AtomicU8>);
+pub struct WriteGate {
+    state: Arc<std::sync::atomic::AtomicU8>,
+    /// The request timeout it belongs to, s (for the error of a closed gate).
+    timeout_s: u64,
+}
 
 impl WriteGate {
     const OPEN: u8 = 0;
@@ -89,9 +93,28 @@ impl WriteGate {
         self.swap_from_open(Self::WRITING) || self.state() == Self::WRITING
     }
 
-    /// Whether the request timed out: long computations stop early.
-    pub fn expired(&self) -> bool {
-        self.state() == Self::EXPIRED
+    /// A gate for a request timed out after `timeout`.
+    fn new(timeout: Duration) -> Self {
+        Self {
+            state: Arc::default(),
+            timeout_s: timeout.as_secs(),
+        }
+    }
+
+    /// Fails once the request has been answered without its write (timed out, or dropped):
+    /// long computations call it to stop early instead of working for nobody.
+    pub fn ensure_open(&self) -> Result<(), ApiError> {
+        if self.state() == Self::EXPIRED {
+            Err(self.closed())
+        } else {
+            Ok(())
+        }
+    }
+
+    /// What a handler whose gate closed returns; nobody receives it (the client has its 408
+    /// or is gone), but an Idempotency-Key layer reads it as "not an answer to keep".
+    fn closed(&self) -> ApiError {
+        ApiError::Timeout(self.timeout_s)
     }
 
     /// The timeout fired: true when no write has started, so 408 may be answered.
@@ -100,24 +123,22 @@ impl WriteGate {
     }
 
     fn state(&self) -> u8 {
-        self.0.load(std::sync::atomic::Ordering::SeqCst)
+        self.state.load(std::sync::atomic::Ordering::SeqCst)
     }
 
     fn swap_from_open(&self, to: u8) -> bool {
         use std::sync::atomic::Ordering::SeqCst;
-        self.0
+        self.state
             .compare_exchange(Self::OPEN, to, SeqCst, SeqCst)
             .is_ok()
     }
 
-    /// Fails with the timeout's error when the request already timed out.
+    /// [`WriteGate::enter`], failing as [`WriteGate::ensure_open`] does when the gate closed.
     pub fn enter_or_timeout(&self) -> Result<(), ApiError> {
         if self.enter() {
             Ok(())
         } else {
-            Err(ApiError::Internal(
-                "the request timed out before its write".into(),
-            ))
+            Err(self.closed())
         }
     }
 }
@@ -150,7 +171,7 @@ impl Drop for ExpireOnDrop {
 
 /// Answers 408 after `timeout` unless the handler has begun its write (see [`WriteGate`]).
 async fn request_timeout(timeout: Duration, mut req: Request, next: Next) -> Response {
-    let gate = WriteGate::default();
+    let gate = WriteGate::new(timeout);
     req.extensions_mut().insert(gate.clone());
     let _expire = ExpireOnDrop(gate.clone());
     let handler = next.run(req);
@@ -194,6 +215,26 @@ impl PageQuery {
             )),
             other => Ok(other.clone()),
         }
+    }
+
+    /// Fetches one page off the runtime threads: checks the cursor (`exists`), then lists
+    /// `limit + 1` items after it (`list(after, n)`), and cuts them into a [`Page`].
+    pub async fn fetch<T: Send + 'static>(
+        self,
+        what: &'static str,
+        exists: impl FnOnce(&str) -> Result<bool, crate::store::StoreError> + Send + 'static,
+        list: impl FnOnce(Option<&str>, usize) -> Result<Vec<T>, crate::store::StoreError>
+        + Send
+        + 'static,
+        id: impl Fn(&T) -> String,
+    ) -> Result<Page<T>, ApiError> {
+        let limit = self.limit()?;
+        let items = blocking(move || -> Result<_, ApiError> {
+            let after = self.cursor(what, exists)?;
+            Ok(list(after.as_deref(), limit + 1)?)
+        })
+        .await?;
+        Ok(Page::new(items, limit, id))
     }
 
     /// The checked page size.

@@ -130,6 +130,7 @@ fn create_study(
             ),
         ));
     }
+    // Early, before the simulations; the batch re-checks inside its transaction.
     let queued = super::queued_jobs(store)?;
     if queued + jobs > max_queue {
         return Err(ApiError::queue_full(queued, jobs, max_queue));
@@ -187,10 +188,7 @@ fn create_study(
         let ds_id = match &current {
             Some((s, r, ds)) if (*s, *r) == key => ds.clone(),
             _ => {
-                if gate.expired() {
-                    // The client has its 408 already: stop simulating for nobody.
-                    return Err(ApiError::Timeout(0));
-                }
+                gate.ensure_open()?;
                 let seed = spec.noise_seed(run.sigma_index, run.realization);
                 let name = format!("{id} sigma={} realization={}", run.sigma, run.realization);
                 let ds_id = new_id("ds");
