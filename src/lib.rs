@@ -9,6 +9,7 @@ pub mod control;
 pub mod http;
 pub mod jobs;
 pub mod nn;
+pub mod pipeline;
 pub mod store;
 pub mod study;
 pub mod telemetry;

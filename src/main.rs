@@ -188,11 +188,11 @@ async fn run(config: Config) -> Result<(), String> {
             config.bind
         ));
     }
-    let policy = ivnn::store::sqlite::LeasePolicy {
+    let policy = ivnn::store::LeasePolicy {
         lease_ms: (config.lease_seconds.max(1) * 1000) as i64,
         max_attempts: config.max_attempts.max(1),
     };
-    let clock = Arc::new(ivnn::store::sqlite::SystemClock);
+    let clock = Arc::new(ivnn::store::SystemClock);
     let store = ivnn::store::sqlite::SqliteStore::open_with(&config.data_dir, clock, policy)
         .map_err(|e| {
             format!(

@@ -10,7 +10,7 @@ use serde::Deserialize;
 use super::error::{ApiError, FieldError};
 use super::extract::{BodyLimit, QueryParams, body_bytes, decode_json, media_type};
 use super::{AppState, Page, PageQuery, WriteGate, blocking};
-use crate::store::{DatasetMeta, DatasetSource, DeleteOutcome, NewDataset};
+use crate::store::{Columns, DatasetMeta, DatasetSource, DeleteOutcome, NewDataset};
 
 /// Most samples per dataset column (10 million: 2.8 h at 1 kHz, 80 MB per column).
 pub const MAX_SAMPLES: usize = 10_000_000;
@@ -44,7 +44,7 @@ struct UploadQuery {
 }
 
 /// Checks signals of a dataset: equal lengths, finite, within the limits.
-pub fn validate_columns(ts: f64, columns: &[(String, Vec<f64>)]) -> Result<(), ApiError> {
+pub fn validate_columns(ts: f64, columns: &Columns) -> Result<(), ApiError> {
     let mut errors = Vec::new();
     if !(ts.is_finite() && ts > 0.0) {
         errors.push(FieldError {
@@ -53,7 +53,7 @@ pub fn validate_columns(ts: f64, columns: &[(String, Vec<f64>)]) -> Result<(), A
         });
     }
     let n = columns.first().map_or(0, |c| c.1.len());
-    for (name, data) in columns {
+    for (name, data) in columns.iter() {
         if data.len() != n {
             errors.push(FieldError {
                 field: format!("/{name}"),
@@ -86,7 +86,7 @@ pub fn validate_columns(ts: f64, columns: &[(String, Vec<f64>)]) -> Result<(), A
     }
 }
 
-fn parse_csv(bytes: &[u8]) -> Result<Vec<(String, Vec<f64>)>, ApiError> {
+fn parse_csv(bytes: &[u8]) -> Result<Columns, ApiError> {
     let bad = |reason: String| {
         ApiError::Malformed(FieldError {
             field: String::new(),
@@ -153,7 +153,7 @@ fn parse_csv(bytes: &[u8]) -> Result<Vec<(String, Vec<f64>)>, ApiError> {
             cols[j].1.push(v);
         }
     }
-    Ok(cols)
+    Ok(Columns(cols))
 }
 
 /// Sample time from a `t` column: its mean step, which must be uniform to 1e-6 relative.
@@ -203,14 +203,14 @@ async fn upload(
             if let Some(r) = body.r {
                 cols.push(("r".to_string(), r));
             }
-            (body.ts, body.name, cols)
+            (body.ts, body.name, Columns(cols))
         }
         Some("text/csv") => {
             let mut cols = parse_csv(&bytes)?;
             let t = cols
                 .iter()
                 .position(|c| c.0 == "t")
-                .map(|i| cols.remove(i).1);
+                .map(|i| cols.0.remove(i).1);
             let ts = match (q.ts, t) {
                 (Some(ts), _) => ts,
                 (None, Some(t)) => ts_from_t(&t)?,
@@ -222,7 +222,8 @@ async fn upload(
                 }
             };
             // Store in the canonical order u, y, r.
-            cols.sort_by_key(|c| ["u", "y", "r"].iter().position(|n| *n == c.0));
+            cols.0
+                .sort_by_key(|c| ["u", "y", "r"].iter().position(|n| *n == c.0));
             (ts, q.name, cols)
         }
         other => {
@@ -306,6 +307,7 @@ async fn show(
             .await?
             .unwrap_or_default();
         let data: serde_json::Map<String, serde_json::Value> = cols
+            .0
             .into_iter()
             .map(|(n, v)| (n, serde_json::json!(v)))
             .collect();

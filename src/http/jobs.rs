@@ -18,11 +18,12 @@ use super::extract::{JsonBody, QueryParams};
 use super::models::{ModelRef, job_model, network_from, resolve};
 use super::simulations::SimulationRequest;
 use super::{AppState, Page, PageQuery, WriteGate, blocking};
-use crate::jobs::spec::{CriterionKind, InitSpec, InstrumentSpec, JobSpec};
 use crate::nn::{InputTransform, ModelDocument, Network};
+use crate::pipeline::spec::{InitSpec, InstrumentSpec, JobSpec};
 use crate::store::{
     CancelOutcome, JobProgress, JobRecord, JobStatus, NewBatch, NewJob, Store, new_id,
 };
+use crate::train::CriterionKind;
 use crate::train::{InstrumentKind, LmOptions};
 
 /// The routes that answer at once.
@@ -106,7 +107,7 @@ struct JobRequest {
 pub struct JobView {
     id: String,
     status: JobStatus,
-    criterion: String,
+    criterion: CriterionKind,
     dataset_id: String,
     attempt: u32,
     created_at: String,
@@ -459,7 +460,7 @@ async fn submit(
         batch.jobs.push((
             new_id("job"),
             NewJob {
-                criterion: spec.criterion.as_str().to_string(),
+                criterion: spec.criterion,
                 dataset_id: spec.dataset_id.clone(),
                 uses: spec.datasets(),
                 spec: serde_json::to_value(&spec).map_err(|e| ApiError::Internal(e.to_string()))?,

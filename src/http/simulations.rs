@@ -127,7 +127,7 @@ pub fn run(
         ts: spec.ts,
         source: DatasetSource::Simulation,
         simulation: Some(settings),
-        columns,
+        columns: columns.into(),
     })
 }
 

@@ -13,14 +13,15 @@ use serde::Serialize;
 use super::error::ApiError;
 use super::extract::JsonBody;
 use super::{AppState, WriteGate, blocking};
-use crate::jobs::spec::{CriterionKind, InitSpec, JobMetrics, JobSpec, StudyRun};
 use crate::nn::{InputTransform, Network};
+use crate::pipeline::spec::{InitSpec, JobMetrics, JobSpec, StudyRun};
 use crate::store::{
     Batch, DatasetSource, JobStatus, NewBatch, NewDataset, NewJob, NewStudy, Store, StudyRecord,
     new_id,
 };
 use crate::study::figures::{Figure, render};
 use crate::study::{PlannedRun, Row, StudySpec, Summary, summarize};
+use crate::train::CriterionKind;
 
 /// The routes of this resource.
 pub fn router() -> Router<AppState> {
@@ -74,7 +75,8 @@ fn dataset(spec: &StudySpec, sigma: f64, seed: u64, name: String) -> Result<NewD
             ("y".into(), sig.y),
             ("r".into(), sig.r),
             ("d".into(), sig.d),
-        ],
+        ]
+        .into(),
     })
 }
 
@@ -169,7 +171,7 @@ fn create_study(
         batch.jobs.push((
             job_id.clone(),
             NewJob {
-                criterion: job.criterion.as_str().to_string(),
+                criterion: job.criterion,
                 dataset_id: job.dataset_id.clone(),
                 uses: job.datasets(),
                 spec: serde_json::to_value(job).map_err(|e| ApiError::Internal(e.to_string()))?,

@@ -3,7 +3,6 @@
 //! cancellation by flag and a clean hand-back of running jobs at shutdown.
 
 pub mod runner;
-pub mod spec;
 
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -11,9 +10,9 @@ use std::sync::{Arc, Condvar, Mutex};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
+use crate::pipeline::spec::JobSpec;
 use crate::store::{JobRecord, JobStatus, Store};
 use runner::RunOutcome;
-use spec::JobSpec;
 
 /// How often a running job's progress is written to the store.
 pub const PROGRESS_INTERVAL: Duration = Duration::from_millis(250);

@@ -6,16 +6,12 @@ use std::ops::ControlFlow;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use super::spec::{CriterionKind, InitSpec, InstrumentSpec, JobMetrics, JobSpec};
-use crate::control::ClosedLoop;
 use crate::control::simulation::SimulationSpec;
 use crate::nn::{InputTransform, Network};
-use crate::store::{JobProgress, Store};
-use crate::train::metrics::{norm, parameter_distance, residuals, tracking};
-use crate::train::{
-    Criterion, InstrumentKind, InstrumentSource, Instruments, LeastSquares, LmOptions, LmReport,
-    LmState, Objective, Progress, Termination, minimize,
-};
+use crate::pipeline::spec::{InitSpec, JobSpec};
+use crate::pipeline::{Judges, TrainingData, metrics, train_from};
+use crate::store::{Columns, JobProgress, Store};
+use crate::train::{LmState, Termination};
 use serde::{Deserialize, Serialize};
 
 /// How a run ended.
@@ -31,16 +27,6 @@ pub enum RunOutcome {
     Interrupted,
 }
 
-/// A dataset's columns by name.
-pub struct Columns(pub Vec<(String, Vec<f64>)>);
-
-impl Columns {
-    /// The named column, if present.
-    pub fn get(&self, name: &str) -> Option<&[f64]> {
-        self.0.iter().find(|c| c.0 == name).map(|c| c.1.as_slice())
-    }
-}
-
 fn load(store: &dyn Store, id: &str) -> Result<(crate::store::DatasetMeta, Columns), String> {
     let meta = store
         .get_dataset(id)
@@ -50,7 +36,7 @@ fn load(store: &dyn Store, id: &str) -> Result<(crate::store::DatasetMeta, Colum
         .get_columns(id)
         .map_err(|e| e.to_string())?
         .ok_or_else(|| format!("dataset {id} no longer exists"))?;
-    Ok((meta, Columns(cols)))
+    Ok((meta, cols))
 }
 
 /// A saved optimizer state with the training time spent to reach it.
@@ -125,160 +111,6 @@ pub fn stored_model(store: &dyn Store, job_id: &str) -> Result<Network, String> 
     let doc: crate::nn::ModelDocument =
         serde_json::from_value(result["model"].clone()).map_err(|e| e.to_string())?;
     Network::from_document(&doc).map_err(|e| e.to_string())
-}
-
-/// The signals one training needs, already loaded.
-pub struct TrainingData<'a> {
-    /// Controller output u, N.
-    pub u: &'a [f64],
-    /// Plant output y, m.
-    pub y: &'a [f64],
-    /// Reference r, m, when recorded.
-    pub r: Option<&'a [f64]>,
-    /// Another realization's y, for `dataset_output_lags`.
-    pub instrument_y: Option<&'a [f64]>,
-}
-
-/// What a trained model is judged on besides its training data.
-#[derive(Default)]
-pub struct Judges<'a> {
-    /// A test set (u, y): `test_residual_norm`.
-    pub test: Option<(&'a [f64], &'a [f64])>,
-    /// A reference model: `parameter_distance`.
-    pub reference: Option<&'a Network>,
-    /// The known closed loop and its reference: `tracking_error_norm`.
-    pub closed_loop: Option<(&'a ClosedLoop, &'a [f64])>,
-}
-
-/// The criterion of a job on its data.
-pub fn criterion_for(
-    kind: CriterionKind,
-    instruments: Option<&InstrumentSpec>,
-    net: &Network,
-    data: &TrainingData,
-) -> Result<Criterion, String> {
-    Ok(match kind {
-        CriterionKind::Ls => Criterion::Ls,
-        CriterionKind::Iv => {
-            let ins = instruments.cloned().unwrap_or_default();
-            let count = ins.lags.unwrap_or(net.n_params());
-            let need_r = || data.r.ok_or("IV needs the reference r in the dataset");
-            let source = match ins.kind {
-                InstrumentKind::ReferenceLags => InstrumentSource::Lags {
-                    signal: need_r()?.to_vec(),
-                    count,
-                },
-                InstrumentKind::DatasetOutputLags => InstrumentSource::Lags {
-                    signal: data
-                        .instrument_y
-                        .ok_or("dataset_output_lags needs the other dataset's y")?
-                        .to_vec(),
-                    count,
-                },
-                InstrumentKind::ReferenceJacobian => InstrumentSource::Jacobian {
-                    reference: need_r()?.to_vec(),
-                    params: net.params.clone(),
-                },
-            };
-            Criterion::Iv(Instruments {
-                source,
-                constant: ins.constant,
-            })
-        }
-    })
-}
-
-/// Trains `net` with LM; `hook` sees every iteration and may stop the run.
-pub fn train(
-    net: &Network,
-    kind: CriterionKind,
-    instruments: Option<&InstrumentSpec>,
-    data: &TrainingData,
-    opts: &LmOptions,
-    mut hook: impl FnMut(&Progress) -> ControlFlow<()>,
-) -> Result<(Network, LmReport), String> {
-    train_from(net, None, kind, instruments, data, opts, |p, _| hook(p))
-}
-
-/// As [`train`], continuing from a saved optimizer state when given (`net` is still the
-/// job's initial network: the criterion's instruments may be taken there); the hook also
-/// sees the state after each iteration, to save it.
-pub fn train_from(
-    net: &Network,
-    resume: Option<LmState>,
-    kind: CriterionKind,
-    instruments: Option<&InstrumentSpec>,
-    data: &TrainingData,
-    opts: &LmOptions,
-    hook: impl FnMut(&Progress, &LmState) -> ControlFlow<()>,
-) -> Result<(Network, LmReport), String> {
-    let criterion = criterion_for(kind, instruments, net, data)?;
-    let obj = Objective::new(net, data.u, data.y, criterion, 1).map_err(|e| e.to_string())?;
-    let rep = minimize(&obj, resume, net.params.clone(), opts, hook);
-    let mut trained = net.clone();
-    trained.params = rep.params.clone();
-    Ok((trained, rep))
-}
-
-/// The metrics of SPEC section 3 for a trained model. `start` is the initial network (the
-/// IV instruments of `reference_jacobian` are taken there).
-#[allow(clippy::too_many_arguments)]
-pub fn metrics(
-    start: &Network,
-    trained: &Network,
-    rep: &LmReport,
-    kind: CriterionKind,
-    instruments: Option<&InstrumentSpec>,
-    data: &TrainingData,
-    judges: &Judges,
-    seconds: f64,
-) -> Result<JobMetrics, String> {
-    let res = residuals(trained, data.u, data.y);
-    let j_ls = norm(&res).powi(2);
-    let j_iv = match (kind, data.r) {
-        (CriterionKind::Iv, _) => {
-            let c = criterion_for(kind, instruments, start, data)?;
-            let obj = Objective::new(start, data.u, data.y, c, 1).map_err(|e| e.to_string())?;
-            Some(obj.cost(&trained.params))
-        }
-        (CriterionKind::Ls, Some(_)) => {
-            let c = criterion_for(CriterionKind::Iv, None, start, data)?;
-            let obj = Objective::new(start, data.u, data.y, c, 1).map_err(|e| e.to_string())?;
-            Some(obj.cost(&trained.params))
-        }
-        _ => None,
-    };
-    let test_residual_norm = judges.test.map(|(u, y)| norm(&residuals(trained, u, y)));
-    let parameter_distance = judges
-        .reference
-        .filter(|r| r.n_params() == trained.n_params())
-        .map(|r| parameter_distance(&trained.params, &r.params));
-    let (tracking_error_norm, without) = match judges.closed_loop {
-        // An unstable loop with this feedforward has no finite tracking error: null.
-        Some((cl, r)) => match tracking(cl, trained, r) {
-            Ok(t) => (Some(t.with_feedforward), Some(t.without_feedforward)),
-            Err(_) => (None, None),
-        },
-        None => (None, None),
-    };
-    let w0_31 = (trained.layers[0].n_out >= 3).then(|| trained.params[trained.w0_index(2, 0)]);
-    Ok(JobMetrics {
-        criterion: kind,
-        iterations: rep.iterations,
-        termination: rep.termination,
-        cost_initial: rep.cost_initial,
-        cost_final: rep.cost_final,
-        j_ls,
-        train_residual_rms: (j_ls / res.len().max(1) as f64).sqrt(),
-        j_iv,
-        test_residual_norm,
-        parameter_distance,
-        tracking_error_norm,
-        tracking_error_norm_without_feedforward: without,
-        w0_31,
-        cost_history: rep.cost_history.clone(),
-        training_seconds: seconds,
-    })
 }
 
 /// The closed loop a simulated dataset was recorded on, from its stored settings.

@@ -2,9 +2,14 @@
 //! attempt, timestamps, result), behind a [`Store`] trait so a second backend can come
 //! later. [`sqlite::SqliteStore`] is the embedded default.
 
+mod lease;
 pub mod sqlite;
 
+pub use lease::{Clock, LeasePolicy, SystemClock};
+
 use serde::{Deserialize, Serialize};
+
+use crate::train::CriterionKind;
 
 /// Where a dataset came from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -59,7 +64,7 @@ pub struct NewDataset {
     /// Simulation settings.
     pub simulation: Option<serde_json::Value>,
     /// Named columns, all of the same length.
-    pub columns: Vec<(String, Vec<f64>)>,
+    pub columns: Columns,
 }
 
 /// Life cycle of a job.
@@ -131,8 +136,8 @@ pub struct JobRecord {
     pub id: String,
     /// Current state.
     pub status: JobStatus,
-    /// `ls` or `iv`.
-    pub criterion: String,
+    /// LS or IV.
+    pub criterion: CriterionKind,
     /// Training dataset.
     pub dataset_id: String,
     /// The resolved job specification (JSON).
@@ -156,8 +161,8 @@ pub struct JobRecord {
 /// A job to enqueue.
 #[derive(Debug, Clone)]
 pub struct NewJob {
-    /// `ls` or `iv`.
-    pub criterion: String,
+    /// LS or IV.
+    pub criterion: CriterionKind,
     /// Training dataset.
     pub dataset_id: String,
     /// Datasets the job reads besides the training set (kept from deletion while it runs).
@@ -315,8 +320,40 @@ pub enum IdempotencyState {
 /// How long idempotency keys are kept, ms (24 h).
 pub const IDEMPOTENCY_TTL_MS: i64 = 24 * 3600 * 1000;
 
-/// Named columns of a dataset, in stored order.
-pub type ColumnSet = Vec<(String, Vec<f64>)>;
+/// Named columns of a dataset (signals of one length, e.g. `u` in N, `y` and `r` in m),
+/// in stored order: the one form a dataset's samples take from upload to training.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Columns(pub Vec<(String, Vec<f64>)>);
+
+impl Columns {
+    /// The named column, if present.
+    pub fn get(&self, name: &str) -> Option<&[f64]> {
+        self.0.iter().find(|c| c.0 == name).map(|c| c.1.as_slice())
+    }
+
+    /// The column names, in stored order.
+    pub fn names(&self) -> Vec<String> {
+        self.0.iter().map(|c| c.0.clone()).collect()
+    }
+
+    /// Samples per column (that of the first; validation makes them equal).
+    pub fn samples(&self) -> usize {
+        self.0.first().map_or(0, |c| c.1.len())
+    }
+}
+
+impl From<Vec<(String, Vec<f64>)>> for Columns {
+    fn from(v: Vec<(String, Vec<f64>)>) -> Self {
+        Columns(v)
+    }
+}
+
+impl std::ops::Deref for Columns {
+    type Target = [(String, Vec<f64>)];
+    fn deref(&self) -> &Self::Target {
+        &self.0
+    }
+}
 
 /// A job with its stored result document, if any.
 pub type JobWithResult = (JobRecord, Option<serde_json::Value>);
@@ -344,7 +381,7 @@ pub trait Store: Send + Sync + 'static {
     /// Metadata of one dataset.
     fn get_dataset(&self, id: &str) -> StoreResult<Option<DatasetMeta>>;
     /// All columns of one dataset, in the stored order.
-    fn get_columns(&self, id: &str) -> StoreResult<Option<ColumnSet>>;
+    fn get_columns(&self, id: &str) -> StoreResult<Option<Columns>>;
     /// Datasets in creation order, after the dataset `after` (cursor), at most `limit`.
     fn list_datasets(&self, after: Option<&str>, limit: usize) -> StoreResult<Vec<DatasetMeta>>;
     /// Deletes a dataset unless an unfinished job uses it.

@@ -6,10 +6,13 @@ use std::sync::{Arc, Mutex};
 
 use rusqlite::{Connection, OptionalExtension, params};
 
+use crate::train::CriterionKind;
+
 use super::{
-    Batch, CancelOutcome, ColumnSet, DatasetMeta, DatasetSource, DeleteOutcome, IDEMPOTENCY_TTL_MS,
-    IdempotencyState, JobProgress, JobRecord, JobStatus, JobWithResult, NewBatch, NewDataset,
-    NewJob, NewStudy, Store, StoreError, StoreResult, StoredResponse, StudyRecord,
+    Batch, CancelOutcome, Clock, Columns, DatasetMeta, DatasetSource, DeleteOutcome,
+    IDEMPOTENCY_TTL_MS, IdempotencyState, JobProgress, JobRecord, JobStatus, JobWithResult,
+    LeasePolicy, NewBatch, NewDataset, NewJob, NewStudy, Store, StoreError, StoreResult,
+    StoredResponse, StudyRecord, SystemClock,
 };
 
 /// SQLite-backed [`Store`]. One connection behind a mutex: every call is short (a point
@@ -18,40 +21,6 @@ pub struct SqliteStore {
     conn: Mutex<Connection>,
     clock: Arc<dyn Clock>,
     leases: LeasePolicy,
-}
-
-/// Milliseconds since the Unix epoch, injectable so lease tests rewind time instead of
-/// sleeping.
-pub trait Clock: Send + Sync {
-    /// Now, ms since the epoch.
-    fn now_ms(&self) -> i64;
-}
-
-/// The system clock.
-pub struct SystemClock;
-
-impl Clock for SystemClock {
-    fn now_ms(&self) -> i64 {
-        chrono::Utc::now().timestamp_millis()
-    }
-}
-
-/// How long a worker holds a job without renewing it, and how often a job may be lost.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct LeasePolicy {
-    /// Lease length, ms; renewed with every progress write.
-    pub lease_ms: i64,
-    /// Attempts after which a job whose worker keeps dying fails.
-    pub max_attempts: u32,
-}
-
-impl Default for LeasePolicy {
-    fn default() -> Self {
-        Self {
-            lease_ms: 30_000,
-            max_attempts: 3,
-        }
-    }
 }
 
 const SCHEMA: &str = r#"
@@ -155,7 +124,13 @@ fn job_from_row(row: &rusqlite::Row<'_>) -> rusqlite::Result<(JobRecord, String,
         JobRecord {
             id: row.get(0)?,
             status: JobStatus::Queued,
-            criterion: row.get(2)?,
+            criterion: CriterionKind::parse(&row.get::<_, String>(2)?).ok_or_else(|| {
+                rusqlite::Error::FromSqlConversionFailure(
+                    2,
+                    rusqlite::types::Type::Text,
+                    "unknown criterion".into(),
+                )
+            })?,
             dataset_id: row.get(3)?,
             spec: serde_json::Value::Null,
             attempt: row.get(5)?,
@@ -321,7 +296,7 @@ fn insert_job_row(
         "INSERT INTO jobs (id, status, criterion, dataset_id, uses, spec, created_at, max_iterations, depends_on, study_id) VALUES (?1, 'queued', ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9)",
         params![
             id,
-            job.criterion,
+            job.criterion.as_str(),
             job.dataset_id,
             serde_json::to_string(&uses)?,
             serde_json::to_string(&job.spec)?,
@@ -430,7 +405,7 @@ impl Store for SqliteStore {
             .transpose()
     }
 
-    fn get_columns(&self, id: &str) -> StoreResult<Option<ColumnSet>> {
+    fn get_columns(&self, id: &str) -> StoreResult<Option<Columns>> {
         let conn = self.conn();
         let exists: Option<i64> = conn
             .query_row("SELECT 1 FROM datasets WHERE id = ?1", [id], |r| r.get(0))
@@ -449,7 +424,7 @@ impl Store for SqliteStore {
             let (name, blob) = row?;
             out.push((name, decode(&blob)?));
         }
-        Ok(Some(out))
+        Ok(Some(Columns(out)))
     }
 
     fn list_datasets(&self, after: Option<&str>, limit: usize) -> StoreResult<Vec<DatasetMeta>> {
@@ -808,7 +783,7 @@ mod tests {
 
     fn job(ds: &str) -> NewJob {
         NewJob {
-            criterion: "ls".into(),
+            criterion: CriterionKind::Ls,
             dataset_id: ds.into(),
             uses: vec![],
             spec: serde_json::json!({"criterion": "ls"}),
@@ -824,7 +799,7 @@ mod tests {
             ts: 1e-3,
             source: DatasetSource::Upload,
             simulation: None,
-            columns: vec![("u".into(), vec![1.0; 8]), ("y".into(), vec![2.0; 8])],
+            columns: vec![("u".into(), vec![1.0; 8]), ("y".into(), vec![2.0; 8])].into(),
         }
     }
 
@@ -918,7 +893,7 @@ mod tests {
                 ts: 1e-3,
                 source: DatasetSource::Upload,
                 simulation: None,
-                columns: vec![("u".into(), u.clone()), ("y".into(), vec![0.0; 4])],
+                columns: vec![("u".into(), u.clone()), ("y".into(), vec![0.0; 4])].into(),
             })
             .unwrap();
         assert_eq!(meta.n, 4);

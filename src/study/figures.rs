@@ -5,7 +5,7 @@
 use plotters::prelude::*;
 
 use super::{Row, StudySpec};
-use crate::jobs::spec::CriterionKind;
+use crate::train::CriterionKind;
 
 /// Which figure.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -7,7 +7,8 @@ pub mod reproduce;
 
 use serde::{Deserialize, Serialize};
 
-use crate::jobs::spec::{CriterionKind, InstrumentSpec};
+use crate::pipeline::spec::InstrumentSpec;
+use crate::train::CriterionKind;
 use crate::train::LmOptions;
 
 /// Network architecture of a study.
@@ -231,7 +232,7 @@ impl Row {
         run: &PlannedRun,
         job_id: Option<String>,
         status: &str,
-        m: Option<&crate::jobs::spec::JobMetrics>,
+        m: Option<&crate::pipeline::spec::JobMetrics>,
     ) -> Self {
         Self {
             sigma: run.sigma,

@@ -10,9 +10,9 @@ use rayon::prelude::*;
 
 use super::figures::{Figure, render};
 use super::{Row, StudySpec, Summary, summarize};
-use crate::jobs::runner::{Judges, TrainingData, metrics, train};
-use crate::jobs::spec::CriterionKind;
 use crate::nn::{InputTransform, Network};
+use crate::pipeline::{Judges, TrainingData, metrics, train};
+use crate::train::CriterionKind;
 
 /// What a reproduction produced.
 pub struct Reproduction {

@@ -4,27 +4,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::nn::ModelDocument;
-use crate::train::{InstrumentKind, LmOptions};
-
-/// LS or IV.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum CriterionKind {
-    /// Least squares (paper's eq. 10).
-    Ls,
-    /// Instrumental variables (paper's eq. 20).
-    Iv,
-}
-
-impl CriterionKind {
-    /// `"ls"` or `"iv"`.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            CriterionKind::Ls => "ls",
-            CriterionKind::Iv => "iv",
-        }
-    }
-}
+use crate::train::{CriterionKind, InstrumentKind, LmOptions};
 
 /// Instrument choice of an IV job (SPEC section 2).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -179,4 +159,14 @@ pub struct JobMetrics {
     pub cost_history: Vec<f64>,
     /// Wall-clock training time, s.
     pub training_seconds: f64,
+}
+
+/// What a succeeded job stores and `GET /v1/jobs/{id}/result` returns: the trained model
+/// and how it did.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct JobResult {
+    /// The trained feedforward (`ivnn.feedforward.v1`).
+    pub model: ModelDocument,
+    /// The figures of the run.
+    pub metrics: JobMetrics,
 }
