@@ -1,5 +1,5 @@
 //! Time and leases: the clock the store reads (injectable, so lease tests rewind time
-//! instead of sleeping) and how long a worker holds a job.
+//! instead of sleeping), how long a worker holds a job, and the timestamps records carry.
 
 /// Milliseconds since the Unix epoch, injectable so lease tests rewind time instead of
 /// sleeping.
@@ -33,4 +33,10 @@ impl Default for LeasePolicy {
             max_attempts: 3,
         }
     }
+}
+
+/// The wall-clock time records carry (`created_at`, `started_at`, `finished_at`): RFC 3339
+/// UTC with milliseconds.
+pub fn timestamp() -> String {
+    chrono::Utc::now().to_rfc3339_opts(chrono::SecondsFormat::Millis, true)
 }

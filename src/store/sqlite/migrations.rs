@@ -1,0 +1,363 @@
+//! The schema as numbered SQL steps (`migrations/NNNN_name.sql`), applied at open in order,
+//! each once, in one transaction with the record of what ran (`schema_migrations`). A
+//! crash during a migration leaves the store as it was; two processes opening one folder
+//! at once migrate it one after the other.
+
+use rusqlite::{Connection, params};
+
+use super::{all_rows, first_row, immediate};
+use crate::store::{StoreError, StoreResult, timestamp};
+
+/// One step of the schema.
+struct Migration {
+    /// Its number; steps run in increasing order.
+    version: i64,
+    /// What it does, as its file is named.
+    name: &'static str,
+    /// The statements.
+    sql: &'static str,
+}
+
+/// Every step, in order.
+const MIGRATIONS: &[Migration] = &[
+    Migration {
+        version: 1,
+        name: "initial",
+        sql: include_str!("migrations/0001_initial.sql"),
+    },
+    Migration {
+        version: 2,
+        name: "job_checkpoint",
+        sql: include_str!("migrations/0002_job_checkpoint.sql"),
+    },
+];
+
+/// The record of the steps a store has had.
+const RECORD: &str = "CREATE TABLE IF NOT EXISTS schema_migrations (
+    version INTEGER PRIMARY KEY,
+    name TEXT NOT NULL,
+    applied_at TEXT NOT NULL
+)";
+
+/// Brings the store's schema up to date: adopts a store made before migrations were
+/// recorded, then applies the steps it has not had. Refuses a store that had a step this
+/// build does not know.
+pub(super) fn migrate(conn: &mut Connection) -> StoreResult<()> {
+    let tx = immediate(conn)?;
+    let unrecorded = !table_exists(&tx, "schema_migrations")? && table_exists(&tx, "jobs")?;
+    tx.execute_batch(RECORD)?;
+    if unrecorded {
+        adopt_unrecorded(&tx)?;
+    }
+    let applied: Vec<i64> = all_rows(&tx, "SELECT version FROM schema_migrations", [], |r| {
+        Ok(r.get(0)?)
+    })?;
+    if let Some(&unknown) = applied
+        .iter()
+        .find(|v| !MIGRATIONS.iter().any(|m| m.version == **v))
+    {
+        return Err(StoreError::UnknownMigration(unknown));
+    }
+    for m in MIGRATIONS.iter().filter(|m| !applied.contains(&m.version)) {
+        tx.execute_batch(m.sql)?;
+        record(&tx, m)?;
+    }
+    tx.commit()?;
+    Ok(())
+}
+
+/// A store made before migrations were recorded: the code of that time ran the schema of
+/// step 1 at every open (completing it here does the same) and added the checkpoint column
+/// of step 2 when it was missing, so step 2 is recorded only when the column is there.
+fn adopt_unrecorded(conn: &Connection) -> StoreResult<()> {
+    let [initial, checkpoint, ..] = MIGRATIONS else {
+        unreachable!("steps 1 and 2 exist");
+    };
+    conn.execute_batch(initial.sql)?;
+    record(conn, initial)?;
+    if column_exists(conn, "jobs", "checkpoint")? {
+        record(conn, checkpoint)?;
+    }
+    Ok(())
+}
+
+/// Notes that a step ran.
+fn record(conn: &Connection, m: &Migration) -> StoreResult<()> {
+    conn.execute(
+        "INSERT INTO schema_migrations (version, name, applied_at) VALUES (?1, ?2, ?3)",
+        params![m.version, m.name, timestamp()],
+    )?;
+    Ok(())
+}
+
+fn table_exists(conn: &Connection, table: &str) -> StoreResult<bool> {
+    let found = first_row(
+        conn,
+        "SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = ?1",
+        [table],
+        |r| Ok(r.get::<_, i64>(0)?),
+    )?;
+    Ok(found.is_some())
+}
+
+fn column_exists(conn: &Connection, table: &str, column: &str) -> StoreResult<bool> {
+    let found = first_row(
+        conn,
+        "SELECT 1 FROM pragma_table_info(?1) WHERE name = ?2",
+        [table, column],
+        |r| Ok(r.get::<_, i64>(0)?),
+    )?;
+    Ok(found.is_some())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::store::sqlite::SqliteStore;
+    use crate::store::sqlite::tests::{TempDir, rows};
+    use crate::store::{DatasetSource, JobStatus, NewDataset, NewJob, Store};
+    use crate::train::CriterionKind;
+
+    /// The schema exactly as the code before numbered migrations ran it at every open
+    /// (after which it added `jobs.checkpoint` when missing); no record of migrations.
+    const SCHEMA_BEFORE_MIGRATIONS: &str = r#"
+CREATE TABLE IF NOT EXISTS datasets (
+    seq INTEGER PRIMARY KEY AUTOINCREMENT,
+    id TEXT NOT NULL UNIQUE,
+    name TEXT,
+    n INTEGER NOT NULL,
+    ts REAL NOT NULL,
+    columns TEXT NOT NULL,
+    source TEXT NOT NULL,
+    simulation TEXT,
+    created_at TEXT NOT NULL
+);
+CREATE TABLE IF NOT EXISTS dataset_columns (
+    dataset_id TEXT NOT NULL REFERENCES datasets(id) ON DELETE CASCADE,
+    position INTEGER NOT NULL,
+    name TEXT NOT NULL,
+    data BLOB NOT NULL,
+    PRIMARY KEY (dataset_id, name)
+);
+CREATE TABLE IF NOT EXISTS jobs (
+    seq INTEGER PRIMARY KEY AUTOINCREMENT,
+    id TEXT NOT NULL UNIQUE,
+    status TEXT NOT NULL,
+    criterion TEXT NOT NULL,
+    dataset_id TEXT NOT NULL,
+    uses TEXT NOT NULL,
+    spec TEXT NOT NULL,
+    attempt INTEGER NOT NULL DEFAULT 0,
+    created_at TEXT NOT NULL,
+    started_at TEXT,
+    finished_at TEXT,
+    iteration INTEGER NOT NULL DEFAULT 0,
+    max_iterations INTEGER NOT NULL DEFAULT 0,
+    cost REAL,
+    error TEXT,
+    cancel_requested INTEGER NOT NULL DEFAULT 0,
+    result TEXT,
+    depends_on TEXT,
+    study_id TEXT,
+    lease_until INTEGER,
+    checkpoint BLOB
+);
+CREATE INDEX IF NOT EXISTS jobs_status ON jobs(status, seq);
+CREATE INDEX IF NOT EXISTS jobs_study ON jobs(study_id, seq);
+CREATE TABLE IF NOT EXISTS idempotency (
+    key TEXT NOT NULL,
+    scope TEXT NOT NULL,
+    hash TEXT NOT NULL,
+    status INTEGER NOT NULL DEFAULT 0,
+    content_type TEXT,
+    location TEXT,
+    body BLOB,
+    created_ms INTEGER NOT NULL,
+    PRIMARY KEY (key, scope)
+);
+CREATE INDEX IF NOT EXISTS idempotency_age ON idempotency(created_ms);
+CREATE TABLE IF NOT EXISTS studies (
+    seq INTEGER PRIMARY KEY AUTOINCREMENT,
+    id TEXT NOT NULL UNIQUE,
+    spec TEXT NOT NULL,
+    phi0_job_id TEXT NOT NULL,
+    test_dataset_id TEXT NOT NULL,
+    cancelled INTEGER NOT NULL DEFAULT 0,
+    created_at TEXT NOT NULL
+);
+"#;
+
+    /// Makes a store by hand as the old code would have, with one dataset (a column of
+    /// 1.5, −0.25 as little-endian f64s), one succeeded job and one study; `checkpoint`
+    /// says whether it has the checkpoint column.
+    fn old_store(dir: &TempDir, checkpoint: bool) {
+        std::fs::create_dir_all(dir.path()).unwrap();
+        let conn = Connection::open(dir.path().join("ivnn.sqlite3")).unwrap();
+        conn.execute_batch(SCHEMA_BEFORE_MIGRATIONS).unwrap();
+        if !checkpoint {
+            conn.execute_batch("ALTER TABLE jobs DROP COLUMN checkpoint")
+                .unwrap();
+        }
+        let blob: Vec<u8> = [1.5f64, -0.25]
+            .iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect();
+        conn.execute_batch(
+            "INSERT INTO datasets (id, name, n, ts, columns, source, simulation, created_at) VALUES ('ds_old', 'old', 2, 0.001, '[\"u\"]', 'simulation', '{\"seed\":7}', '2024-01-01T00:00:00.000Z');
+             INSERT INTO jobs (id, status, criterion, dataset_id, uses, spec, attempt, created_at, finished_at, iteration, max_iterations, cost, result) VALUES ('job_old', 'succeeded', 'iv', 'ds_old', '[\"ds_old\"]', '{\"criterion\":\"iv\"}', 1, '2024-01-01T00:00:00.000Z', '2024-01-01T00:01:00.000Z', 4, 50, 0.125, '{\"ok\":true}');
+             INSERT INTO studies (id, spec, phi0_job_id, test_dataset_id, created_at) VALUES ('study_old', '{}', 'job_old', 'ds_old', '2024-01-01T00:00:00.000Z');",
+        )
+        .unwrap();
+        conn.execute(
+            "INSERT INTO dataset_columns (dataset_id, position, name, data) VALUES ('ds_old', 0, 'u', ?1)",
+            [blob],
+        )
+        .unwrap();
+    }
+
+    /// The old rows, read through the store.
+    fn assert_old_rows_read_back(s: &SqliteStore) {
+        let ds = s.get_dataset("ds_old").unwrap().unwrap();
+        assert_eq!((ds.n, ds.source), (2, DatasetSource::Simulation));
+        assert_eq!(ds.simulation, Some(serde_json::json!({"seed": 7})));
+        let cols = s.get_columns("ds_old").unwrap().unwrap();
+        assert_eq!(cols.get("u"), Some(&[1.5, -0.25][..]));
+        let job = s.get_job("job_old").unwrap().unwrap();
+        assert_eq!(
+            (job.status, job.criterion, job.attempt),
+            (JobStatus::Succeeded, CriterionKind::Iv, 1)
+        );
+        assert_eq!(job.progress.cost, Some(0.125));
+        assert_eq!(
+            s.get_result("job_old").unwrap(),
+            Some(serde_json::json!({"ok": true}))
+        );
+        assert_eq!(s.get_checkpoint("job_old").unwrap(), None);
+        assert_eq!(
+            s.get_study("study_old").unwrap().unwrap().phi0_job_id,
+            "job_old"
+        );
+    }
+
+    /// The versions recorded, in order.
+    fn recorded(s: &SqliteStore) -> Vec<i64> {
+        all_rows(
+            &s.conn(),
+            "SELECT version FROM schema_migrations ORDER BY version",
+            [],
+            |r| Ok(r.get(0)?),
+        )
+        .unwrap()
+    }
+
+    /// The schema's SQL, every table and index, by name.
+    fn schema(s: &SqliteStore) -> Vec<(String, Option<String>)> {
+        all_rows(
+            &s.conn(),
+            "SELECT name, sql FROM sqlite_master WHERE name NOT LIKE 'sqlite_%' ORDER BY name",
+            [],
+            |r| Ok((r.get(0)?, r.get(1)?)),
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn a_store_made_before_migrations_were_recorded_opens_with_its_data() {
+        let dir = TempDir::new();
+        old_store(&dir, true);
+        let s = SqliteStore::open(dir.path()).unwrap();
+        assert_eq!(recorded(&s), [1, 2]);
+        assert_old_rows_read_back(&s);
+        // It goes on working: a new job is queued after the old one.
+        let job = s
+            .insert_job(NewJob {
+                criterion: CriterionKind::Ls,
+                dataset_id: "ds_old".into(),
+                uses: vec![],
+                spec: serde_json::json!({}),
+                max_iterations: 3,
+                depends_on: None,
+                study_id: None,
+            })
+            .unwrap();
+        assert_eq!(s.list_jobs(Some("job_old"), 10).unwrap()[0].id, job.id);
+    }
+
+    #[test]
+    fn a_store_from_before_checkpoints_gets_the_column() {
+        let dir = TempDir::new();
+        old_store(&dir, false);
+        let s = SqliteStore::open(dir.path()).unwrap();
+        assert_eq!(recorded(&s), [1, 2]);
+        assert_old_rows_read_back(&s);
+        assert!(column_exists(&s.conn(), "jobs", "checkpoint").unwrap());
+    }
+
+    #[test]
+    fn opening_twice_applies_each_step_once_and_keeps_the_data() {
+        let dir = TempDir::new();
+        let s = SqliteStore::open(dir.path()).unwrap();
+        assert_eq!(recorded(&s), [1, 2]);
+        let before = schema(&s);
+        let ds = s
+            .insert_dataset(NewDataset {
+                name: Some("kept".into()),
+                ts: 1e-3,
+                source: DatasetSource::Upload,
+                simulation: None,
+                columns: vec![("y".into(), vec![2.0, 3.0])].into(),
+            })
+            .unwrap();
+        drop(s);
+        let s = SqliteStore::open(dir.path()).unwrap();
+        assert_eq!(recorded(&s), [1, 2]);
+        assert_eq!(rows(&s, "schema_migrations"), 2);
+        assert_eq!(schema(&s), before);
+        assert_eq!(s.get_dataset(&ds.id).unwrap().unwrap(), ds);
+    }
+
+    #[test]
+    fn a_fresh_store_has_the_schema_of_the_store_before_migrations() {
+        let fresh = TempDir::new();
+        let old = TempDir::new();
+        old_store(&old, true);
+        let fresh = SqliteStore::open(fresh.path()).unwrap();
+        let old = SqliteStore::open(old.path()).unwrap();
+        assert_eq!(schema(&fresh).len(), schema(&old).len());
+        for table in [
+            "datasets",
+            "dataset_columns",
+            "jobs",
+            "idempotency",
+            "studies",
+        ] {
+            let columns = |s: &SqliteStore| -> Vec<(String, String)> {
+                all_rows(
+                    &s.conn(),
+                    "SELECT name, type FROM pragma_table_info(?1)",
+                    [table],
+                    |r| Ok((r.get(0)?, r.get(1)?)),
+                )
+                .unwrap()
+            };
+            assert_eq!(columns(&fresh), columns(&old), "{table}");
+        }
+    }
+
+    #[test]
+    fn a_store_migrated_by_newer_code_is_refused() {
+        let dir = TempDir::new();
+        let s = SqliteStore::open(dir.path()).unwrap();
+        s.conn()
+            .execute(
+                "INSERT INTO schema_migrations (version, name, applied_at) VALUES (99, 'future', '')",
+                [],
+            )
+            .unwrap();
+        drop(s);
+        assert!(matches!(
+            SqliteStore::open(dir.path()),
+            Err(StoreError::UnknownMigration(99))
+        ));
+    }
+}
