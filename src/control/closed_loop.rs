@@ -1,4 +1,5 @@
-//! The closed loop of the paper's Fig. 1: `y = P(u + f + d)`, `u = C(r - y)`, `d = H(z) nu`.
+//! The closed loop of the paper's Fig. 1: `y = P(u + f + d)`, `u = C(r - y)`, `d = H(z) nu`
+//! (`docs/mathematics.md#closed-loop`).
 //!
 //! This is how ivnn makes datasets when no machine is at hand, and how it measures the
 //! tracking error a learned feedforward leaves on the noiseless loop.

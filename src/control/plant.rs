@@ -1,5 +1,5 @@
-//! The paper's example plant (eq. 15): a mass with Stribeck-like friction, in inverse
-//! NFIR form, and its forward simulation.
+//! The paper's example plant (`docs/mathematics.md#plant`): a mass with Stribeck-like
+//! friction, in inverse NFIR form, and its forward simulation.
 //!
 //! The inverse form gives the force from the output history:
 //! `u_tilde(k) = m d2y(k) + c1 dy(k) + (c2 - c1) dy(k) / cosh(alpha dy(k))` with backward

@@ -1,20 +1,18 @@
 //! Fourth-order (snap-limited) point-to-point trajectory planner.
 //!
-//! This is the planner of Lambrechts, Boerlage and Steinbuch (2005), "Trajectory planning
-//! and feedforward design for electromechanical motion systems" (Control Engineering
-//! Practice 13), i.e. their MATLAB `make4` (timing) and `profile4` (sampled profile), in the
-//! discrete case: every phase duration is rounded up to whole samples and the snap is scaled
-//! down so that the move still ends exactly on its target, so no bound is ever exceeded.
-//! [`build_reference`] strings such moves and dwells together into the reference `r` that
-//! the closed-loop simulation tracks (SPEC section 2, "Reference").
+//! The planner of Lambrechts, Boerlage and Steinbuch (2005), "Trajectory planning and
+//! feedforward design for electromechanical motion systems" (Control Engineering Practice
+//! 13), in the discrete case: every phase duration is rounded up to whole samples and the snap
+//! is scaled down so that the move still ends exactly on its target, so no bound is ever
+//! exceeded. [`make4`] plans one move's timing, [`profile4`] samples it, and
+//! [`build_reference`] strings moves and dwells together into the reference `r` that the
+//! closed-loop simulation tracks.
 //!
 //! A move is symmetric and made of 15 constant-snap segments: snap ±`snap` for `t1`,
 //! constant jerk for `t2`, constant acceleration for `t3` and constant velocity for `t4`;
-//! its duration is `8 t1 + 4 t2 + 2 t3 + t4`. With effective snap `d` the peaks are
-//! `jerk = d t1`, `accel = d (t1² + t1 t2)`, `velocity = d V` with
-//! `V = 2t1³ + 3t1²t2 + t1t2² + t1²t3 + t1t2t3`, and the distance is
-//! `d (c1 t3² + c2 t3 + c3) + d V t4` with `c1 = t1² + t1t2`, `c2 = 6t1³ + 9t1²t2 + 3t1t2²`,
-//! `c3 = 8t1⁴ + 16t1³t2 + 10t1²t2² + 2t1t2³`.
+//! its duration is `8 t1 + 4 t2 + 2 t3 + t4`. The profile identities, the algorithm, the
+//! proof that the sampled move lands exactly and the differences from the authors' published
+//! code are in `docs/planner.md`.
 
 use thiserror::Error;
 
@@ -98,21 +96,14 @@ impl Timing {
 }
 
 /// How far above a whole number of samples (in samples) a computed duration may lie and still
-/// be taken as that whole number rather than rounded up to the next one.
-///
-/// The closed-form durations are often exact multiples of `ts` in exact arithmetic (e.g. t3 =
-/// 467 ms and t4 = 167 ms for the default 0.35 m move, t2 = 0 whenever t1 was
-/// acceleration-limited) but come out of floating point a few 1e-13 samples off; a literal
-/// ceiling then adds a spurious whole sample to that phase (or not) depending on the last bit.
-/// Rounding errors are ~1e-12 samples for realistic inputs; 1e-9 is far above that and far below
-/// a sample. Snapping down by at most 1e-9 samples can raise a recomputed `dd` above its bound
-/// by at most `4e-9 / (samples in t1)` relative, and only when an exact solution really lies
-/// within 1e-9 samples above a grid point.
+/// be taken as that whole number rather than rounded up to the next one: far above float
+/// noise (~1e-12 samples), far below a sample. Why, and what it costs:
+/// `docs/planner.md#rounding-to-samples`.
 const SNAP_TOLERANCE: f64 = 1e-9;
 
-/// `R(t)` of the notes: `t` (s) rounded up to a whole number of sample times `ts` (s), with
-/// the [`SNAP_TOLERANCE`] guard. A result of zero or below (`-0.0` from a duration that is 0 up
-/// to rounding) becomes exactly 0, which is what `make4.m`'s `abs(t) < eps` check achieves.
+/// `R(t)` of `docs/planner.md#rounding-to-samples`: `t` (s) rounded up to a whole number of
+/// sample times `ts` (s), with the [`SNAP_TOLERANCE`] guard. A result of zero or below (`-0.0`
+/// from a duration that is 0 up to rounding) becomes exactly 0.
 fn round_up(t: f64, ts: f64) -> f64 {
     let r = (t / ts - SNAP_TOLERANCE).ceil() * ts;
     if r > 0.0 { r } else { 0.0 }
@@ -129,7 +120,8 @@ fn steps(t: f64, ts: f64) -> usize {
     (t / ts).round() as usize
 }
 
-/// Distance coefficients `(c1, c2, c3)` of the notes for given `t1`, `t2` (s).
+/// Distance coefficients `(c1, c2, c3)` for given `t1`, `t2` (s), as in
+/// `docs/planner.md#profile-identities`.
 fn coefficients(t1: f64, t2: f64) -> (f64, f64, f64) {
     let c1 = t1 * t1 + t1 * t2;
     let c2 = 6.0 * t1.powi(3) + 9.0 * t1 * t1 * t2 + 3.0 * t1 * t2 * t2;
@@ -145,17 +137,15 @@ fn velocity_base(t1: f64, t2: f64) -> f64 {
     2.0 * t1.powi(3) + 3.0 * t1 * t1 * t2 + t1 * t2 * t2
 }
 
-/// make4 in the discrete case (ts > 0), without the final quantisation stage (stage 5):
-/// returns the rounded timings and the unquantised dd. Sign of p is kept in `distance`; the
-/// planning uses |p|.
+/// The timing of one move in the discrete case (ts > 0): the durations rounded to whole
+/// samples and the effective snap that lands the move on its target. `p` is the signed
+/// distance (m), kept in `distance`; the planning uses |p|. `ts` is the sample time (s).
 ///
-/// `p` is the signed distance (m), `ts` the sample time (s). The stages run in the notes'
-/// order (t1, t2, t3, t4); within a stage, each bound test uses the current `dd` while each
-/// recomputation of a duration uses the stage's starting snap `d`, exactly as `make4.m` does.
-/// Deviations from the literal code, all at the level of float noise: a duration within 1e-9
-/// samples above a whole number is taken as that number (see `SNAP_TOLERANCE`), and t1 is at
-/// least one sample (it only matters for a sample time far longer than the move or when
-/// `|p|/(8 smax)` underflows). A move of distance 0 gets all durations 0 and `snap` 0.
+/// The stages run in the order t1, t2, t3, t4; within a stage, each bound test uses the current
+/// `dd` while each recomputation of a duration uses the stage's starting snap `d`. The stages
+/// and their formulas: `docs/planner.md#stages`; how this differs from the authors' published
+/// code (no quantisation stage, the rounding guard, t1 of at least one sample):
+/// `docs/planner.md#deviations`. A move of distance 0 gets all durations 0 and `snap` 0.
 ///
 /// # Errors
 /// [`ReferenceError::InvalidBound`] for a bound that is not positive and finite,
@@ -258,8 +248,8 @@ pub fn make4(p: f64, bounds: &Bounds, ts: f64) -> Result<Timing, ReferenceError>
 
 /// Samples of one move: position, velocity, acceleration, jerk, snap at t = ts, 2ts, ..., T
 /// (T = duration), i.e. `samples(ts)` values each, generated by the forward-Euler chain of
-/// profile4 (snap segments by the switching-time rule of the notes), starting at rest at 0 and
-/// ending at rest at `distance`.
+/// [`profile4`] (`docs/planner.md#profile`), starting at rest at 0 and ending at rest at
+/// `distance`.
 ///
 /// `x[i]`, `v[i]`, `a[i]`, `j[i]` are the state at `t = (i+1) ts`; `s[i]` is the snap applied
 /// from that instant to the next (the chain's `s(k)`), so the last `s` is 0 and the first
@@ -289,33 +279,12 @@ const SEGMENT_SNAP: [i8; 15] = [1, 0, -1, 0, -1, 0, 1, 0, -1, 0, 1, 0, 1, 0, -1]
 
 /// Samples of the move planned by [`make4`] at the same sample time `ts` (s).
 ///
-/// The snap sequence follows the notes' rule: the sample at `τ = m ts` belongs to the first
-/// segment `j` with `τ + ts/2 <= tt(j+1)`. All switching times are whole multiples of `ts`,
-/// so this is evaluated exactly in integers: sample `m` lies in the segment with
-/// `tt(j) <= m < tt(j+1)` (in samples), i.e. it carries the snap of the interval
-/// `[m ts, (m+1) ts)`.
-///
-/// Chain and indexing: `profile4.m` starts at rest with `x(1) = 0` at `τ = 0` and runs
-/// `j(k+1) = j(k) + s(k) ts`, `a(k+1) = a(k) + j(k) ts`, `v(k+1) = v(k) + a(k) ts`,
-/// `x(k+1) = x(k) + v(k) ts`. The last non-zero snap is `s(n)` (n = `samples(ts)`), and the
-/// state is at rest on the target from `k = n + 1`, i.e. `τ = T`, on. We return
-/// `k = 2 ..= n+1` (`t = ts ..= T`), so the last returned sample is the target; `x(n)` would
-/// still be `snap ts⁴` short of it (~4e-9 m for the defaults).
-///
-/// Why it lands exactly: with `m` the number of steps from a snap sample to the end, the
-/// chain's final `j, a, v, x` are `ts^(1..4)` times `Σ s_i`, `Σ s_i (m-1)`,
-/// `Σ s_i (m-1)(m-2)/2`, `Σ s_i (m-1)(m-2)(m-3)/6`, while the exact (zero-order-hold)
-/// integrals are `Σ s_i`, `Σ s_i (m - 1/2)`, `Σ s_i (m² - m + 1/3)/2`,
-/// `Σ s_i (4m³ - 6m² + 4m - 1)/24`. The exact profile ends at rest, so the 0th, 1st and 2nd
-/// moments of `s` vanish, and then both final positions reduce to `ts⁴ Σ s_i m³/6`: the Euler
-/// chain ends at rest on exactly the distance `snap (c1 t3² + c2 t3 + c3 + t4 V) = |p|` that
-/// make4 fitted, with no O(ts) discrepancy.
-///
-/// The chain is evaluated exactly in integers, in units of `snap ts^k` (jerk `k = 1` ...
-/// position `k = 4`), and each sample is scaled to SI units once, so the only rounding is that
-/// final product: the end is on target to a few ulp and `v`, `a`, `j` end at exactly 0.
-/// (`i128` cannot overflow: the position count is below `n⁴/24`, i.e. for any `n` below
-/// ~7e9 samples, whose vectors would not fit in memory anyway.)
+/// Sample `m` carries the snap of the interval `[m ts, (m+1) ts)` (all switching times are
+/// whole samples), and a forward-Euler chain from rest integrates it, exactly in integers in
+/// units of `snap ts^k`, each sample scaled to SI units once. The returned samples are
+/// `t = ts ..= T`, so the last one is the target. Why the chain lands exactly on the distance
+/// [`make4`] fitted, with no O(ts) error, and why `i128` cannot overflow:
+/// `docs/planner.md#exact-landing` and `docs/planner.md#integer-evaluation`.
 ///
 /// `timing` should come from [`make4`] with this `ts`; its durations are read as whole numbers
 /// of samples.
@@ -371,8 +340,8 @@ pub enum Segment {
     Move(f64),
 }
 
-/// The paper's default segment list: dwell 0.5 s, move +0.25 m, dwell 0.5 s, move -0.35 m,
-/// dwell 0.5 s, move +0.1 m, dwell 1.0 s.
+/// The default segment list: dwell 0.5 s, move +0.25 m, dwell 0.5 s, move -0.35 m,
+/// dwell 0.5 s, move +0.1 m, dwell 1.0 s (`docs/defaults.md#reference`).
 ///
 /// It starts with standstill, stays within [-0.15, 0.3] m (it visits 0.25 m and -0.1 m) and
 /// ends where it began, as the reference in the paper's figure.
@@ -403,7 +372,7 @@ pub const MAX_REFERENCE_SAMPLES: usize = 10_000_000;
 /// far), so dwells sit exactly on their targets; the move's own last sample differs from it
 /// only by rounding (~1e-15 m). A dwell or move that rounds to 0 samples adds nothing.
 /// With the defaults at ts = 1 ms the segments add 500 + 1034 + 500 + 1233 + 500 + 668 + 1000
-/// = 5435 samples: N = 5435 (t = 0 .. 5.434 s), as SPEC section 2 states.
+/// = 5435 samples: N = 5435 (t = 0 .. 5.434 s), see `docs/defaults.md#reference`.
 ///
 /// # Errors
 /// Bounds and `ts` as in [`make4`]; [`ReferenceError::InvalidDwell`] (negative or non-finite
@@ -611,7 +580,7 @@ mod tests {
     }
 
     #[test]
-    fn timings_match_the_notes() {
+    fn paper_bounds_give_the_expected_phase_durations() {
         let b = Bounds::default();
         let short = make4(0.1, &b, TS).unwrap();
         assert_eq!(counts(&short, TS), [16, 1, 268, 0]);
@@ -840,7 +809,7 @@ mod tests {
         let b = Bounds::default();
         let segments = default_segments();
         let r = build_reference(&segments, &b, TS).unwrap();
-        // 500 + 1034 + 500 + 1233 + 500 + 668 + 1000 = 5435 samples (SPEC section 2).
+        // 500 + 1034 + 500 + 1233 + 500 + 668 + 1000 = 5435 samples (docs/defaults.md#reference).
         assert_eq!(r.len(), 5435);
         assert_eq!(r[0], 0.0);
         let max = r.iter().fold(f64::NEG_INFINITY, |m, x| m.max(*x));

@@ -1,6 +1,6 @@
 //! A closed-loop experiment described by data, every field defaulting to the paper's
-//! setting: the settings a user posts to `/v1/simulations` and that a stored simulated
-//! dataset keeps beside its signals.
+//! setting (`docs/defaults.md`): the settings a user posts to `/v1/simulations` and that a
+//! stored simulated dataset keeps beside its signals.
 
 use serde::{Deserialize, Serialize};
 
