@@ -1,41 +1,18 @@
 //! Black-box tests of the HTTP API against a real server process: the README's
-//! walkthrough, uploads, validation, cancel, events, restart persistence, limits, auth.
+//! walkthrough, uploads, cancel, events, restart persistence, limits, auth. (Malformed
+//! requests are the corpus of `tests/malformed/`.)
 
 mod common;
 
 use std::time::Duration;
 
-use common::Server;
-use serde_json::{Value, json};
-
-/// A short experiment (about 0.4 s of motion) so jobs stay cheap.
-fn short_sim(sigma: f64, seed: u64) -> Value {
-    json!({
-        "seed": seed,
-        "disturbance": {"sigma": sigma},
-        "reference": {"segments": [{"dwell": 0.1}, {"move": 0.05}, {"dwell": 0.1}, {"move": -0.05}, {"dwell": 0.1}]}
-    })
-}
-
-/// A job that trains for minutes unless stopped.
-fn long_job(dataset: &str) -> Value {
-    json!({
-        "dataset_id": dataset,
-        "criterion": "ls",
-        "optimizer": {"max_iterations": 100000, "ftol": 0.0, "xtol": 0.0, "gtol": 0.0}
-    })
-}
-
-fn count_datasets(s: &Server) -> usize {
-    s.get("/v1/datasets?limit=500").json()["items"]
-        .as_array()
-        .unwrap()
-        .len()
-}
+use common::bodies::{long_job, ls_job, short_sim};
+use common::{Server, TestApp};
+use serde_json::json;
 
 #[test]
 fn walkthrough_from_simulation_to_weights() {
-    let s = Server::start(&["--workers", "2"]);
+    let s = TestApp::new().workers(2).start();
     assert_eq!(s.get("/healthz").status, 200);
     // 1. A noiseless experiment (the test set) and a noisy one (the training set).
     let clean = s.post("/v1/simulations", &json!({"name": "noiseless"}));
@@ -49,8 +26,8 @@ fn walkthrough_from_simulation_to_weights() {
     );
     assert_eq!(noisy.status, 201);
     assert_eq!(
-        noisy.location.as_deref(),
-        Some(format!("/v1/datasets/{}", noisy.json()["id"].as_str().unwrap()).as_str())
+        noisy.header("location"),
+        Some(format!("/v1/datasets/{}", noisy.id()).as_str())
     );
     let noisy = noisy.json();
     // 2. phi0: LS on the noiseless data from random init.
@@ -62,9 +39,9 @@ fn walkthrough_from_simulation_to_weights() {
         }),
     );
     assert_eq!(phi0.status, 202);
-    let phi0_id = phi0.json()["id"].as_str().unwrap().to_string();
+    let phi0_id = phi0.id();
     assert_eq!(
-        phi0.location.as_deref(),
+        phi0.header("location"),
         Some(format!("/v1/jobs/{phi0_id}").as_str())
     );
     let done = s.wait_job(&phi0_id, Duration::from_secs(120));
@@ -83,8 +60,8 @@ fn walkthrough_from_simulation_to_weights() {
                 "optimizer": {"max_iterations": 40}
             }),
         );
-        assert_eq!(job.status, 202, "{}", String::from_utf8_lossy(&job.body));
-        let id = job.json()["id"].as_str().unwrap().to_string();
+        assert_eq!(job.status, 202, "{}", job.text());
+        let id = job.id();
         let done = s.wait_job(&id, Duration::from_secs(120));
         assert_eq!(done["status"], "succeeded", "{done}");
         assert_eq!(
@@ -140,11 +117,11 @@ fn walkthrough_from_simulation_to_weights() {
 
 #[test]
 fn uploads_json_and_csv_round_trip_exactly() {
-    let s = Server::start(&[]);
+    let s = TestApp::new().start();
     let u: [f64; 4] = [0.1, 1.0 / 3.0, -2.5e-7, 4.0];
     let up = s.post("/v1/datasets", &json!({"ts": 0.001, "u": u, "y": [0.0, 1e-5, 3e-5, 6e-5], "r": [0.0, 0.0, 1e-5, 5e-5], "name": "j"}));
     assert_eq!(up.status, 201);
-    let id = up.json()["id"].as_str().unwrap().to_string();
+    let id = up.id();
     let meta = s.get(&format!("/v1/datasets/{id}")).json();
     assert!(meta.get("data").is_none());
     assert_eq!(meta["columns"], json!(["u", "y", "r"]));
@@ -163,7 +140,7 @@ fn uploads_json_and_csv_round_trip_exactly() {
         Some("text/csv"),
         Some(csv.as_bytes()),
     );
-    assert_eq!(up.status, 201, "{}", String::from_utf8_lossy(&up.body));
+    assert_eq!(up.status, 201, "{}", up.text());
     let m = up.json();
     assert_eq!(m["n"], 4);
     assert!((m["ts"].as_f64().unwrap() - 0.002).abs() < 1e-15);
@@ -177,219 +154,22 @@ fn uploads_json_and_csv_round_trip_exactly() {
     assert_eq!(data["data"]["u"], json!([1.0, 2.0, 3.0, 4.0]));
     assert_eq!(data["data"]["y"], json!([0.0, 0.1, 0.2, 0.3]));
     // List, then delete.
-    assert_eq!(count_datasets(&s), 2);
+    assert_eq!(s.count("/v1/datasets"), 2);
     assert_eq!(s.delete(&format!("/v1/datasets/{id}")).status, 204);
     s.get(&format!("/v1/datasets/{id}"))
         .assert_problem(404, None);
     s.delete(&format!("/v1/datasets/{id}"))
         .assert_problem(404, None);
-    assert_eq!(count_datasets(&s), 1);
-}
-
-#[test]
-fn bad_input_gets_a_problem_naming_the_field_and_stores_nothing() {
-    let s = Server::start(&["--max-body-bytes", "200000"]);
-    let post = |path: &str, body: Value| s.post(path, &body);
-    // Datasets.
-    post(
-        "/v1/datasets",
-        json!({"ts": 0.001, "u": [1, 2, 3], "y": [1, 2]}),
-    )
-    .assert_problem(422, Some("/y"));
-    post(
-        "/v1/datasets",
-        json!({"ts": -1, "u": [1, 2, 3], "y": [1, 2, 3]}),
-    )
-    .assert_problem(422, Some("/ts"));
-    post("/v1/datasets", json!({"ts": 0.001, "u": [1], "y": [1]})).assert_problem(422, Some("/u"));
-    post(
-        "/v1/datasets",
-        json!({"ts": 0.001, "u": [1, 2, 3], "y": [1, 2, 3], "extra": 1}),
-    )
-    .assert_problem(422, Some("/extra"));
-    post(
-        "/v1/datasets",
-        json!({"ts": 0.001, "u": [1, "x", 3], "y": [1, 2, 3]}),
-    )
-    .assert_problem(422, Some("/u/1"));
-    post("/v1/datasets", json!({"ts": 0.001, "u": [1, 2, 3]})).assert_problem(422, None);
-    s.request(
-        "POST",
-        "/v1/datasets",
-        Some("application/json"),
-        Some(b"{\"ts\": 0.001, \"u\": [1, 2, NaN]}"),
-    )
-    .assert_problem(400, None);
-    s.request(
-        "POST",
-        "/v1/datasets",
-        Some("application/json"),
-        Some(b"{\"ts\": 1e999, \"u\": [1,2,3], \"y\": [1,2,3]}"),
-    )
-    .assert_problem(400, Some("/ts"));
-    s.request(
-        "POST",
-        "/v1/datasets",
-        Some("text/plain"),
-        Some(b"u,y\n1,2"),
-    )
-    .assert_problem(415, None);
-    s.request(
-        "POST",
-        "/v1/datasets",
-        Some("text/csv"),
-        Some(b"u,y,q\n1,2,3\n"),
-    )
-    .assert_problem(422, Some("/q"));
-    s.request(
-        "POST",
-        "/v1/datasets?ts=0.001",
-        Some("text/csv"),
-        Some(b"u,y\n1,2\n3,x\n4,5\n"),
-    )
-    .assert_problem(422, Some("/y/1"));
-    s.request(
-        "POST",
-        "/v1/datasets",
-        Some("text/csv"),
-        Some(b"u,y\n1,2\n3,4\n4,5\n"),
-    )
-    .assert_problem(422, Some("/ts"));
-    let big = format!(
-        "{{\"ts\":0.001,\"u\":[{}],\"y\":[1]}}",
-        vec!["1.0"; 60000].join(",")
-    );
-    s.request(
-        "POST",
-        "/v1/datasets",
-        Some("application/json"),
-        Some(big.as_bytes()),
-    )
-    .assert_problem(413, None);
-    // Simulations.
-    post(
-        "/v1/simulations",
-        json!({"controller": {"num": [1, 0, 0], "den": [1, 0.5]}}),
-    )
-    .assert_problem(422, Some("/controller/num"));
-    post(
-        "/v1/simulations",
-        json!({"controller": {"num": [1], "den": [0, 1]}}),
-    )
-    .assert_problem(422, Some("/controller/den"));
-    post("/v1/simulations", json!({"disturbance": {"sigma": -1}}))
-        .assert_problem(422, Some("/disturbance/sigma"));
-    post("/v1/simulations", json!({"plant": {"m": -5}})).assert_problem(422, Some("/plant/m"));
-    post(
-        "/v1/simulations",
-        json!({"reference": {"segments": [{"dwell": -1}]}}),
-    )
-    .assert_problem(422, Some("/reference/segments/0"));
-    assert_eq!(count_datasets(&s), 0, "a rejected request stored something");
-    // Jobs.
-    let no_r = post(
-        "/v1/datasets",
-        json!({"ts": 0.001, "u": [1, 2, 3, 4], "y": [0, 1, 2, 3]}),
-    )
-    .json();
-    let tiny = post(
-        "/v1/datasets",
-        json!({"ts": 0.001, "u": [1, 2, 3], "y": [0, 1, 2], "r": [0, 1, 2]}),
-    )
-    .json();
-    post(
-        "/v1/jobs",
-        json!({"dataset_id": "ds_nope", "criterion": "ls"}),
-    )
-    .assert_problem(422, Some("/dataset_id"));
-    post(
-        "/v1/jobs",
-        json!({"dataset_id": no_r["id"], "criterion": "iv"}),
-    )
-    .assert_problem(422, Some("/criterion"));
-    post(
-        "/v1/jobs",
-        json!({"dataset_id": tiny["id"], "criterion": "ls"}),
-    )
-    .assert_problem(422, Some("/dataset_id"));
-    post(
-        "/v1/jobs",
-        json!({"dataset_id": no_r["id"], "criterion": "xx"}),
-    )
-    .assert_problem(422, Some("/criterion"));
-    post(
-        "/v1/jobs",
-        json!({"dataset_id": no_r["id"], "criterion": "ls", "bogus": true}),
-    )
-    .assert_problem(422, Some("/bogus"));
-    post("/v1/jobs", json!({"dataset_id": no_r["id"], "criterion": "ls", "optimizer": {"max_iterations": "many"}})).assert_problem(422, Some("/optimizer/max_iterations"));
-    post(
-        "/v1/jobs",
-        json!({"dataset_id": no_r["id"], "criterion": "ls", "optimizer": {"ftol": -1}}),
-    )
-    .assert_problem(422, Some("/optimizer/ftol"));
-    post(
-        "/v1/jobs",
-        json!({"dataset_id": no_r["id"], "criterion": "ls", "model": {"hidden": [0]}}),
-    )
-    .assert_problem(422, Some("/model/hidden/0"));
-    post("/v1/jobs", json!({"dataset_id": no_r["id"], "criterion": "ls", "init": {"kind": "job", "job_id": "job_nope"}})).assert_problem(422, Some("/init/job_id"));
-    post(
-        "/v1/jobs",
-        json!({"dataset_id": no_r["id"], "criterion": "ls", "test_dataset_id": "ds_nope"}),
-    )
-    .assert_problem(422, Some("/test_dataset_id"));
-    post("/v1/jobs", json!({"dataset_id": no_r["id"], "criterion": "iv", "instruments": {"kind": "dataset_output_lags"}})).assert_problem(422, Some("/instruments/dataset_id"));
-    post("/v1/jobs", json!({"criterion": "ls"})).assert_problem(422, Some("/dataset_id"));
-    post(
-        "/v1/jobs",
-        json!({"simulation": {"controller": {"num": [1], "den": [0]}}, "criterion": "ls"}),
-    )
-    .assert_problem(422, Some("/simulation/controller/den"));
-    s.request(
-        "POST",
-        "/v1/jobs",
-        Some("application/json"),
-        Some(b"{not json"),
-    )
-    .assert_problem(400, None);
-    assert_eq!(
-        s.get("/v1/jobs").json()["items"].as_array().unwrap().len(),
-        0,
-        "a rejected job was stored"
-    );
-    assert_eq!(count_datasets(&s), 2);
-    // Unknown ids and routes.
-    s.get("/v1/jobs/job_nope").assert_problem(404, None);
-    s.get("/v1/jobs/job_nope/result").assert_problem(404, None);
-    s.delete("/v1/jobs/job_nope").assert_problem(404, None);
-    s.get("/v1/nothing-here").assert_problem(404, None);
-    s.get("/v1/datasets?limit=0")
-        .assert_problem(422, Some("/limit"));
-    s.get("/v1/datasets?bogus=1")
-        .assert_problem(422, Some("/bogus"));
-    // Evaluate.
-    post("/v1/models/evaluate", json!({"r": [0.0]})).assert_problem(422, Some("/job_id"));
-    post(
-        "/v1/models/evaluate",
-        json!({"job_id": "job_nope", "r": [0.0]}),
-    )
-    .assert_problem(422, Some("/job_id"));
+    assert_eq!(s.count("/v1/datasets"), 1);
 }
 
 #[test]
 fn cancel_stops_a_running_job_and_events_end_with_the_status() {
-    let s = Server::start(&["--workers", "1"]);
-    let ds = s.post("/v1/simulations", &json!({})).json();
-    let job = s
-        .post("/v1/jobs", &long_job(ds["id"].as_str().unwrap()))
-        .json();
-    let id = job["id"].as_str().unwrap().to_string();
+    let s = TestApp::new().workers(1).start();
+    let ds = s.post("/v1/simulations", &json!({})).id();
+    let id = s.post("/v1/jobs", &long_job(&ds)).id();
     // A queued job behind it is cancelled at once.
-    let queued = s
-        .post("/v1/jobs", &long_job(ds["id"].as_str().unwrap()))
-        .json();
-    let qid = queued["id"].as_str().unwrap();
+    let qid = s.post("/v1/jobs", &long_job(&ds)).id();
     s.wait_until(&id, Duration::from_secs(30), |j| {
         j["status"] == "running" && j["progress"]["iteration"].as_u64() > Some(2)
     });
@@ -403,7 +183,7 @@ fn cancel_stops_a_running_job_and_events_end_with_the_status() {
         .unwrap();
     assert!(b > a, "progress did not move: {a} -> {b}");
     // The dataset cannot be deleted while the job needs it.
-    s.delete(&format!("/v1/datasets/{}", ds["id"].as_str().unwrap()))
+    s.delete(&format!("/v1/datasets/{ds}"))
         .assert_problem(409, None);
     let c = s.delete(&format!("/v1/jobs/{qid}"));
     assert_eq!(c.status, 202);
@@ -421,9 +201,9 @@ fn cancel_stops_a_running_job_and_events_end_with_the_status() {
     s.delete(&format!("/v1/jobs/{id}"))
         .assert_problem(409, None);
     // A short job's stream: progress events, then the end.
-    let ds = s.post("/v1/simulations", &short_sim(0.0, 0)).json();
-    let job = s.post("/v1/jobs", &json!({"dataset_id": ds["id"], "criterion": "ls", "optimizer": {"max_iterations": 200, "ftol": 0, "xtol": 0, "gtol": 0}})).json();
-    let events = s.events(&format!("/v1/jobs/{}/events", job["id"].as_str().unwrap()));
+    let ds = s.post("/v1/simulations", &short_sim(0.0, 0)).id();
+    let job = s.post("/v1/jobs", &json!({"dataset_id": ds, "criterion": "ls", "optimizer": {"max_iterations": 200, "ftol": 0, "xtol": 0, "gtol": 0}})).id();
+    let events = s.events(&format!("/v1/jobs/{job}/events"));
     assert!(events.len() >= 2, "{events:?}");
     assert_eq!(events.last().unwrap().0, "end");
     assert_eq!(events.last().unwrap().1["status"], "succeeded");
@@ -431,52 +211,46 @@ fn cancel_stops_a_running_job_and_events_end_with_the_status() {
 
 #[test]
 fn a_job_running_when_the_process_died_runs_again_after_restart() {
-    let s = Server::start(&["--workers", "1"]);
-    let ds = s.post("/v1/simulations", &short_sim(0.002, 4)).json();
-    let ds_id = ds["id"].as_str().unwrap().to_string();
-    let long = s
-        .post(
-            "/v1/jobs",
-            &json!({
-                "dataset_id": ds_id, "criterion": "ls",
-                "optimizer": {"max_iterations": 3000, "ftol": 0, "xtol": 0, "gtol": 0}
-            }),
-        )
-        .json();
+    let s = TestApp::new().workers(1).start();
+    let ds_id = s.post("/v1/simulations", &short_sim(0.002, 4)).id();
+    let long = s.post(
+        "/v1/jobs",
+        &json!({
+            "dataset_id": ds_id, "criterion": "ls",
+            "optimizer": {"max_iterations": 3000, "ftol": 0, "xtol": 0, "gtol": 0}
+        }),
+    );
     let queued = s
         .post(
             "/v1/jobs",
             &json!({"dataset_id": ds_id, "criterion": "iv", "optimizer": {"max_iterations": 20}}),
         )
-        .json();
-    let id = long["id"].as_str().unwrap().to_string();
+        .id();
+    let id = long.id();
     s.wait_until(&id, Duration::from_secs(30), |j| {
         j["status"] == "running" && j["progress"]["iteration"].as_u64() > Some(1)
     });
     let dir = s.kill();
-    let s = Server::start_in(&dir, &["--workers", "1"]);
+    let s = TestApp::new().workers(1).data_dir(dir).start();
     // Data and jobs survived; the interrupted job runs again as attempt 2.
     assert_eq!(s.get(&format!("/v1/datasets/{ds_id}")).status, 200);
     let done = s.wait_job(&id, Duration::from_secs(300));
     assert_eq!(done["status"], "succeeded", "{done}");
     assert_eq!(done["attempt"], 2);
-    let q = s.wait_job(queued["id"].as_str().unwrap(), Duration::from_secs(120));
+    let q = s.wait_job(&queued, Duration::from_secs(120));
     assert_eq!(q["status"], "succeeded");
     assert_eq!(q["attempt"], 1);
 }
 
 #[test]
 fn sigterm_gives_running_jobs_back_to_the_queue() {
-    let s = Server::start(&["--workers", "1"]);
-    let ds = s.post("/v1/simulations", &json!({})).json();
-    let job = s
-        .post("/v1/jobs", &long_job(ds["id"].as_str().unwrap()))
-        .json();
-    let id = job["id"].as_str().unwrap().to_string();
+    let s = TestApp::new().workers(1).start();
+    let ds = s.post("/v1/simulations", &json!({})).id();
+    let id = s.post("/v1/jobs", &long_job(&ds)).id();
     s.wait_until(&id, Duration::from_secs(30), |j| j["status"] == "running");
     let (status, dir) = s.terminate();
     assert!(status.success(), "exit status {status:?}");
-    let s = Server::start_in(&dir, &["--workers", "1"]);
+    let s = TestApp::new().workers(1).data_dir(dir).start();
     let j = s.wait_until(&id, Duration::from_secs(30), |j| j["status"] == "running");
     assert_eq!(j["attempt"], 2);
     s.delete(&format!("/v1/jobs/{id}"));
@@ -489,15 +263,12 @@ fn sigterm_gives_running_jobs_back_to_the_queue() {
 /// A server with `--max-queue 1`, one job running and one queued: the next job is refused.
 /// Returns the server and the dataset id.
 fn full_queue() -> (Server, String) {
-    let s = Server::start(&["--workers", "1", "--max-queue", "1"]);
-    let ds = s.post("/v1/simulations", &short_sim(0.0, 0)).json();
-    let id = ds["id"].as_str().unwrap().to_string();
-    let first = s.post("/v1/jobs", &long_job(&id)).json();
-    s.wait_until(
-        first["id"].as_str().unwrap(),
-        Duration::from_secs(30),
-        |j| j["status"] == "running",
-    );
+    let s = TestApp::new().workers(1).max_queue(1).start();
+    let id = s.post("/v1/simulations", &short_sim(0.0, 0)).id();
+    let first = s.post("/v1/jobs", &long_job(&id)).id();
+    s.wait_until(&first, Duration::from_secs(30), |j| {
+        j["status"] == "running"
+    });
     assert_eq!(s.post("/v1/jobs", &long_job(&id)).status, 202);
     (s, id)
 }
@@ -508,12 +279,12 @@ fn full_queue_answers_429_with_retry_after() {
     let id = id.as_str();
     let third = s.post("/v1/jobs", &long_job(id));
     third.assert_problem(429, None);
-    assert!(third.retry_after.is_some());
+    assert!(third.header("retry-after").is_some());
 }
 
 #[test]
 fn api_token_guards_v1_but_not_health() {
-    let s = Server::start(&["--api-token", "s3cret"]);
+    let s = TestApp::new().token("s3cret").start();
     assert_eq!(
         s.request_with("GET", "/v1/datasets", None, None, None)
             .status,
@@ -540,12 +311,12 @@ fn api_token_guards_v1_but_not_health() {
     );
     let spec = s.request_with("GET", "/openapi.yaml", None, None, None);
     assert_eq!(spec.status, 200);
-    assert!(String::from_utf8_lossy(&spec.body).contains("openapi: 3.1"));
+    assert!(spec.text().contains("openapi: 3.1"));
 }
 
 #[test]
 fn idempotency_key_replays_the_first_response() {
-    let s = Server::start(&[]);
+    let s = TestApp::new().start();
     let body =
         json!({"ts": 0.001, "u": [1, 2, 3, 4, 5], "y": [0, 1, 2, 3, 4], "r": [0, 1, 2, 3, 4]})
             .to_string();
@@ -563,16 +334,19 @@ fn idempotency_key_replays_the_first_response() {
     let again = send("k-1", &body);
     assert_eq!(again.status, 201);
     assert_eq!(again.json()["id"], first.json()["id"]);
-    assert_eq!(again.location, first.location);
-    assert_eq!(count_datasets(&s), 1, "a replay stored a second dataset");
+    assert_eq!(again.header("location"), first.header("location"));
+    assert_eq!(
+        s.count("/v1/datasets"),
+        1,
+        "a replay stored a second dataset"
+    );
     let other = json!({"ts": 0.001, "u": [9, 9, 9], "y": [0, 1, 2]}).to_string();
     send("k-1", &other).assert_problem(422, Some("/headers/Idempotency-Key"));
     assert_eq!(send("k-2", &other).status, 201);
-    assert_eq!(count_datasets(&s), 2);
+    assert_eq!(s.count("/v1/datasets"), 2);
     // Jobs: one job per key.
-    let ds = first.json()["id"].as_str().unwrap().to_string();
-    let job = json!({"dataset_id": ds, "criterion": "ls", "optimizer": {"max_iterations": 5}})
-        .to_string();
+    let ds = first.id();
+    let job = ls_job(&ds, 5).to_string();
     let a = s.request_headers(
         "POST",
         "/v1/jobs",
@@ -589,20 +363,16 @@ fn idempotency_key_replays_the_first_response() {
     );
     assert_eq!(a.status, 202);
     assert_eq!(a.json()["id"], b.json()["id"]);
-    assert_eq!(
-        s.get("/v1/jobs").json()["items"].as_array().unwrap().len(),
-        1
-    );
+    assert_eq!(s.count("/v1/jobs"), 1);
 }
 
 #[test]
 fn refuses_a_public_bind_without_a_token() {
-    let dir = std::env::temp_dir().join(format!("ivnn-bind-{}", std::process::id()));
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_ivnn"))
-        .args(["--bind", "0.0.0.0:0", "--data-dir"])
-        .arg(&dir)
-        .output()
-        .unwrap();
+    let dir = common::temp_dir();
+    let out = TestApp::new()
+        .bind("0.0.0.0:0")
+        .data_dir(&dir)
+        .run_to_exit();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
@@ -610,7 +380,7 @@ fn refuses_a_public_bind_without_a_token() {
         "{err}"
     );
     // The opt-out flag is accepted (here on loopback, where it changes nothing).
-    let s = Server::start_in(&dir, &["--insecure-no-auth"]);
+    let s = TestApp::new().insecure_no_auth().data_dir(dir).start();
     assert_eq!(s.get("/healthz").status, 200);
 }
 
@@ -630,7 +400,7 @@ fn a_full_queue_is_not_replayed_for_an_idempotency_key() {
     };
     let busy = send();
     busy.assert_problem(429, None);
-    assert!(busy.retry_after.is_some());
+    assert!(busy.header("retry-after").is_some());
     // Once there is room, the same key runs the request instead of replaying the 429.
     for j in s.get("/v1/jobs").json()["items"].as_array().unwrap() {
         s.delete(&format!("/v1/jobs/{}", j["id"].as_str().unwrap()));
@@ -644,17 +414,14 @@ fn a_timed_out_request_stores_nothing() {
     // the 1 s request timeout answers 408 first. That 408 must mean "nothing stored": the
     // creation stops and writes none of its datasets or jobs (without the write gate it
     // would finish in the background and leave a study the client was told failed).
-    let s = Server::start(&["--request-timeout", "1", "--max-queue", "100000"]);
+    let s = TestApp::new().request_timeout(1).max_queue(100000).start();
     let t0 = std::time::Instant::now();
     let r = s.post("/v1/studies", &json!({"realizations": 100}));
     r.assert_problem(408, None);
     assert!(t0.elapsed() < Duration::from_secs(3), "{:?}", t0.elapsed());
     std::thread::sleep(Duration::from_secs(6));
-    assert_eq!(count_datasets(&s), 0);
-    assert_eq!(
-        s.get("/v1/jobs").json()["items"].as_array().unwrap().len(),
-        0
-    );
+    assert_eq!(s.count("/v1/datasets"), 0);
+    assert_eq!(s.count("/v1/jobs"), 0);
     // A request that starts writing before the deadline is answered with its result.
     let r = s.post(
         "/v1/studies",
@@ -665,36 +432,31 @@ fn a_timed_out_request_stores_nothing() {
 
 #[test]
 fn a_killed_job_resumes_from_its_checkpoint_and_ends_bit_identical() {
-    let flags = ["--workers", "1", "--checkpoint-seconds", "0"];
-    let s = Server::start(&flags);
-    let ds = s.post(
-        "/v1/simulations",
-        &json!({"disturbance": {"sigma": 0.002}, "seed": 3}),
-    );
-    let ds_id = ds.json()["id"].as_str().unwrap().to_string();
+    let app = TestApp::new().workers(1).checkpoint_seconds(0);
+    let s = app.clone().start();
+    let ds_id = s
+        .post(
+            "/v1/simulations",
+            &json!({"disturbance": {"sigma": 0.002}, "seed": 3}),
+        )
+        .id();
     let spec = json!({
         "dataset_id": ds_id, "criterion": "iv",
         "optimizer": {"max_iterations": 600, "ftol": 0, "xtol": 0, "gtol": 0}
     });
     // The uninterrupted run.
-    let whole = s.post("/v1/jobs", &spec).json();
-    let whole = s.wait_job(whole["id"].as_str().unwrap(), Duration::from_secs(120));
+    let whole_id = s.post("/v1/jobs", &spec).id();
+    let whole = s.wait_job(&whole_id, Duration::from_secs(120));
     assert_eq!(whole["status"], "succeeded", "{whole}");
-    let whole = s
-        .get(&format!(
-            "/v1/jobs/{}/result",
-            whole["id"].as_str().unwrap()
-        ))
-        .json();
+    let whole = s.get(&format!("/v1/jobs/{whole_id}/result")).json();
     // The same job, killed mid-run and restarted on the same folder.
-    let job = s.post("/v1/jobs", &spec).json();
-    let id = job["id"].as_str().unwrap().to_string();
+    let id = s.post("/v1/jobs", &spec).id();
     let seen = s.wait_until(&id, Duration::from_secs(60), |j| {
         j["progress"]["iteration"].as_u64() > Some(150)
     });
     let seen = seen["progress"]["iteration"].as_u64().unwrap();
     let dir = s.kill();
-    let s = Server::start_in(&dir, &flags);
+    let s = app.data_dir(dir).start();
     // It continues where it was (not from iteration 0)...
     // (The claim shows iteration 0 until the worker has loaded the checkpoint and reported.)
     let resumed = s.wait_until(&id, Duration::from_secs(30), |j| {

@@ -8,7 +8,7 @@ use std::io::{Read, Write};
 use std::net::TcpStream;
 use std::time::{Duration, Instant};
 
-use common::Server;
+use common::{Server, TestApp};
 use serde_json::json;
 
 fn connect(s: &Server) -> TcpStream {
@@ -45,7 +45,7 @@ fn read_to_close(mut c: TcpStream, since: Instant) -> (Vec<u8>, Duration) {
 
 #[test]
 fn a_client_trickling_its_headers_is_disconnected() {
-    let s = Server::start(&["--header-read-timeout", "1"]);
+    let s = TestApp::new().header_read_timeout(1).start();
     let mut c = connect(&s);
     let t0 = Instant::now();
     c.write_all(b"GET /healthz HTTP/1.1\r\nHost: x\r\n")
@@ -67,7 +67,7 @@ fn a_client_trickling_its_headers_is_disconnected() {
 
 #[test]
 fn an_idle_connection_is_closed_and_a_prompt_one_is_served() {
-    let s = Server::start(&["--header-read-timeout", "1"]);
+    let s = TestApp::new().header_read_timeout(1).start();
     let idle = connect(&s);
     let (_, after) = read_to_close(idle, Instant::now());
     assert!(after < Duration::from_secs(5), "idle for {after:?}");
@@ -81,7 +81,10 @@ fn an_idle_connection_is_closed_and_a_prompt_one_is_served() {
 
 #[test]
 fn connections_beyond_the_cap_wait_for_a_free_slot() {
-    let s = Server::start(&["--max-connections", "2", "--header-read-timeout", "2"]);
+    let s = TestApp::new()
+        .max_connections(2)
+        .header_read_timeout(2)
+        .start();
     // Two silent clients take both slots until their header deadline (2 s) closes them.
     let a = connect(&s);
     let b = connect(&s);
@@ -101,28 +104,28 @@ fn connections_beyond_the_cap_wait_for_a_free_slot() {
 fn sigterm_ends_within_the_grace_period_mid_iteration_and_keeps_the_job() {
     // 100 s of data (1e5 samples) and a 48x48 network: one LM iteration takes many
     // seconds on one core, far longer than the 1 s grace period.
-    let s = Server::start(&["--workers", "1", "--shutdown-grace", "1"]);
+    let s = TestApp::new().workers(1).shutdown_grace(1).start();
     let ds = s.post(
         "/v1/simulations",
         &json!({"reference": {"segments": [{"dwell": 50.0}, {"move": 0.1}, {"dwell": 50.0}]}}),
     );
     assert_eq!(ds.status, 201, "{}", ds.json());
-    let ds = ds.json();
+    let ds = ds.id();
     let job = s.post(
         "/v1/jobs",
         &json!({
-            "dataset_id": ds["id"], "criterion": "ls",
+            "dataset_id": ds, "criterion": "ls",
             "model": {"hidden": [48, 48]},
             "optimizer": {"max_iterations": 1000, "ftol": 0, "xtol": 0, "gtol": 0}
         }),
     );
     assert_eq!(job.status, 202, "{}", job.json());
-    let id = job.json()["id"].as_str().unwrap().to_string();
+    let id = job.id();
     s.wait_until(&id, Duration::from_secs(30), |j| j["status"] == "running");
     std::thread::sleep(Duration::from_millis(500));
     let dir = terminate_within(s, Duration::from_secs(4));
     // Not lost, not failed: it is queued again and runs as attempt 2.
-    let s = Server::start_in(&dir, &["--workers", "1"]);
+    let s = TestApp::new().workers(1).data_dir(dir).start();
     let j = s.wait_until(&id, Duration::from_secs(30), |j| j["status"] == "running");
     assert_eq!(j["attempt"], 2, "{j}");
     s.delete(&format!("/v1/jobs/{id}"));
@@ -136,7 +139,7 @@ fn send_raw(c: &mut TcpStream, head: &str, body: &[u8]) {
 
 #[test]
 fn a_body_trickled_under_an_idempotency_key_is_cut_off_by_the_request_timeout() {
-    let s = Server::start(&["--request-timeout", "2"]);
+    let s = TestApp::new().request_timeout(2).start();
     let mut c = connect(&s);
     let t0 = Instant::now();
     send_raw(
@@ -174,7 +177,7 @@ fn a_body_trickled_under_an_idempotency_key_is_cut_off_by_the_request_timeout() 
 
 #[test]
 fn a_keyed_request_whose_client_went_away_frees_its_key_and_stores_nothing() {
-    let s = Server::start(&["--max-queue", "100000"]);
+    let s = TestApp::new().max_queue(100000).start();
     // About 5 s of simulation before anything would be written.
     let body = br#"{"realizations": 100}"#;
     let mut c = connect(&s);
@@ -206,32 +209,14 @@ fn a_keyed_request_whose_client_went_away_frees_its_key_and_stores_nothing() {
         std::thread::sleep(Duration::from_millis(200));
     };
     assert_eq!(r.status, 202, "statuses {statuses:?}: {}", r.json());
-    assert_eq!(r.retry_after, None);
+    assert_eq!(r.header("retry-after"), None);
     // Exactly one study's data was stored (the retry's: 1 + 11 x 100 datasets).
-    assert_eq!(count_all(&s, "/v1/datasets"), 1101);
-}
-
-/// Items of a paginated listing, all pages.
-fn count_all(s: &Server, path: &str) -> usize {
-    let mut n = 0;
-    let mut after: Option<String> = None;
-    loop {
-        let url = match &after {
-            Some(a) => format!("{path}?limit=500&after={a}"),
-            None => format!("{path}?limit=500"),
-        };
-        let page = s.get(&url).json();
-        n += page["items"].as_array().unwrap().len();
-        match page["next_after"].as_str() {
-            Some(a) => after = Some(a.to_string()),
-            None => return n,
-        }
-    }
+    assert_eq!(s.count("/v1/datasets"), 1101);
 }
 
 #[test]
 fn sigterm_cuts_off_a_long_request_within_the_grace_period_and_it_stores_nothing() {
-    let s = Server::start(&["--shutdown-grace", "1", "--max-queue", "100000"]);
+    let s = TestApp::new().shutdown_grace(1).max_queue(100000).start();
     let base = s.base.clone();
     let client = std::thread::spawn(move || {
         let agent: ureq::Agent = ureq::Agent::config_builder()
@@ -250,7 +235,7 @@ fn sigterm_cuts_off_a_long_request_within_the_grace_period_and_it_stores_nothing
     // The client saw its connection end without an answer of success.
     let answer = client.join().unwrap();
     assert!(!matches!(answer, Ok(202)), "{answer:?}");
-    let s = Server::start_in(&dir, &[]);
-    assert_eq!(count_all(&s, "/v1/datasets"), 0);
-    assert_eq!(count_all(&s, "/v1/jobs"), 0);
+    let s = TestApp::new().data_dir(dir).start();
+    assert_eq!(s.count("/v1/datasets"), 0);
+    assert_eq!(s.count("/v1/jobs"), 0);
 }

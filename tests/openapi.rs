@@ -1,182 +1,23 @@
-//! The OpenAPI contract `openapi/openapi.yaml`: it covers exactly the router's routes, is
-//! well formed, its validator can fail, and the responses the real application produces
-//! (driven in-process through the axum router) match it.
+//! The OpenAPI contract `openapi/openapi.yaml`: it covers exactly the routes the router
+//! mounts, is well formed, its validator can fail, and the responses a real server
+//! produces match it. Every request the black-box harness sends is checked against the
+//! document (status, media type, body schema, required headers); the tests at the end
+//! drive the server through each documented answer.
 
-#[path = "common/openapi.rs"]
-mod openapi;
+mod common;
 
 use std::collections::BTreeSet;
-use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-use axum::Router;
-use axum::body::Body;
-use axum::http::{HeaderMap, Request};
+use common::bodies::{endless_optimizer, small_ls_job, tiny_reference, tiny_sim};
+use common::{Server, TestApp, openapi};
 use serde_json::{Value, json};
-use tower::ServiceExt;
 
-// ------------------------------------------------------------------ router source parsing
-
-/// Removes `//` and `/* */` comments, keeping string and char literals intact.
-fn strip_comments(src: &str) -> String {
-    let b: Vec<char> = src.chars().collect();
-    let mut out = String::with_capacity(src.len());
-    let mut i = 0;
-    while i < b.len() {
-        let c = b[i];
-        if c == '"' {
-            // A string literal (raw strings are not used around routes).
-            out.push(c);
-            i += 1;
-            while i < b.len() {
-                out.push(b[i]);
-                if b[i] == '\\' && i + 1 < b.len() {
-                    out.push(b[i + 1]);
-                    i += 2;
-                    continue;
-                }
-                i += 1;
-                if b[i - 1] == '"' {
-                    break;
-                }
-            }
-        } else if c == '\'' && i + 2 < b.len() && (b[i + 2] == '\'' || b[i + 1] == '\\') {
-            // A char literal such as '"' or '\''.
-            let end = if b[i + 1] == '\\' {
-                (i + 2..b.len())
-                    .find(|&j| b[j] == '\'')
-                    .unwrap_or(b.len() - 1)
-            } else {
-                i + 2
-            };
-            out.extend(&b[i..=end]);
-            i = end + 1;
-        } else if c == '/' && b.get(i + 1) == Some(&'/') {
-            while i < b.len() && b[i] != '\n' {
-                i += 1;
-            }
-        } else if c == '/' && b.get(i + 1) == Some(&'*') {
-            i += 2;
-            while i + 1 < b.len() && !(b[i] == '*' && b[i + 1] == '/') {
-                i += 1;
-            }
-            i += 2;
-        } else {
-            out.push(c);
-            i += 1;
-        }
-    }
-    out
-}
-
-/// The index just past the `)` that closes the `(` just before `start`. Works on bytes:
-/// the delimiters are ASCII, so UTF-8 text elsewhere does not matter.
-fn closing_paren(s: &[u8], start: usize) -> usize {
-    let mut depth = 1;
-    let mut i = start;
-    let mut in_str = false;
-    while i < s.len() {
-        let c = s[i];
-        if in_str {
-            if c == b'\\' {
-                i += 1;
-            } else if c == b'"' {
-                in_str = false;
-            }
-        } else if c == b'"' {
-            in_str = true;
-        } else if c == b'(' {
-            depth += 1;
-        } else if c == b')' {
-            depth -= 1;
-            if depth == 0 {
-                return i + 1;
-            }
-        }
-        i += 1;
-    }
-    panic!("unbalanced parentheses in router source");
-}
-
-/// The HTTP methods of a method-router expression such as `get(list).post(upload)` or
-/// `axum::routing::get(show)\n.delete(remove)`: the functions called at depth 0 (only the
-/// last `::` segment of a path counts).
-fn chain_methods(expr: &str) -> Vec<String> {
-    const KNOWN: [&str; 7] = ["get", "post", "put", "delete", "patch", "head", "options"];
-    let s = expr.as_bytes();
-    let mut out = Vec::new();
-    let mut ident = String::new();
-    let mut i = 0;
-    while i < s.len() {
-        let c = s[i];
-        if c.is_ascii_alphanumeric() || c == b'_' {
-            ident.push(c as char);
-            i += 1;
-        } else if c == b'(' {
-            let name = std::mem::take(&mut ident);
-            assert!(
-                KNOWN.contains(&name.as_str()),
-                "unsupported routing function `{name}` in {expr:?}; extend this parser"
-            );
-            out.push(name.to_ascii_uppercase());
-            i = closing_paren(s, i + 1);
-        } else if c == b':' || c == b'.' || c.is_ascii_whitespace() {
-            ident.clear();
-            i += 1;
-        } else {
-            panic!("unexpected {:?} in method router {expr:?}", c as char);
-        }
-    }
-    out
-}
-
-/// Every (METHOD, path) the router registers, read from the `.route("PATH", ...)` calls
-/// in `src/http/*.rs`.
-fn router_operations() -> BTreeSet<(String, String)> {
-    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/src/http");
-    let mut files: Vec<_> = std::fs::read_dir(dir)
-        .unwrap_or_else(|e| panic!("read {dir}: {e}"))
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.extension().is_some_and(|x| x == "rs"))
-        .collect();
-    files.sort();
-    let mut out = BTreeSet::new();
-    for file in files {
-        let src = strip_comments(&std::fs::read_to_string(&file).unwrap());
-        let name = file.display();
-        let mut from = 0;
-        while let Some(pos) = src[from..].find(".route(") {
-            let start = from + pos + ".route(".len();
-            let end = closing_paren(src.as_bytes(), start);
-            let args = src[start..end - 1].trim();
-            let rest = args
-                .strip_prefix('"')
-                .unwrap_or_else(|| panic!("{name}: route path is not a literal: {args:?}"));
-            let close = rest.find('"').unwrap();
-            let path = rest[..close].to_string();
-            let expr = rest[close + 1..]
-                .trim_start()
-                .strip_prefix(',')
-                .unwrap_or_else(|| panic!("{name}: cannot parse .route({args})"))
-                .trim()
-                .trim_end_matches(',')
-                .trim();
-            let methods = chain_methods(expr);
-            assert!(!methods.is_empty(), "{name}: no method in .route({args})");
-            for m in methods {
-                assert!(
-                    out.insert((m.clone(), path.clone())),
-                    "{name}: {m} {path} registered twice"
-                );
-            }
-            from = end;
-        }
-    }
-    out
-}
+// ------------------------------------------------------------------ the router's routes
 
 #[test]
-fn router_parser_understands_method_chains() {
+fn route_source_tokenizer_understands_method_chains() {
+    use openapi::route_source::{chain_methods, strip_comments};
     assert_eq!(chain_methods("get(list).post(upload)"), ["GET", "POST"]);
     assert_eq!(
         chain_methods("axum::routing::get(show)\n            .delete(remove)"),
@@ -190,11 +31,17 @@ fn router_parser_understands_method_chains() {
 }
 
 #[test]
-fn spec_covers_exactly_the_router() {
-    let router = router_operations();
+fn spec_covers_exactly_the_mounted_routes() {
+    let mounted = openapi::mounted_routes();
+    let router: BTreeSet<(String, String)> = mounted.iter().cloned().collect();
+    assert_eq!(
+        router.len(),
+        mounted.len(),
+        "a route is mounted twice: {mounted:?}"
+    );
     assert!(
         router.len() >= 15,
-        "suspiciously few routes parsed from src/http: {router:?}"
+        "suspiciously few mounted routes: {router:?}"
     );
     let spec: BTreeSet<(String, String)> = openapi::operations().into_iter().collect();
     let missing: Vec<_> = router.difference(&spec).collect();
@@ -393,6 +240,9 @@ fn examples_in_the_document_match_their_schemas() {
 
 // ------------------------------------------------------------------ the validator itself
 
+const PROBLEM: Option<&str> = Some("application/problem+json");
+const JSON: Option<&str> = Some("application/json; charset=utf-8");
+
 fn panics(f: impl FnOnce() + std::panic::UnwindSafe) -> Option<String> {
     std::panic::catch_unwind(f).err().map(|e| {
         e.downcast_ref::<String>()
@@ -402,155 +252,41 @@ fn panics(f: impl FnOnce() + std::panic::UnwindSafe) -> Option<String> {
     })
 }
 
-#[test]
-fn check_response_accepts_valid_and_rejects_invalid_bodies() {
-    let problem = json!({
+/// Whether [`openapi::check_response`] rejects this response.
+fn rejects(method: &str, path: &str, status: u16, ct: Option<&str>, body: &[u8]) -> bool {
+    panics(|| openapi::check_response(method, path, status, ct, body)).is_some()
+}
+
+/// A validation problem as the server writes it.
+fn sample_problem() -> Value {
+    json!({
         "type": "https://ivnn.dev/problems/validation",
         "title": "Invalid request",
         "status": 422,
         "detail": "/u: has 2 samples, u has 3",
         "errors": [{"field": "/u", "reason": "has 2 samples, u has 3"}]
-    });
-    let body = problem.to_string();
-    let ct = Some("application/problem+json");
-    openapi::check_response("POST", "/v1/jobs", 422, ct, body.as_bytes());
-    openapi::check_response("POST", "/v1/datasets?ts=0.001", 422, ct, body.as_bytes());
-
-    let mut no_status = problem.clone();
-    no_status.as_object_mut().unwrap().remove("status");
-    let msg = panics(|| {
-        openapi::check_response(
-            "POST",
-            "/v1/jobs",
-            422,
-            ct,
-            no_status.to_string().as_bytes(),
-        )
     })
-    .expect("a problem without status must be rejected");
-    assert!(
-        msg.contains("status"),
-        "message should name the field: {msg}"
-    );
+}
 
-    // Other ways to be wrong.
-    let wrong_status = json!({"type": "https://ivnn.dev/problems/validation", "title": "x",
-        "status": 400, "detail": "d", "errors": [{"field": "", "reason": "r"}]});
-    assert!(
-        panics(|| openapi::check_response(
-            "POST",
-            "/v1/jobs",
-            422,
-            ct,
-            wrong_status.to_string().as_bytes()
-        ))
-        .is_some()
-    );
-    assert!(
-        panics(|| openapi::check_response(
-            "POST",
-            "/v1/jobs",
-            422,
-            Some("application/json"),
-            body.as_bytes()
-        ))
-        .is_some()
-    );
-    assert!(
-        panics(|| openapi::check_response("POST", "/v1/jobs", 418, ct, body.as_bytes())).is_some()
-    );
-    assert!(panics(|| openapi::check_response("POST", "/v1/jobs", 422, ct, b"not json")).is_some());
-    assert!(
-        panics(|| openapi::check_response("PUT", "/v1/jobs", 200, Some("application/json"), b"{}"))
-            .is_some()
-    );
-    // A job: started_at may be null, `error` may be absent, but progress is required.
-    let job = json!({
+/// A queued job: started_at may be null, `error` may be absent, but progress is required.
+fn sample_job() -> Value {
+    json!({
         "id": "job_1", "status": "queued", "criterion": "ls", "dataset_id": "ds_1",
         "attempt": 0, "created_at": "2025-01-02T03:04:05.678Z", "started_at": null,
         "finished_at": null, "progress": {"iteration": 0, "max_iterations": 10, "cost": null},
         "cancel_requested": false,
         "links": {"self": "/v1/jobs/job_1", "events": "/v1/jobs/job_1/events", "result": "/v1/jobs/job_1/result"}
-    });
-    let jct = Some("application/json; charset=utf-8");
-    openapi::check_response(
-        "GET",
-        "/v1/jobs/job_1",
-        200,
-        jct,
-        job.to_string().as_bytes(),
-    );
-    let mut bad = job.clone();
-    bad.as_object_mut().unwrap().remove("progress");
-    assert!(
-        panics(|| openapi::check_response(
-            "GET",
-            "/v1/jobs/job_1",
-            200,
-            jct,
-            bad.to_string().as_bytes()
-        ))
-        .is_some()
-    );
-    let mut bad = job.clone();
-    bad["created_at"] = json!("yesterday");
-    assert!(
-        panics(|| openapi::check_response(
-            "GET",
-            "/v1/jobs/job_1",
-            200,
-            jct,
-            bad.to_string().as_bytes()
-        ))
-        .is_some()
-    );
-    // Empty-body responses, global rules.
-    openapi::check_response("DELETE", "/v1/datasets/ds_1", 204, None, b"");
-    assert!(
-        panics(|| openapi::check_response("DELETE", "/v1/datasets/ds_1", 204, None, b"x"))
-            .is_some()
-    );
-    // Timeouts and undocumented methods answer problem+json too, never an empty body.
-    let timeout = json!({"type": "https://ivnn.dev/problems/timeout", "title": "Request timeout",
-        "status": 408, "detail": "the request took longer than 60 s (--request-timeout)"});
-    openapi::check_response("GET", "/v1/jobs", 408, ct, timeout.to_string().as_bytes());
-    assert!(panics(|| openapi::check_response("GET", "/v1/jobs", 408, None, b"")).is_some());
-    let not_allowed = json!({"type": "https://ivnn.dev/problems/method-not-allowed",
-        "title": "Method not allowed", "status": 405, "detail": "PATCH is not allowed on /v1/jobs/x"});
-    let na = not_allowed.to_string();
-    openapi::check_response("PATCH", "/v1/jobs/x", 405, ct, na.as_bytes());
-    assert!(panics(|| openapi::check_response("PATCH", "/v1/jobs/x", 405, None, b"")).is_some());
-    assert!(
-        panics(|| openapi::check_response(
-            "PATCH",
-            "/v1/jobs/x",
-            405,
-            ct,
-            timeout.to_string().as_bytes()
-        ))
-        .is_some()
-    );
-    assert!(
-        panics(|| openapi::check_response("PATCH", "/v1/jobs/x", 404, ct, na.as_bytes())).is_some()
-    );
-    assert_eq!(
-        openapi::required_headers("PUT", "/v1/studies", 405),
-        ["allow", "x-request-id"]
-    );
-    let nf = json!({"type": "https://ivnn.dev/problems/not-found", "title": "Not found", "status": 404, "detail": "route GET /v2 not found"});
-    openapi::check_response("GET", "/v2", 404, ct, nf.to_string().as_bytes());
-    assert!(panics(|| openapi::check_response("GET", "/v2", 200, jct, b"{}")).is_some());
-    assert!(panics(|| openapi::check_response("GET", "/v2", 404, None, b"")).is_some());
-    // HEAD on a GET operation: the GET's statuses, no body.
-    openapi::check_response("HEAD", "/v1/jobs", 200, jct, b"");
-    assert!(panics(|| openapi::check_response("HEAD", "/v1/jobs", 200, jct, b"{}")).is_some());
-    // A study: nullable metrics and job ids, a closed set of summary metrics.
+    })
+}
+
+/// A queued study: nullable metrics and job ids, a closed set of summary metrics.
+fn sample_study() -> Value {
     let row = json!({"sigma": 0.001, "realization": 0, "criterion": "iv", "job_id": null,
         "status": "queued", "w0_31": null, "parameter_distance": null,
         "test_residual_norm": null, "tracking_error_norm": null, "iterations": null});
     let summary = json!({"sigma": 0.001, "criterion": "iv", "metric": "w0_31", "n": 0,
         "mean": null, "std": null, "median": null});
-    let study = json!({
+    json!({
         "id": "study_1", "status": "queued", "progress": {"done": 0, "total": 2},
         "phi0_job_id": "job_1", "test_dataset_id": "ds_1",
         "created_at": "2025-01-02T03:04:05.678Z",
@@ -567,14 +303,134 @@ fn check_response_accepts_valid_and_rejects_invalid_bodies() {
         "figures": {"parameter": "/v1/studies/study_1/figures/parameter.svg",
             "test_residual": "/v1/studies/study_1/figures/test_residual.svg",
             "tracking": "/v1/studies/study_1/figures/tracking.svg"}
-    });
+    })
+}
+
+#[test]
+fn check_response_accepts_a_problem_and_names_a_missing_field() {
+    let body = sample_problem().to_string();
+    openapi::check_response("POST", "/v1/jobs", 422, PROBLEM, body.as_bytes());
+    openapi::check_response(
+        "POST",
+        "/v1/datasets?ts=0.001",
+        422,
+        PROBLEM,
+        body.as_bytes(),
+    );
+    let mut no_status = sample_problem();
+    no_status.as_object_mut().unwrap().remove("status");
+    let no_status = no_status.to_string();
+    let msg =
+        panics(|| openapi::check_response("POST", "/v1/jobs", 422, PROBLEM, no_status.as_bytes()))
+            .expect("a problem without status must be rejected");
+    assert!(
+        msg.contains("status"),
+        "message should name the field: {msg}"
+    );
+}
+
+#[test]
+fn check_response_rejects_a_wrong_status_media_type_or_body() {
+    let body = sample_problem().to_string();
+    let wrong_status = json!({"type": "https://ivnn.dev/problems/validation", "title": "x",
+        "status": 400, "detail": "d", "errors": [{"field": "", "reason": "r"}]});
+    let wrong_status = wrong_status.to_string();
+    assert!(rejects(
+        "POST",
+        "/v1/jobs",
+        422,
+        PROBLEM,
+        wrong_status.as_bytes()
+    ));
+    let json_ct = Some("application/json");
+    assert!(rejects("POST", "/v1/jobs", 422, json_ct, body.as_bytes()));
+    assert!(rejects("POST", "/v1/jobs", 418, PROBLEM, body.as_bytes()));
+    assert!(rejects("POST", "/v1/jobs", 422, PROBLEM, b"not json"));
+    assert!(rejects("PUT", "/v1/jobs", 200, json_ct, b"{}"));
+}
+
+#[test]
+fn check_response_requires_a_jobs_progress_and_timestamps() {
+    let job = sample_job();
     openapi::check_response(
         "GET",
-        "/v1/studies/study_1",
+        "/v1/jobs/job_1",
         200,
-        jct,
-        study.to_string().as_bytes(),
+        JSON,
+        job.to_string().as_bytes(),
     );
+    let mut bad = job.clone();
+    bad.as_object_mut().unwrap().remove("progress");
+    assert!(rejects(
+        "GET",
+        "/v1/jobs/job_1",
+        200,
+        JSON,
+        bad.to_string().as_bytes()
+    ));
+    let mut bad = job.clone();
+    bad["created_at"] = json!("yesterday");
+    assert!(rejects(
+        "GET",
+        "/v1/jobs/job_1",
+        200,
+        JSON,
+        bad.to_string().as_bytes()
+    ));
+}
+
+#[test]
+fn check_response_requires_an_empty_body_where_no_content_is_documented() {
+    openapi::check_response("DELETE", "/v1/datasets/ds_1", 204, None, b"");
+    assert!(rejects("DELETE", "/v1/datasets/ds_1", 204, None, b"x"));
+}
+
+#[test]
+fn timeouts_and_undocumented_methods_must_answer_their_own_problem() {
+    // Problem+json, never an empty body, and each with its own type.
+    let timeout = json!({"type": "https://ivnn.dev/problems/timeout", "title": "Request timeout",
+        "status": 408, "detail": "the request took longer than 60 s (--request-timeout)"});
+    let timeout = timeout.to_string();
+    openapi::check_response("GET", "/v1/jobs", 408, PROBLEM, timeout.as_bytes());
+    assert!(rejects("GET", "/v1/jobs", 408, None, b""));
+    let not_allowed = json!({"type": "https://ivnn.dev/problems/method-not-allowed",
+        "title": "Method not allowed", "status": 405, "detail": "PATCH is not allowed on /v1/jobs/x"});
+    let na = not_allowed.to_string();
+    openapi::check_response("PATCH", "/v1/jobs/x", 405, PROBLEM, na.as_bytes());
+    assert!(rejects("PATCH", "/v1/jobs/x", 405, None, b""));
+    assert!(rejects(
+        "PATCH",
+        "/v1/jobs/x",
+        405,
+        PROBLEM,
+        timeout.as_bytes()
+    ));
+    assert!(rejects("PATCH", "/v1/jobs/x", 404, PROBLEM, na.as_bytes()));
+    assert_eq!(
+        openapi::required_headers("PUT", "/v1/studies", 405),
+        ["allow", "x-request-id"]
+    );
+}
+
+#[test]
+fn an_unmatched_path_must_answer_a_404_problem() {
+    let nf = json!({"type": "https://ivnn.dev/problems/not-found", "title": "Not found", "status": 404, "detail": "route GET /v2 not found"});
+    openapi::check_response("GET", "/v2", 404, PROBLEM, nf.to_string().as_bytes());
+    assert!(rejects("GET", "/v2", 200, JSON, b"{}"));
+    assert!(rejects("GET", "/v2", 404, None, b""));
+}
+
+#[test]
+fn head_on_a_get_operation_answers_its_statuses_without_a_body() {
+    openapi::check_response("HEAD", "/v1/jobs", 200, JSON, b"");
+    assert!(rejects("HEAD", "/v1/jobs", 200, JSON, b"{}"));
+}
+
+#[test]
+fn check_response_checks_a_studys_rows_summary_and_spec() {
+    let study = sample_study();
+    let path = "/v1/studies/study_1";
+    openapi::check_response("GET", path, 200, JSON, study.to_string().as_bytes());
     for (pointer, bad) in [
         ("/summary/0/metric", json!("cost_final")),
         ("/rows/0/iterations", json!(1.5)),
@@ -584,57 +440,50 @@ fn check_response_accepts_valid_and_rejects_invalid_bodies() {
         let mut b = study.clone();
         *b.pointer_mut(pointer).unwrap() = bad;
         assert!(
-            panics(|| openapi::check_response(
-                "GET",
-                "/v1/studies/study_1",
-                200,
-                jct,
-                b.to_string().as_bytes()
-            ))
-            .is_some(),
+            rejects("GET", path, 200, JSON, b.to_string().as_bytes()),
             "{pointer} must be checked"
         );
     }
+    let svg = Some("image/svg+xml");
     openapi::check_response(
         "GET",
         "/v1/studies/study_1/figures/tracking.svg",
         200,
-        Some("image/svg+xml"),
+        svg,
         b"<svg/>",
     );
-    // Non-JSON media types: only the type is checked.
-    openapi::check_response(
+}
+
+#[test]
+fn non_json_media_types_are_checked_by_type_only() {
+    let text = Some("text/plain; version=0.0.4");
+    openapi::check_response("GET", "/metrics", 200, text, b"# HELP x\n");
+    assert!(rejects(
         "GET",
         "/metrics",
         200,
-        Some("text/plain; version=0.0.4"),
-        b"# HELP x\n",
-    );
-    assert!(
-        panics(|| openapi::check_response("GET", "/metrics", 200, Some("application/json"), b"{}"))
-            .is_some()
-    );
-    // Event streams: the data of each complete event is a Job.
-    let sse = format!("event: end\ndata: {job}\n\n:keep-alive\n\n");
-    openapi::check_response(
+        Some("application/json"),
+        b"{}"
+    ));
+}
+
+#[test]
+fn the_data_of_each_complete_event_must_be_a_job() {
+    let sse = format!("event: end\ndata: {}\n\n:keep-alive\n\n", sample_job());
+    let ct = Some("text/event-stream");
+    openapi::check_response("GET", "/v1/jobs/job_1/events", 200, ct, sse.as_bytes());
+    let bad_sse = "event: end\ndata: {\"id\": 1}\n\n";
+    assert!(rejects(
         "GET",
         "/v1/jobs/job_1/events",
         200,
-        Some("text/event-stream"),
-        sse.as_bytes(),
-    );
-    let bad_sse = "event: end\ndata: {\"id\": 1}\n\n";
-    assert!(
-        panics(|| openapi::check_response(
-            "GET",
-            "/v1/jobs/job_1/events",
-            200,
-            Some("text/event-stream"),
-            bad_sse.as_bytes()
-        ))
-        .is_some()
-    );
-    // Path matching.
+        ct,
+        bad_sse.as_bytes()
+    ));
+}
+
+#[test]
+fn paths_match_their_templates_and_required_headers_are_listed() {
     assert_eq!(
         openapi::match_path("/v1/jobs/abc/result?x=1").as_deref(),
         Some("/v1/jobs/{id}/result")
@@ -652,332 +501,146 @@ fn check_response_accepts_valid_and_rejects_invalid_bodies() {
 
 // ------------------------------------------------------------------ the real application
 
-#[derive(clap::Parser)]
-struct Flags {
-    #[command(flatten)]
-    config: ivnn::config::Config,
+/// How long a job or study of these tests may take.
+const LIMIT: Duration = Duration::from_secs(120);
+
+/// A server with one worker and a 1 MiB body limit.
+fn server() -> Server {
+    TestApp::new().workers(1).max_body_bytes(1048576).start()
 }
 
-struct App {
-    router: Router,
-    pool: Arc<ivnn::jobs::WorkerPool>,
-    dir: std::path::PathBuf,
-    _shutdown: tokio::sync::watch::Sender<bool>,
+/// A body twice the limit of [`server`].
+fn over_the_limit() -> Vec<u8> {
+    vec![b' '; 2 * 1024 * 1024]
 }
 
-fn temp_dir() -> std::path::PathBuf {
-    use std::sync::atomic::{AtomicUsize, Ordering};
-    static N: AtomicUsize = AtomicUsize::new(0);
-    let d = std::env::temp_dir().join(format!(
-        "ivnn-openapi-{}-{}",
-        std::process::id(),
-        N.fetch_add(1, Ordering::Relaxed)
-    ));
-    std::fs::create_dir_all(&d).unwrap();
-    d
+/// A tiny simulated dataset and a small LS job on it that has succeeded: (dataset, job).
+fn finished_ls_job(s: &Server) -> (String, String) {
+    let sim = s.post("/v1/simulations", &tiny_sim(0.001, 1));
+    assert_eq!(sim.status, 201);
+    let sim_id = sim.id();
+    let ls = s.post("/v1/jobs", &small_ls_job(&sim_id));
+    assert_eq!(ls.status, 202);
+    let ls_id = ls.id();
+    let done = s.wait_job(&ls_id, LIMIT);
+    assert_eq!(done["status"], "succeeded", "{done}");
+    (sim_id, ls_id)
 }
 
-impl App {
-    fn start(flags: &[&str]) -> App {
-        use clap::Parser;
-        let dir = temp_dir();
-        let dir_s = dir.display().to_string();
-        let mut args = vec!["ivnn", "--data-dir", &dir_s, "--workers", "1"];
-        args.extend_from_slice(flags);
-        let config = Flags::parse_from(args).config;
-        let store: Arc<dyn ivnn::store::Store> =
-            Arc::new(ivnn::store::sqlite::SqliteStore::open(&dir).expect("open store"));
-        let pool = ivnn::jobs::WorkerPool::start(Arc::clone(&store), 1);
-        let (tx, rx) = tokio::sync::watch::channel(false);
-        let router = ivnn::http::app(ivnn::http::AppState {
-            store,
-            pool: Arc::clone(&pool),
-            config: Arc::new(config),
-            shutdown: rx,
-        });
-        App {
-            router,
-            pool,
-            dir,
-            _shutdown: tx,
-        }
-    }
-
-    /// Sends a request; checks the response against the contract (body and required
-    /// headers) and returns status, headers and body.
-    async fn call(
-        &self,
-        method: &str,
-        path: &str,
-        content_type: Option<&str>,
-        body: Vec<u8>,
-        token: Option<&str>,
-    ) -> (u16, HeaderMap, Vec<u8>) {
-        let mut req = Request::builder().method(method).uri(path);
-        if let Some(ct) = content_type {
-            req = req.header("content-type", ct);
-        }
-        if let Some(t) = token {
-            req = req.header("authorization", format!("Bearer {t}"));
-        }
-        let resp = self
-            .router
-            .clone()
-            .oneshot(req.body(Body::from(body)).unwrap())
-            .await
-            .unwrap();
-        let status = resp.status().as_u16();
-        let headers = resp.headers().clone();
-        let body = axum::body::to_bytes(resp.into_body(), usize::MAX)
-            .await
-            .unwrap()
-            .to_vec();
-        let ct = headers
-            .get("content-type")
-            .map(|v| v.to_str().unwrap().to_string());
-        openapi::check_response(method, path, status, ct.as_deref(), &body);
-        for h in openapi::required_headers(method, path, status) {
-            assert!(
-                headers.contains_key(h.as_str()),
-                "{method} {path} -> {status}: header {h} is required by the contract; got {headers:?}"
-            );
-        }
-        assert!(headers.contains_key("x-request-id"));
-        (status, headers, body)
-    }
-
-    async fn json(&self, method: &str, path: &str, body: Option<Value>) -> (u16, Value) {
-        let (ct, bytes) = match body {
-            Some(b) => (Some("application/json"), b.to_string().into_bytes()),
-            None => (None, Vec::new()),
-        };
-        let (status, _, body) = self.call(method, path, ct, bytes, None).await;
-        let v = if body.is_empty() {
-            Value::Null
-        } else {
-            serde_json::from_slice(&body).unwrap_or(Value::Null)
-        };
-        (status, v)
-    }
-
-    async fn wait_final(&self, id: &str) -> Value {
-        let start = Instant::now();
-        loop {
-            let (_, j) = self.json("GET", &format!("/v1/jobs/{id}"), None).await;
-            if ["succeeded", "failed", "cancelled"].contains(&j["status"].as_str().unwrap()) {
-                return j;
-            }
-            assert!(
-                start.elapsed() < Duration::from_secs(120),
-                "job {id} did not end: {j}"
-            );
-            tokio::time::sleep(Duration::from_millis(50)).await;
-        }
-    }
-
-    async fn wait_study(&self, id: &str) -> Value {
-        let start = Instant::now();
-        loop {
-            let (s, v) = self.json("GET", &format!("/v1/studies/{id}"), None).await;
-            assert_eq!(s, 200, "{v}");
-            if ["succeeded", "failed", "cancelled"].contains(&v["status"].as_str().unwrap()) {
-                return v;
-            }
-            assert!(
-                start.elapsed() < Duration::from_secs(120),
-                "study {id} did not end: {}",
-                v["progress"]
-            );
-            tokio::time::sleep(Duration::from_millis(50)).await;
-        }
-    }
-
-    fn stop(self) {
-        self.pool.shutdown();
-        std::fs::remove_dir_all(&self.dir).ok();
-    }
-}
-
-fn short_simulation(seed: u64, sigma: f64) -> Value {
-    json!({
-        "seed": seed,
-        "disturbance": {"sigma": sigma},
-        "reference": {"segments": [{"dwell": 0.05}, {"move": 0.01}, {"dwell": 0.05}]}
-    })
-}
-
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn the_application_answers_as_documented() {
-    let app = App::start(&["--max-body-bytes", "1048576"]);
-
-    // Operations routes.
+#[test]
+fn operations_routes_answer_200() {
+    let s = server();
     for p in ["/healthz", "/readyz", "/metrics", "/openapi.yaml"] {
-        let (s, _, _) = app.call("GET", p, None, Vec::new(), None).await;
-        assert_eq!(s, 200, "{p}");
+        assert_eq!(s.get(p).status, 200, "{p}");
     }
+}
 
-    // Datasets: JSON and CSV uploads, listing, include=data, errors, delete.
-    let (s, up) = app
-        .json(
-            "POST",
-            "/v1/datasets",
-            Some(json!({"ts": 0.001, "u": [0.0, 1.0, 2.0, 3.0], "y": [0.0, 0.1, 0.2, 0.3], "name": "j"})),
-        )
-        .await;
-    assert_eq!(s, 201);
-    let csv = b"t,u,y,r\n0,0,0,0\n0.001,1,0.1,0.1\n0.002,2,0.2,0.2\n0.003,3,0.3,0.3\n".to_vec();
-    let (s, h, _) = app
-        .call("POST", "/v1/datasets", Some("text/csv"), csv.clone(), None)
-        .await;
-    assert_eq!(s, 201);
-    assert!(h["location"].to_str().unwrap().starts_with("/v1/datasets/"));
-    let (s, _, _) = app
-        .call(
-            "POST",
-            "/v1/datasets?ts=0.002&name=csv",
-            Some("text/csv"),
-            csv,
-            None,
-        )
-        .await;
-    assert_eq!(s, 201);
-    let (s, _, _) = app
-        .call(
-            "POST",
-            "/v1/datasets",
-            Some("text/plain"),
-            b"x".to_vec(),
-            None,
-        )
-        .await;
-    assert_eq!(s, 415);
-    let (s, _, _) = app
-        .call(
-            "POST",
-            "/v1/datasets",
-            Some("application/json"),
-            b"{".to_vec(),
-            None,
-        )
-        .await;
-    assert_eq!(s, 400);
-    let (s, _) = app
-        .json(
-            "POST",
-            "/v1/datasets",
-            Some(json!({"ts": 0.001, "u": [1, 2, 3], "y": [1, 2], "bogus": 1})),
-        )
-        .await;
-    assert_eq!(s, 422);
-    let big = vec![b' '; 2 * 1024 * 1024];
-    let (s, _, _) = app
-        .call("POST", "/v1/datasets", Some("application/json"), big, None)
-        .await;
-    assert_eq!(s, 413);
-    let (s, page) = app.json("GET", "/v1/datasets?limit=1", None).await;
-    assert_eq!(s, 200);
+#[test]
+fn datasets_upload_page_show_and_delete_as_documented() {
+    let s = server();
+    let up = s.post(
+        "/v1/datasets",
+        &json!({"ts": 0.001, "u": [0.0, 1.0, 2.0, 3.0], "y": [0.0, 0.1, 0.2, 0.3], "name": "j"}),
+    );
+    assert_eq!(up.status, 201);
+    let csv = b"t,u,y,r\n0,0,0,0\n0.001,1,0.1,0.1\n0.002,2,0.2,0.2\n0.003,3,0.3,0.3\n";
+    let r = s.request("POST", "/v1/datasets", Some("text/csv"), Some(csv));
+    assert_eq!(r.status, 201);
+    assert!(r.header("location").unwrap().starts_with("/v1/datasets/"));
+    let path = "/v1/datasets?ts=0.002&name=csv";
+    assert_eq!(
+        s.request("POST", path, Some("text/csv"), Some(csv)).status,
+        201
+    );
+    let page = s.get("/v1/datasets?limit=1");
+    assert_eq!(page.status, 200);
+    let page = page.json();
     assert!(page["next_after"].is_string());
-    let after = page["next_after"].as_str().unwrap().to_string();
-    let (s, _) = app
-        .json("GET", &format!("/v1/datasets?after={after}"), None)
-        .await;
-    assert_eq!(s, 200);
-    let (s, _) = app.json("GET", "/v1/datasets?limit=0", None).await;
-    assert_eq!(s, 422);
-    let (s, _) = app.json("GET", "/v1/datasets?bogus=1", None).await;
-    assert_eq!(s, 422);
-    let id = up["id"].as_str().unwrap().to_string();
-    let (s, d) = app
-        .json("GET", &format!("/v1/datasets/{id}?include=data"), None)
-        .await;
-    assert_eq!(s, 200);
-    assert_eq!(d["data"]["u"], json!([0.0, 1.0, 2.0, 3.0]));
-    let (s, _) = app
-        .json("GET", &format!("/v1/datasets/{id}?include=all"), None)
-        .await;
-    assert_eq!(s, 422);
-    let (s, _) = app
-        .json("DELETE", &format!("/v1/datasets/{id}"), None)
-        .await;
-    assert_eq!(s, 204);
-    let (s, _) = app.json("GET", &format!("/v1/datasets/{id}"), None).await;
-    assert_eq!(s, 404);
-    let (s, _) = app
-        .json("DELETE", &format!("/v1/datasets/{id}"), None)
-        .await;
-    assert_eq!(s, 404);
+    let after = page["next_after"].as_str().unwrap();
+    assert_eq!(s.get(&format!("/v1/datasets?after={after}")).status, 200);
+    let id = up.id();
+    let d = s.get(&format!("/v1/datasets/{id}?include=data"));
+    assert_eq!(d.status, 200);
+    assert_eq!(d.json()["data"]["u"], json!([0.0, 1.0, 2.0, 3.0]));
+    assert_eq!(s.delete(&format!("/v1/datasets/{id}")).status, 204);
+    assert_eq!(s.get(&format!("/v1/datasets/{id}")).status, 404);
+    assert_eq!(s.delete(&format!("/v1/datasets/{id}")).status, 404);
+}
 
-    // Simulations.
-    let (s, sim) = app
-        .json("POST", "/v1/simulations", Some(short_simulation(1, 0.001)))
-        .await;
-    assert_eq!(s, 201);
-    let sim_id = sim["id"].as_str().unwrap().to_string();
-    let (s, _) = app
-        .json(
-            "POST",
-            "/v1/simulations",
-            Some(json!({"reference": {"samples": [0.0, 0.0, 0.001, 0.002]}})),
+#[test]
+fn dataset_errors_are_documented_problems() {
+    let s = server();
+    let json_ct = Some("application/json");
+    let r = s.request("POST", "/v1/datasets", Some("text/plain"), Some(b"x"));
+    assert_eq!(r.status, 415);
+    assert_eq!(
+        s.request("POST", "/v1/datasets", json_ct, Some(b"{"))
+            .status,
+        400
+    );
+    let bad = json!({"ts": 0.001, "u": [1, 2, 3], "y": [1, 2], "bogus": 1});
+    assert_eq!(s.post("/v1/datasets", &bad).status, 422);
+    let big = over_the_limit();
+    assert_eq!(
+        s.request("POST", "/v1/datasets", json_ct, Some(&big))
+            .status,
+        413
+    );
+    assert_eq!(s.get("/v1/datasets?limit=0").status, 422);
+    assert_eq!(s.get("/v1/datasets?bogus=1").status, 422);
+    let id = s
+        .post(
+            "/v1/datasets",
+            &json!({"ts": 0.001, "u": [0, 1, 2], "y": [0, 1, 2]}),
         )
-        .await;
-    assert_eq!(s, 201);
-    let (s, _) = app
-        .json("POST", "/v1/simulations", Some(json!({"plant": {"m": -1}})))
-        .await;
-    assert_eq!(s, 422);
-    let (s, d) = app
-        .json("GET", &format!("/v1/datasets/{sim_id}?include=data"), None)
-        .await;
-    assert_eq!(s, 200);
-    assert!(d["data"]["d"].is_array());
+        .id();
+    assert_eq!(s.get(&format!("/v1/datasets/{id}?include=all")).status, 422);
+}
 
-    // Jobs: LS, then IV from it with every optional metric, result, events, evaluate.
-    let ls_req = json!({
-        "dataset_id": sim_id, "criterion": "ls",
-        "model": {"lags": 2, "hidden": [3]},
-        "init": {"kind": "random", "seed": 1},
-        "optimizer": {"max_iterations": 5}
-    });
-    let (s, ls) = app.json("POST", "/v1/jobs", Some(ls_req)).await;
-    assert_eq!(s, 202);
-    let ls_id = ls["id"].as_str().unwrap().to_string();
-    let ls_done = app.wait_final(&ls_id).await;
-    assert_eq!(ls_done["status"], "succeeded", "{ls_done}");
-    let (s, result) = app
-        .json("GET", &format!("/v1/jobs/{ls_id}/result"), None)
-        .await;
-    assert_eq!(s, 200);
-    let (s, _, events) = app
-        .call(
-            "GET",
-            &format!("/v1/jobs/{ls_id}/events"),
-            None,
-            Vec::new(),
-            None,
-        )
-        .await;
-    assert_eq!(s, 200);
-    assert!(String::from_utf8_lossy(&events).contains("event: end"));
-    let (s, _) = app.json("DELETE", &format!("/v1/jobs/{ls_id}"), None).await;
-    assert_eq!(s, 409);
+#[test]
+fn simulations_store_their_signals_and_reject_a_bad_plant() {
+    let s = server();
+    let sim = s.post("/v1/simulations", &tiny_sim(0.001, 1));
+    assert_eq!(sim.status, 201);
+    let samples = json!({"reference": {"samples": [0.0, 0.0, 0.001, 0.002]}});
+    assert_eq!(s.post("/v1/simulations", &samples).status, 201);
+    let bad = json!({"plant": {"m": -1}});
+    assert_eq!(s.post("/v1/simulations", &bad).status, 422);
+    let d = s.get(&format!("/v1/datasets/{}?include=data", sim.id()));
+    assert_eq!(d.status, 200);
+    assert!(d.json()["data"]["d"].is_array());
+}
 
+#[test]
+fn a_finished_ls_job_has_a_result_and_an_event_stream_and_cannot_be_cancelled() {
+    let s = server();
+    let (_, ls_id) = finished_ls_job(&s);
+    assert_eq!(s.get(&format!("/v1/jobs/{ls_id}/result")).status, 200);
+    let events = s.get(&format!("/v1/jobs/{ls_id}/events"));
+    assert_eq!(events.status, 200);
+    assert!(events.text().contains("event: end"));
+    assert_eq!(s.delete(&format!("/v1/jobs/{ls_id}")).status, 409);
+}
+
+#[test]
+fn an_iv_job_from_an_ls_start_reports_every_optional_metric() {
+    let s = server();
+    let (sim_id, ls_id) = finished_ls_job(&s);
     let iv_req = json!({
-        "simulation": short_simulation(2, 0.001), "criterion": "iv",
+        "simulation": tiny_sim(0.001, 2), "criterion": "iv",
         "instruments": {"kind": "reference_lags", "constant": true},
         "init": {"kind": "job", "job_id": ls_id},
         "optimizer": {"max_iterations": 5},
         "test_dataset_id": sim_id,
         "reference_model": {"job_id": ls_id}
     });
-    let (s, iv) = app.json("POST", "/v1/jobs", Some(iv_req)).await;
-    assert_eq!(s, 202);
-    let iv_id = iv["id"].as_str().unwrap().to_string();
-    assert_eq!(app.wait_final(&iv_id).await["status"], "succeeded");
-    let (s, iv_result) = app
-        .json("GET", &format!("/v1/jobs/{iv_id}/result"), None)
-        .await;
-    assert_eq!(s, 200);
-    let m = &iv_result["metrics"];
+    let iv = s.post("/v1/jobs", &iv_req);
+    assert_eq!(iv.status, 202);
+    let iv_id = iv.id();
+    assert_eq!(s.wait_job(&iv_id, LIMIT)["status"], "succeeded");
+    let iv_result = s.get(&format!("/v1/jobs/{iv_id}/result"));
+    assert_eq!(iv_result.status, 200);
+    let m = &iv_result.json()["metrics"];
     for k in [
         "j_iv",
         "test_residual_norm",
@@ -987,118 +650,99 @@ async fn the_application_answers_as_documented() {
     ] {
         assert!(m[k].is_number(), "metric {k} should be set: {m}");
     }
-    let (s, f) = app
-        .json(
-            "POST",
-            "/v1/models/evaluate",
-            Some(json!({"job_id": ls_id, "r": [0.0, 0.001, 0.002]})),
-        )
-        .await;
-    assert_eq!(s, 200);
-    assert_eq!(f["f"].as_array().unwrap().len(), 3);
-    let (s, _) = app
-        .json(
-            "POST",
-            "/v1/models/evaluate",
-            Some(json!({"model": result["model"], "r": [0.0]})),
-        )
-        .await;
-    assert_eq!(s, 200);
-    let (s, _) = app
-        .json("POST", "/v1/models/evaluate", Some(json!({"r": [0.0]})))
-        .await;
-    assert_eq!(s, 422);
-    let (s, _) = app
-        .json("POST", "/v1/simulations", Some(json!({"feedforward": {"job_id": ls_id}, "reference": {"samples": [0.0, 0.001, 0.002]}})))
-        .await;
-    assert_eq!(s, 201);
-    let (s, _) = app
-        .json("POST", "/v1/simulations", Some(json!({"feedforward": {"model": result["model"]}, "reference": {"samples": [0.0, 0.001, 0.002]}})))
-        .await;
-    assert_eq!(s, 201);
+}
 
-    // Job errors and the cancellation of a long job (racy outcomes are all documented).
-    let (s, _, _) = app
-        .call("POST", "/v1/jobs", None, b"{}".to_vec(), None)
-        .await;
-    assert_eq!(s, 415);
-    let (s, _) = app
-        .json("POST", "/v1/jobs", Some(json!({"criterion": "ls"})))
-        .await;
-    assert_eq!(s, 422);
-    let (s, _) = app
-        .json(
-            "POST",
-            "/v1/jobs",
-            Some(json!({"dataset_id": "ds_nope", "criterion": "iv"})),
-        )
-        .await;
-    assert_eq!(s, 422);
-    let (s, _) = app.json("GET", "/v1/jobs/job_nope", None).await;
-    assert_eq!(s, 404);
-    let (s, _) = app.json("GET", "/v1/jobs/job_nope/result", None).await;
-    assert_eq!(s, 404);
-    let (s, _, _) = app
-        .call("GET", "/v1/jobs/job_nope/events", None, Vec::new(), None)
-        .await;
-    assert_eq!(s, 404);
-    let (s, long_ds) = app.json("POST", "/v1/simulations", Some(json!({}))).await;
-    assert_eq!(s, 201);
-    let long_ds = long_ds["id"].as_str().unwrap().to_string();
-    let (s, long) = app
-        .json(
-            "POST",
-            "/v1/jobs",
-            Some(json!({"dataset_id": long_ds, "criterion": "ls", "optimizer": {"max_iterations": 100000, "ftol": 0, "xtol": 0, "gtol": 0}})),
-        )
-        .await;
-    assert_eq!(s, 202);
-    let long_id = long["id"].as_str().unwrap().to_string();
-    let (s, _) = app
-        .json("GET", &format!("/v1/jobs/{long_id}/result"), None)
-        .await;
-    assert_eq!(s, 409);
-    let (s, _) = app
-        .json("DELETE", &format!("/v1/datasets/{long_ds}"), None)
-        .await;
-    assert_eq!(s, 409);
-    let (s, _) = app
-        .json("DELETE", &format!("/v1/jobs/{long_id}"), None)
-        .await;
-    assert_eq!(s, 202);
-    assert_eq!(app.wait_final(&long_id).await["status"], "cancelled");
-    let (s, page) = app.json("GET", "/v1/jobs?limit=2", None).await;
-    assert_eq!(s, 200);
-    assert!(page["next_after"].is_string());
-    let (s, page) = app.json("GET", "/v1/jobs", None).await;
-    assert_eq!(s, 200);
-    assert!(page["next_after"].is_null());
+#[test]
+fn a_learned_model_evaluates_and_feeds_a_simulation_forward() {
+    let s = server();
+    let (_, ls_id) = finished_ls_job(&s);
+    let result = s.get(&format!("/v1/jobs/{ls_id}/result")).json();
+    let f = s.post(
+        "/v1/models/evaluate",
+        &json!({"job_id": ls_id, "r": [0.0, 0.001, 0.002]}),
+    );
+    assert_eq!(f.status, 200);
+    assert_eq!(f.json()["f"].as_array().unwrap().len(), 3);
+    let by_model = json!({"model": result["model"], "r": [0.0]});
+    assert_eq!(s.post("/v1/models/evaluate", &by_model).status, 200);
+    let neither = json!({"r": [0.0]});
+    assert_eq!(s.post("/v1/models/evaluate", &neither).status, 422);
+    let samples = json!({"samples": [0.0, 0.001, 0.002]});
+    let by_job = json!({"feedforward": {"job_id": ls_id}, "reference": samples});
+    assert_eq!(s.post("/v1/simulations", &by_job).status, 201);
+    let by_model = json!({"feedforward": {"model": result["model"]}, "reference": samples});
+    assert_eq!(s.post("/v1/simulations", &by_model).status, 201);
+}
 
-    // Studies: a small one to the end (every view on the way is checked), its figures,
-    // cancellation, errors.
-    let study_req = json!({
+#[test]
+fn job_errors_are_documented_problems() {
+    let s = server();
+    assert_eq!(s.request("POST", "/v1/jobs", None, Some(b"{}")).status, 415);
+    assert_eq!(s.post("/v1/jobs", &json!({"criterion": "ls"})).status, 422);
+    let missing = json!({"dataset_id": "ds_nope", "criterion": "iv"});
+    assert_eq!(s.post("/v1/jobs", &missing).status, 422);
+    assert_eq!(s.get("/v1/jobs/job_nope").status, 404);
+    assert_eq!(s.get("/v1/jobs/job_nope/result").status, 404);
+    assert_eq!(s.get("/v1/jobs/job_nope/events").status, 404);
+}
+
+#[test]
+fn a_running_job_blocks_its_result_and_dataset_until_cancelled() {
+    // Whether the job is still queued or already running, the answers are the same.
+    let s = server();
+    let long_ds = s.post("/v1/simulations", &json!({}));
+    assert_eq!(long_ds.status, 201);
+    let long_ds = long_ds.id();
+    let long = json!({"dataset_id": long_ds, "criterion": "ls", "optimizer": endless_optimizer()});
+    let long = s.post("/v1/jobs", &long);
+    assert_eq!(long.status, 202);
+    let long_id = long.id();
+    assert_eq!(s.get(&format!("/v1/jobs/{long_id}/result")).status, 409);
+    assert_eq!(s.delete(&format!("/v1/datasets/{long_ds}")).status, 409);
+    assert_eq!(s.delete(&format!("/v1/jobs/{long_id}")).status, 202);
+    assert_eq!(s.wait_job(&long_id, LIMIT)["status"], "cancelled");
+}
+
+#[test]
+fn job_listing_pages_with_next_after() {
+    let s = server();
+    let ds = s.post("/v1/simulations", &tiny_sim(0.0, 1)).id();
+    for _ in 0..3 {
+        assert_eq!(s.post("/v1/jobs", &small_ls_job(&ds)).status, 202);
+    }
+    let page = s.get("/v1/jobs?limit=2");
+    assert_eq!(page.status, 200);
+    assert!(page.json()["next_after"].is_string());
+    let page = s.get("/v1/jobs");
+    assert_eq!(page.status, 200);
+    assert!(page.json()["next_after"].is_null());
+}
+
+/// A study of 2 noise levels x 1 realization x 2 criteria on tiny data (5 jobs).
+fn small_study() -> Value {
+    json!({
         "sigmas": [0.0, 0.001], "realizations": 1, "criteria": ["ls", "iv"], "seed": 3,
-        "simulation": {"reference": {"segments": [{"dwell": 0.05}, {"move": 0.01}, {"dwell": 0.05}]}},
+        "simulation": {"reference": tiny_reference()},
         "model": {"lags": 2, "hidden": [3]},
         "optimizer": {"max_iterations": 3},
         "phi0_optimizer": {"max_iterations": 10},
         "instruments": {"kind": "reference_lags", "constant": true}
-    });
-    let (s, h, body) = app
-        .call(
-            "POST",
-            "/v1/studies",
-            Some("application/json"),
-            study_req.to_string().into_bytes(),
-            None,
-        )
-        .await;
-    assert_eq!(s, 202);
-    let study: Value = serde_json::from_slice(&body).unwrap();
-    let study_id = study["id"].as_str().unwrap().to_string();
-    assert_eq!(h["location"], format!("/v1/studies/{study_id}").as_str());
+    })
+}
+
+#[test]
+fn a_small_study_runs_to_its_rows_summary_and_figures() {
+    let s = server();
+    let r = s.post("/v1/studies", &small_study());
+    assert_eq!(r.status, 202);
+    let study = r.json();
+    let study_id = r.id();
+    assert_eq!(
+        r.header("location"),
+        Some(format!("/v1/studies/{study_id}").as_str())
+    );
     assert_eq!(study["progress"]["total"], 5);
-    let done = app.wait_study(&study_id).await;
+    let done = s.wait_study(&study_id, LIMIT);
     assert_eq!(done["status"], "succeeded", "{done}");
     assert_eq!(done["rows"].as_array().unwrap().len(), 4);
     assert_eq!(done["summary"].as_array().unwrap().len(), 2 * 2 * 5);
@@ -1115,41 +759,34 @@ async fn the_application_answers_as_documented() {
         );
     }
     for f in ["parameter", "test_residual", "tracking"] {
-        let url = done["figures"][f].as_str().unwrap().to_string();
-        let (s, h, svg) = app.call("GET", &url, None, Vec::new(), None).await;
-        assert_eq!(s, 200, "{url}");
-        assert_eq!(h["content-type"], "image/svg+xml");
-        assert!(String::from_utf8_lossy(&svg).contains("<svg"));
+        let url = done["figures"][f].as_str().unwrap();
+        let svg = s.get(url);
+        assert_eq!(svg.status, 200, "{url}");
+        assert_eq!(svg.header("content-type"), Some("image/svg+xml"));
+        assert!(svg.text().contains("<svg"));
     }
-    let (s, _, _) = app
-        .call(
-            "GET",
-            &format!("/v1/studies/{study_id}/figures/nope.svg"),
-            None,
-            Vec::new(),
-            None,
-        )
-        .await;
-    assert_eq!(s, 404);
-    let (s, _, _) = app
-        .call(
-            "GET",
-            "/v1/studies/study_nope/figures/parameter.svg",
-            None,
-            Vec::new(),
-            None,
-        )
-        .await;
-    assert_eq!(s, 404);
-    let (s, _) = app.json("GET", "/v1/studies/study_nope", None).await;
-    assert_eq!(s, 404);
-    let (s, _) = app.json("DELETE", "/v1/studies/study_nope", None).await;
-    assert_eq!(s, 404);
-    let (s, cancelled) = app
-        .json("DELETE", &format!("/v1/studies/{study_id}"), None)
-        .await;
-    assert_eq!(s, 202);
-    assert_eq!(cancelled["status"], "cancelled");
+    let nope = format!("/v1/studies/{study_id}/figures/nope.svg");
+    assert_eq!(s.get(&nope).status, 404);
+    // Cancelling a finished study answers with the study, marked cancelled.
+    let cancelled = s.delete(&format!("/v1/studies/{study_id}"));
+    assert_eq!(cancelled.status, 202);
+    assert_eq!(cancelled.json()["status"], "cancelled");
+}
+
+#[test]
+fn an_unknown_study_and_its_figures_are_404() {
+    let s = server();
+    let figure = "/v1/studies/study_nope/figures/parameter.svg";
+    assert_eq!(s.get(figure).status, 404);
+    assert_eq!(s.get("/v1/studies/study_nope").status, 404);
+    assert_eq!(s.delete("/v1/studies/study_nope").status, 404);
+}
+
+#[test]
+fn study_errors_are_documented_problems() {
+    let s = server();
+    let ds = s.post("/v1/simulations", &tiny_sim(0.001, 1)).id();
+    let ls_id = s.post("/v1/jobs", &small_ls_job(&ds)).id();
     for bad in [
         json!({"bogus": 1}),
         json!({"sigmas": []}),
@@ -1158,152 +795,108 @@ async fn the_application_answers_as_documented() {
         json!({"instruments": {"kind": "dataset_output_lags"}}),
         json!({"model": {"input_transform": "derivative"}}),
     ] {
-        let (s, _) = app.json("POST", "/v1/studies", Some(bad.clone())).await;
-        assert_eq!(s, 422, "{bad}");
+        assert_eq!(s.post("/v1/studies", &bad).status, 422, "{bad}");
     }
-    let (s, _, _) = app
-        .call("POST", "/v1/studies", None, b"{}".to_vec(), None)
-        .await;
-    assert_eq!(s, 415);
-    let (s, _, _) = app
-        .call(
-            "POST",
-            "/v1/studies",
-            Some("application/json"),
-            b"{".to_vec(),
-            None,
-        )
-        .await;
-    assert_eq!(s, 400);
-    let (s, _, _) = app
-        .call(
-            "POST",
-            "/v1/studies",
-            Some("application/json"),
-            vec![b' '; 2 * 1024 * 1024],
-            None,
-        )
-        .await;
-    assert_eq!(s, 413);
+    let json_ct = Some("application/json");
+    assert_eq!(
+        s.request("POST", "/v1/studies", None, Some(b"{}")).status,
+        415
+    );
+    assert_eq!(
+        s.request("POST", "/v1/studies", json_ct, Some(b"{")).status,
+        400
+    );
+    let big = over_the_limit();
+    assert_eq!(
+        s.request("POST", "/v1/studies", json_ct, Some(&big)).status,
+        413
+    );
+}
 
-    // Global rules: unknown route, unknown method (with Allow), HEAD.
-    let (s, _) = app.json("GET", "/v2/nothing", None).await;
-    assert_eq!(s, 404);
+#[test]
+fn unknown_routes_and_methods_and_head_follow_the_global_rules() {
+    let s = server();
+    assert_eq!(s.get("/v2/nothing").status, 404);
     for (method, path, allowed) in [
         ("PUT", "/v1/jobs", "POST"),
         ("PUT", "/v1/studies", "POST"),
         ("POST", "/v1/studies/study_x", "DELETE"),
         ("DELETE", "/v1/studies/study_x/figures/parameter.svg", "GET"),
     ] {
-        let (s, h, _) = app.call(method, path, None, Vec::new(), None).await;
-        assert_eq!(s, 405, "{method} {path}");
-        let allow = h["allow"].to_str().unwrap();
+        let r = s.request(method, path, None, None);
+        assert_eq!(r.status, 405, "{method} {path}");
+        let allow = r.header("allow").unwrap();
         assert!(allow.contains(allowed), "{method} {path}: Allow: {allow}");
     }
-    let (s, _, body) = app.call("HEAD", "/v1/jobs", None, Vec::new(), None).await;
-    assert_eq!(s, 200);
-    assert!(body.is_empty());
-    app.stop();
-
-    // A full queue: jobs until one is refused (one may be running, two wait)...
-    let full = App::start(&["--max-queue", "2"]);
-    let long = json!({"simulation": {}, "criterion": "ls",
-        "optimizer": {"max_iterations": 100000, "ftol": 0, "xtol": 0, "gtol": 0}})
-    .to_string()
-    .into_bytes();
-    let mut refused = None;
-    for _ in 0..4 {
-        let (s, h, _) = full
-            .call(
-                "POST",
-                "/v1/jobs",
-                Some("application/json"),
-                long.clone(),
-                None,
-            )
-            .await;
-        if s == 429 {
-            refused = Some(h);
-            break;
-        }
-        assert_eq!(s, 202);
-    }
-    let h = refused.expect("the third queued job is refused");
-    assert_eq!(h["retry-after"], "5");
-    // ...then a two-job study waits for room (429), and one that can never fit is a 422.
-    let small = json!({"sigmas": [0.001], "realizations": 1, "criteria": ["ls"]});
-    let (s, h, _) = full
-        .call(
-            "POST",
-            "/v1/studies",
-            Some("application/json"),
-            small.to_string().into_bytes(),
-            None,
-        )
-        .await;
-    assert_eq!(s, 429);
-    assert_eq!(h["retry-after"], "30");
-    let (s, _, body) = full
-        .call(
-            "POST",
-            "/v1/studies",
-            Some("application/json"),
-            b"{}".to_vec(),
-            None,
-        )
-        .await;
-    assert_eq!(s, 422);
-    let body: Value = serde_json::from_slice(&body).unwrap();
-    assert_eq!(body["errors"][0]["field"], "/realizations", "{body}");
-    full.stop();
-
-    // A token.
-    let locked = App::start(&["--api-token", "s3cret"]);
-    let (s, h, _) = locked
-        .call("GET", "/v1/datasets", None, Vec::new(), None)
-        .await;
-    assert_eq!(s, 401);
-    assert_eq!(h["www-authenticate"], "Bearer");
-    let (s, _, _) = locked
-        .call("GET", "/v1/jobs/x/events", None, Vec::new(), Some("wrong"))
-        .await;
-    assert_eq!(s, 401);
-    let (s, _, _) = locked
-        .call("GET", "/v1/datasets", None, Vec::new(), Some("s3cret"))
-        .await;
-    assert_eq!(s, 200);
-    let (s, _, _) = locked
-        .call("GET", "/v1/studies/study_x", None, Vec::new(), None)
-        .await;
-    assert_eq!(s, 401);
-    let (s, _, _) = locked
-        .call("PUT", "/v1/studies", None, Vec::new(), None)
-        .await;
-    assert_eq!(s, 405);
-    for p in ["/healthz", "/readyz", "/metrics", "/openapi.yaml"] {
-        let (s, _, _) = locked.call("GET", p, None, Vec::new(), None).await;
-        assert_eq!(s, 200, "{p} must stay open");
-    }
-    locked.stop();
+    let head = s.request("HEAD", "/v1/jobs", None, None);
+    assert_eq!(head.status, 200);
+    assert!(head.body.is_empty());
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_request_timeout_answers_408_with_a_problem() {
-    let app = App::start(&["--request-timeout", "1", "--max-queue", "100000"]);
+#[test]
+fn a_full_queue_refuses_jobs_and_studies_with_retry_after() {
+    // One job may be running and two wait; the next is refused...
+    let s = TestApp::new().workers(1).max_queue(2).start();
+    let long = json!({"simulation": {}, "criterion": "ls", "optimizer": endless_optimizer()});
+    let mut refused = None;
+    for _ in 0..4 {
+        let r = s.post("/v1/jobs", &long);
+        if r.status == 429 {
+            refused = Some(r);
+            break;
+        }
+        assert_eq!(r.status, 202);
+    }
+    let refused = refused.expect("the third queued job is refused");
+    assert_eq!(refused.header("retry-after"), Some("5"));
+    // ...then a two-job study waits for room (429), and one that can never fit is a 422.
+    let small = json!({"sigmas": [0.001], "realizations": 1, "criteria": ["ls"]});
+    let r = s.post("/v1/studies", &small);
+    assert_eq!(r.status, 429);
+    assert_eq!(r.header("retry-after"), Some("30"));
+    let r = s.post("/v1/studies", &json!({}));
+    assert_eq!(r.status, 422);
+    let body = r.json();
+    assert_eq!(body["errors"][0]["field"], "/realizations", "{body}");
+}
+
+#[test]
+fn a_token_guards_the_v1_routes_and_leaves_operations_open() {
+    let s = TestApp::new().workers(1).token("s3cret").start();
+    let r = s.request_with("GET", "/v1/datasets", None, None, None);
+    assert_eq!(r.status, 401);
+    assert_eq!(r.header("www-authenticate"), Some("Bearer"));
+    let events = "/v1/jobs/x/events";
+    assert_eq!(
+        s.request_with("GET", events, None, None, Some("wrong"))
+            .status,
+        401
+    );
+    let r = s.request_with("GET", "/v1/datasets", None, None, Some("s3cret"));
+    assert_eq!(r.status, 200);
+    let r = s.request_with("GET", "/v1/studies/study_x", None, None, None);
+    assert_eq!(r.status, 401);
+    assert_eq!(
+        s.request_with("PUT", "/v1/studies", None, None, None)
+            .status,
+        405
+    );
+    for p in ["/healthz", "/readyz", "/metrics", "/openapi.yaml"] {
+        let r = s.request_with("GET", p, None, None, None);
+        assert_eq!(r.status, 200, "{p} must stay open");
+    }
+}
+
+#[test]
+fn a_request_timeout_answers_408_with_a_problem() {
+    let s = TestApp::new()
+        .workers(1)
+        .request_timeout(1)
+        .max_queue(100000)
+        .start();
     // A study of 100 realizations simulates 1101 datasets (about 5 s) before its write, so
-    // the 1 s timeout fires first. check_response verifies the 408 problem+json body.
-    let body = json!({"realizations": 100});
-    let (s, _, body) = app
-        .call(
-            "POST",
-            "/v1/studies",
-            Some("application/json"),
-            body.to_string().into_bytes(),
-            None,
-        )
-        .await;
-    assert_eq!(s, 408);
-    let problem: Value = serde_json::from_slice(&body).unwrap();
-    assert_eq!(problem["type"], "https://ivnn.dev/problems/timeout");
-    app.stop();
+    // the 1 s timeout fires first. The harness checks the 408 problem+json body.
+    let r = s.post("/v1/studies", &json!({"realizations": 100}));
+    assert_eq!(r.status, 408);
+    assert_eq!(r.json()["type"], "https://ivnn.dev/problems/timeout");
 }

@@ -18,7 +18,7 @@ fn readme_walkthrough_runs_verbatim() {
         .nth(1)
         .and_then(|b| b.split("```").next())
         .expect("a sh code block");
-    let server = common::Server::start(&["--workers", "2"]);
+    let server = common::TestApp::new().workers(2).start();
     let work = server.data_dir.join("walkthrough");
     std::fs::create_dir_all(&work).unwrap();
     let out = Command::new("bash")

@@ -3,11 +3,15 @@
 
 mod common;
 
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-use common::Server;
+use common::TestApp;
+use common::bodies::{endless_optimizer, short_reference};
 use ivnn::study::{StudySpec, reproduce};
 use serde_json::{Value, json};
+
+/// How long a study may take to finish.
+const STUDY_LIMIT: Duration = Duration::from_secs(300);
 
 fn small_study() -> Value {
     json!({
@@ -15,44 +19,28 @@ fn small_study() -> Value {
         "realizations": 2,
         "criteria": ["ls", "iv"],
         "seed": 1,
-        "simulation": {"reference": {"segments": [{"dwell": 0.1}, {"move": 0.05}, {"dwell": 0.1}, {"move": -0.05}, {"dwell": 0.1}]}},
+        "simulation": {"reference": short_reference()},
         "optimizer": {"max_iterations": 15},
         "phi0_optimizer": {"max_iterations": 150}
     })
 }
 
-fn wait_study(s: &Server, id: &str) -> Value {
-    let start = Instant::now();
-    loop {
-        let v = s.get(&format!("/v1/studies/{id}")).json();
-        if ["succeeded", "failed", "cancelled"].contains(&v["status"].as_str().unwrap()) {
-            return v;
-        }
-        assert!(
-            start.elapsed() < Duration::from_secs(300),
-            "study did not finish: {}",
-            v["progress"]
-        );
-        std::thread::sleep(Duration::from_millis(200));
-    }
-}
-
 #[test]
 fn small_study_over_http_survives_a_restart_and_matches_in_process() {
-    let s = Server::start(&["--workers", "2"]);
+    let s = TestApp::new().workers(2).start();
     let resp = s.post("/v1/studies", &small_study());
-    assert_eq!(resp.status, 202, "{}", String::from_utf8_lossy(&resp.body));
-    let id = resp.json()["id"].as_str().unwrap().to_string();
+    assert_eq!(resp.status, 202, "{}", resp.text());
+    let id = resp.id();
     assert_eq!(
-        resp.location.as_deref(),
+        resp.header("location"),
         Some(format!("/v1/studies/{id}").as_str())
     );
     assert_eq!(resp.json()["progress"]["total"], 9);
     // Kill the server while the study runs; a new process finishes it.
     std::thread::sleep(Duration::from_millis(400));
     let dir = s.kill();
-    let s = Server::start_in(&dir, &["--workers", "2"]);
-    let v = wait_study(&s, &id);
+    let s = TestApp::new().workers(2).data_dir(dir).start();
+    let v = s.wait_study(&id, STUDY_LIMIT);
     assert_eq!(v["status"], "succeeded", "{v}");
     assert_eq!(v["progress"]["done"], 9);
     let rows = v["rows"].as_array().unwrap();
@@ -76,7 +64,7 @@ fn small_study_over_http_survives_a_restart_and_matches_in_process() {
     for (name, url) in v["figures"].as_object().unwrap() {
         let f = s.get(url.as_str().unwrap());
         assert_eq!(f.status, 200, "{name}");
-        assert_eq!(f.content_type.as_deref(), Some("image/svg+xml"));
+        assert_eq!(f.header("content-type"), Some("image/svg+xml"));
         let svg = String::from_utf8(f.body).unwrap();
         assert!(
             svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"),
@@ -115,16 +103,16 @@ fn small_study_over_http_survives_a_restart_and_matches_in_process() {
 
 #[test]
 fn cancelling_a_study_cancels_its_jobs() {
-    let s = Server::start(&["--workers", "1"]);
+    let s = TestApp::new().workers(1).start();
     let mut spec = small_study();
-    spec["phi0_optimizer"] = json!({"max_iterations": 100000, "ftol": 0, "xtol": 0, "gtol": 0});
+    spec["phi0_optimizer"] = endless_optimizer();
     let v = s.post("/v1/studies", &spec).json();
     let id = v["id"].as_str().unwrap();
     let phi0 = v["phi0_job_id"].as_str().unwrap();
     s.wait_until(phi0, Duration::from_secs(30), |j| j["status"] == "running");
     let c = s.delete(&format!("/v1/studies/{id}"));
     assert_eq!(c.status, 202);
-    let v = wait_study(&s, id);
+    let v = s.wait_study(id, STUDY_LIMIT);
     assert_eq!(v["status"], "cancelled");
     assert_eq!(
         s.wait_job(phi0, Duration::from_secs(10))["status"],

@@ -1,17 +1,185 @@
 //! Black-box test support: a real `ivnn` server process on an ephemeral port with a
-//! temporary data folder, and a small HTTP client whose every response is checked against
-//! `openapi/openapi.yaml`.
+//! temporary data folder ([`TestApp`] builds one, [`Server`] talks to it), and a small HTTP
+//! client whose every response is checked against `openapi/openapi.yaml` (status, media
+//! type, body schema and required headers). Request bodies the suites share are in
+//! [`bodies`].
 
 #![allow(dead_code)]
 
+pub mod bodies;
 pub mod openapi;
 
-use std::io::{BufRead, BufReader, Read};
+use std::fmt::Display;
+use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
+use ureq::http::HeaderMap;
+
+/// A fresh, empty folder under the system's temporary directory, unique to this process
+/// and call (the time in it keeps a reused process id from meeting a stale folder).
+pub fn temp_dir() -> PathBuf {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static N: AtomicU64 = AtomicU64::new(0);
+    let t = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_nanos();
+    let n = N.fetch_add(1, Ordering::Relaxed);
+    let d = std::env::temp_dir().join(format!("ivnn-test-{}-{t:x}-{n}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// How to start a server: its command-line flags, data folder and token, set one by one,
+/// then [`TestApp::start`]. Without [`TestApp::data_dir`] the server gets a fresh
+/// [`temp_dir`], removed when the [`Server`] is dropped.
+#[derive(Debug, Clone, Default)]
+pub struct TestApp {
+    bind: Option<String>,
+    data_dir: Option<PathBuf>,
+    token: Option<String>,
+    flags: Vec<String>,
+}
+
+impl TestApp {
+    /// The binary's defaults, on `127.0.0.1:0` and a fresh folder.
+    pub fn new() -> TestApp {
+        TestApp::default()
+    }
+
+    /// Any flag with a value (`--name value`); the named setters below cover most.
+    pub fn flag(mut self, name: &str, value: impl Display) -> TestApp {
+        self.flags.push(name.to_string());
+        self.flags.push(value.to_string());
+        self
+    }
+
+    /// Flags given as a list of words (`["--max-queue", "2"]`), as a corpus file lists them.
+    pub fn flags<S: AsRef<str>>(mut self, words: &[S]) -> TestApp {
+        self.flags
+            .extend(words.iter().map(|w| w.as_ref().to_string()));
+        self
+    }
+
+    /// `--workers`: training worker threads.
+    pub fn workers(self, n: usize) -> TestApp {
+        self.flag("--workers", n)
+    }
+
+    /// `--api-token`: every `/v1` request must carry it; the [`Server`] sends it by default.
+    pub fn token(mut self, token: &str) -> TestApp {
+        self.token = Some(token.to_string());
+        self.flag("--api-token", token)
+    }
+
+    /// `--max-queue`: most queued jobs before submissions answer 429.
+    pub fn max_queue(self, n: usize) -> TestApp {
+        self.flag("--max-queue", n)
+    }
+
+    /// `--max-body-bytes`: the largest request body, bytes.
+    pub fn max_body_bytes(self, n: usize) -> TestApp {
+        self.flag("--max-body-bytes", n)
+    }
+
+    /// `--request-timeout`: seconds before a request is answered 408.
+    pub fn request_timeout(self, seconds: u64) -> TestApp {
+        self.flag("--request-timeout", seconds)
+    }
+
+    /// `--header-read-timeout`: seconds a client has to send its headers.
+    pub fn header_read_timeout(self, seconds: u64) -> TestApp {
+        self.flag("--header-read-timeout", seconds)
+    }
+
+    /// `--max-connections`: connections served at once.
+    pub fn max_connections(self, n: usize) -> TestApp {
+        self.flag("--max-connections", n)
+    }
+
+    /// `--shutdown-grace`: seconds from SIGTERM to exit at the latest.
+    pub fn shutdown_grace(self, seconds: u64) -> TestApp {
+        self.flag("--shutdown-grace", seconds)
+    }
+
+    /// `--checkpoint-seconds`: seconds between two saves of a running job's state.
+    pub fn checkpoint_seconds(self, seconds: u64) -> TestApp {
+        self.flag("--checkpoint-seconds", seconds)
+    }
+
+    /// `--insecure-no-auth`: allows a public bind without a token.
+    pub fn insecure_no_auth(mut self) -> TestApp {
+        self.flags.push("--insecure-no-auth".into());
+        self
+    }
+
+    /// `--bind` (default `127.0.0.1:0`, an ephemeral loopback port).
+    pub fn bind(mut self, addr: &str) -> TestApp {
+        self.bind = Some(addr.to_string());
+        self
+    }
+
+    /// Runs on an existing folder (a restart after [`Server::kill`] or
+    /// [`Server::terminate`]); the [`Server`] removes it when dropped.
+    pub fn data_dir(mut self, dir: impl Into<PathBuf>) -> TestApp {
+        self.data_dir = Some(dir.into());
+        self
+    }
+
+    fn command(&self, dir: &Path) -> (Command, Vec<String>) {
+        let mut args: Vec<String> = vec![
+            "--bind".into(),
+            self.bind.clone().unwrap_or_else(|| "127.0.0.1:0".into()),
+            "--data-dir".into(),
+            dir.display().to_string(),
+        ];
+        args.extend(self.flags.iter().cloned());
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_ivnn"));
+        cmd.args(&args).env("RUST_LOG", "warn");
+        (cmd, args)
+    }
+
+    /// Runs a server that is expected to refuse to start; returns how it exited.
+    pub fn run_to_exit(self) -> Output {
+        let dir = self.data_dir.clone().unwrap_or_else(temp_dir);
+        self.command(&dir).0.output().expect("run ivnn")
+    }
+
+    /// Starts the server and waits for its `ivnn listening on ADDR` line.
+    pub fn start(self) -> Server {
+        let dir = self.data_dir.clone().unwrap_or_else(temp_dir);
+        let (mut cmd, args) = self.command(&dir);
+        let mut child = cmd
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("start ivnn");
+        let stdout = child.stdout.take().unwrap();
+        let mut line = String::new();
+        BufReader::new(stdout).read_line(&mut line).unwrap();
+        let base = line
+            .trim()
+            .strip_prefix("ivnn listening on ")
+            .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
+            .to_string();
+        let agent: ureq::Agent = ureq::Agent::config_builder()
+            .http_status_as_error(false)
+            .timeout_global(Some(Duration::from_secs(120)))
+            .build()
+            .into();
+        Server {
+            child,
+            base,
+            data_dir: dir,
+            args,
+            agent,
+            token: self.token,
+        }
+    }
+}
 
 /// A running server.
 pub struct Server {
@@ -30,120 +198,81 @@ pub struct Server {
 pub struct Resp {
     /// HTTP status.
     pub status: u16,
-    /// Content-Type, if any.
-    pub content_type: Option<String>,
-    /// Location, if any.
-    pub location: Option<String>,
-    /// Retry-After, if any.
-    pub retry_after: Option<String>,
+    /// Response headers.
+    pub headers: HeaderMap,
     /// Raw body.
     pub body: Vec<u8>,
 }
 
 impl Resp {
+    /// A header's value, if present and text.
+    pub fn header(&self, name: &str) -> Option<&str> {
+        self.headers.get(name).and_then(|v| v.to_str().ok())
+    }
+
+    /// The body as text (lossy), for messages.
+    pub fn text(&self) -> String {
+        String::from_utf8_lossy(&self.body).into_owned()
+    }
+
     /// The body as JSON.
     pub fn json(&self) -> Value {
-        serde_json::from_slice(&self.body).unwrap_or_else(|e| {
-            panic!(
-                "body is not JSON ({e}): {}",
-                String::from_utf8_lossy(&self.body)
-            )
-        })
+        serde_json::from_slice(&self.body)
+            .unwrap_or_else(|e| panic!("body is not JSON ({e}): {}", self.text()))
+    }
+
+    /// The `id` of the resource in the body.
+    pub fn id(&self) -> String {
+        let v = self.json();
+        v["id"]
+            .as_str()
+            .unwrap_or_else(|| panic!("no id in {v}"))
+            .to_string()
     }
 
     /// Asserts a problem+json answer with this status whose field list names `field`.
     pub fn assert_problem(&self, status: u16, field: Option<&str>) {
+        assert_eq!(self.status, status, "body: {}", self.text());
         assert_eq!(
-            self.status,
-            status,
-            "body: {}",
-            String::from_utf8_lossy(&self.body)
-        );
-        assert_eq!(
-            self.content_type.as_deref(),
+            self.header("content-type"),
             Some("application/problem+json")
         );
         let v = self.json();
         assert_eq!(v["status"], status);
         if let Some(f) = field {
-            let fields: Vec<&str> = v["errors"]
-                .as_array()
-                .map(|a| a.iter().filter_map(|e| e["field"].as_str()).collect())
-                .unwrap_or_default();
+            let fields = self.problem_fields();
             assert!(
-                fields.contains(&f),
+                fields.iter().any(|x| x == f),
                 "expected field {f}, got {fields:?}: {v}"
             );
         }
     }
+
+    /// The `field` of each entry of a problem's `errors` (none for other bodies).
+    pub fn problem_fields(&self) -> Vec<String> {
+        let v: Value = serde_json::from_slice(&self.body).unwrap_or_default();
+        v["errors"]
+            .as_array()
+            .map(|a| {
+                a.iter()
+                    .filter_map(|e| e["field"].as_str().map(str::to_string))
+                    .collect()
+            })
+            .unwrap_or_default()
+    }
 }
 
-fn temp_dir() -> PathBuf {
-    let d = std::env::temp_dir().join(format!("ivnn-test-{}-{}", std::process::id(), uuid_like()));
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn uuid_like() -> String {
-    use std::sync::atomic::{AtomicU64, Ordering};
-    static N: AtomicU64 = AtomicU64::new(0);
-    let t = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .unwrap()
-        .as_nanos();
-    format!("{t:x}-{}", N.fetch_add(1, Ordering::Relaxed))
+/// Whether a job or study document is in a final state.
+pub fn is_final(doc: &Value) -> bool {
+    matches!(
+        doc["status"].as_str(),
+        Some("succeeded" | "failed" | "cancelled")
+    )
 }
 
 impl Server {
-    /// Starts a server with a fresh data folder and extra flags.
-    pub fn start(extra: &[&str]) -> Server {
-        Self::start_in(&temp_dir(), extra)
-    }
-
-    /// Starts a server on an existing data folder.
-    pub fn start_in(dir: &Path, extra: &[&str]) -> Server {
-        let mut args: Vec<String> = vec![
-            "--bind".into(),
-            "127.0.0.1:0".into(),
-            "--data-dir".into(),
-            dir.display().to_string(),
-        ];
-        args.extend(extra.iter().map(|s| s.to_string()));
-        let mut child = Command::new(env!("CARGO_BIN_EXE_ivnn"))
-            .args(&args)
-            .env("RUST_LOG", "warn")
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .expect("start ivnn");
-        let stdout = child.stdout.take().unwrap();
-        let mut line = String::new();
-        BufReader::new(stdout).read_line(&mut line).unwrap();
-        let base = line
-            .trim()
-            .strip_prefix("ivnn listening on ")
-            .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
-            .to_string();
-        let agent: ureq::Agent = ureq::Agent::config_builder()
-            .http_status_as_error(false)
-            .timeout_global(Some(Duration::from_secs(120)))
-            .build()
-            .into();
-        let token = extra
-            .iter()
-            .position(|a| *a == "--api-token")
-            .map(|i| extra[i + 1].to_string());
-        Server {
-            child,
-            base,
-            data_dir: dir.to_path_buf(),
-            args,
-            agent,
-            token,
-        }
-    }
-
-    /// Sends a request, checks the response against the OpenAPI document, returns it.
+    /// Sends a request (with the server's token, if any), checks the response against the
+    /// OpenAPI document, returns it.
     pub fn request(
         &self,
         method: &str,
@@ -151,7 +280,7 @@ impl Server {
         content_type: Option<&str>,
         body: Option<&[u8]>,
     ) -> Resp {
-        self.request_with(method, path, content_type, body, self.token.as_deref())
+        self.send(method, path, content_type, body, self.token.as_deref(), &[])
     }
 
     /// As [`Server::request`] with extra headers.
@@ -185,6 +314,8 @@ impl Server {
         self.send(method, path, content_type, body, token, &[])
     }
 
+    /// Sends one request; the response must match the contract (status, media type, body
+    /// schema, the headers it marks required) and carry `X-Request-Id`.
     fn send(
         &self,
         method: &str,
@@ -212,30 +343,38 @@ impl Server {
             .agent
             .run(req)
             .unwrap_or_else(|e| panic!("{method} {path}: {e}"));
-        let header = |n: &str| {
-            resp.headers()
-                .get(n)
-                .and_then(|v| v.to_str().ok())
-                .map(str::to_string)
-        };
-        let content_type = header("content-type");
-        let location = header("location");
-        let retry_after = header("retry-after");
         let status = resp.status().as_u16();
+        let headers = resp.headers().clone();
         let body = resp
             .body_mut()
             .with_config()
             .limit(512 * 1024 * 1024)
             .read_to_vec()
             .unwrap();
-        openapi::check_response(method, path, status, content_type.as_deref(), &body);
-        Resp {
+        let resp = Resp {
             status,
-            content_type,
-            location,
-            retry_after,
+            headers,
             body,
+        };
+        openapi::check_response(
+            method,
+            path,
+            status,
+            resp.header("content-type"),
+            &resp.body,
+        );
+        for h in openapi::required_headers(method, path, status) {
+            assert!(
+                resp.headers.contains_key(h.as_str()),
+                "{method} {path} -> {status}: header {h} is required by the contract; got {:?}",
+                resp.headers
+            );
         }
+        assert!(
+            resp.headers.contains_key("x-request-id"),
+            "{method} {path} -> {status}: no X-Request-Id"
+        );
+        resp
     }
 
     /// GET.
@@ -258,59 +397,72 @@ impl Server {
         self.request("DELETE", path, None, None)
     }
 
-    /// Polls a job until it reaches a final state (or panics after `limit`).
-    pub fn wait_job(&self, id: &str, limit: Duration) -> Value {
+    /// GETs `path` (a JSON document) every 50 ms until `done` holds for it; panics if it
+    /// does not within `limit` or if the GET fails.
+    pub fn poll(&self, path: &str, limit: Duration, done: impl Fn(&Value) -> bool) -> Value {
         let start = Instant::now();
         loop {
-            let j = self.get(&format!("/v1/jobs/{id}")).json();
-            if ["succeeded", "failed", "cancelled"].contains(&j["status"].as_str().unwrap()) {
-                return j;
-            }
-            assert!(start.elapsed() < limit, "job {id} did not finish: {j}");
-            std::thread::sleep(Duration::from_millis(100));
-        }
-    }
-
-    /// Polls a job until `pred` holds.
-    pub fn wait_until(&self, id: &str, limit: Duration, pred: impl Fn(&Value) -> bool) -> Value {
-        let start = Instant::now();
-        loop {
-            let j = self.get(&format!("/v1/jobs/{id}")).json();
-            if pred(&j) {
-                return j;
+            let r = self.get(path);
+            assert_eq!(r.status, 200, "GET {path}: {}", r.text());
+            let v = r.json();
+            if done(&v) {
+                return v;
             }
             assert!(
                 start.elapsed() < limit,
-                "condition not reached for job {id}: {j}"
+                "GET {path}: condition not reached within {limit:?}: {v}"
             );
             std::thread::sleep(Duration::from_millis(50));
         }
     }
 
-    /// Reads a Server-Sent Events stream to its end: (event name, data JSON) pairs.
-    pub fn events(&self, path: &str) -> Vec<(String, Value)> {
-        let url = format!("{}{}", self.base, path);
-        let mut req = self.agent.get(&url);
-        if let Some(t) = &self.token {
-            req = req.header("authorization", format!("Bearer {t}"));
+    /// Polls a job or study (`path`) until it reaches a final state (or panics after `limit`).
+    pub fn wait_final(&self, path: &str, limit: Duration) -> Value {
+        self.poll(path, limit, is_final)
+    }
+
+    /// Polls a job until it reaches a final state.
+    pub fn wait_job(&self, id: &str, limit: Duration) -> Value {
+        self.wait_final(&format!("/v1/jobs/{id}"), limit)
+    }
+
+    /// Polls a study until it reaches a final state.
+    pub fn wait_study(&self, id: &str, limit: Duration) -> Value {
+        self.wait_final(&format!("/v1/studies/{id}"), limit)
+    }
+
+    /// Polls a job until `pred` holds.
+    pub fn wait_until(&self, id: &str, limit: Duration, pred: impl Fn(&Value) -> bool) -> Value {
+        self.poll(&format!("/v1/jobs/{id}"), limit, pred)
+    }
+
+    /// Items of a paginated listing (`/v1/datasets`, `/v1/jobs`), all pages.
+    pub fn count(&self, path: &str) -> usize {
+        let mut n = 0;
+        let mut after: Option<String> = None;
+        loop {
+            let url = match &after {
+                Some(a) => format!("{path}?limit=500&after={a}"),
+                None => format!("{path}?limit=500"),
+            };
+            let page = self.get(&url).json();
+            n += page["items"].as_array().unwrap().len();
+            match page["next_after"].as_str() {
+                Some(a) => after = Some(a.to_string()),
+                None => return n,
+            }
         }
-        let mut resp = req.call().unwrap();
-        assert_eq!(resp.status().as_u16(), 200);
-        let ct = resp
-            .headers()
-            .get("content-type")
-            .unwrap()
-            .to_str()
-            .unwrap()
-            .to_string();
+    }
+
+    /// Reads a Server-Sent Events stream to its end (its body is checked against the
+    /// contract like any other): (event name, data JSON) pairs.
+    pub fn events(&self, path: &str) -> Vec<(String, Value)> {
+        let resp = self.get(path);
+        assert_eq!(resp.status, 200, "{}", resp.text());
+        let ct = resp.header("content-type").unwrap_or_default();
         assert!(ct.starts_with("text/event-stream"), "{ct}");
-        let mut text = String::new();
-        resp.body_mut()
-            .as_reader()
-            .read_to_string(&mut text)
-            .unwrap();
         let mut out = Vec::new();
-        for block in text.split("\n\n") {
+        for block in resp.text().split("\n\n") {
             let mut name = String::from("message");
             let mut data = String::new();
             for line in block.lines() {
@@ -327,7 +479,8 @@ impl Server {
         out
     }
 
-    /// Kills the process with SIGKILL (no cleanup at all).
+    /// Kills the process with SIGKILL (no cleanup at all); returns its folder, which the
+    /// caller now owns (restart on it with [`TestApp::data_dir`]).
     pub fn kill(mut self) -> PathBuf {
         self.child.kill().ok();
         self.child.wait().ok();

@@ -14,13 +14,27 @@
 //! itself, with no rewriting and no `$defs` copying. The pointer is percent-encoded so
 //! path templates like `/v1/jobs/{id}` survive as a URI fragment. Compiled validators are
 //! cached per pointer.
+//!
+//! What the document must cover comes from [`mounted_routes`].
 
 #![allow(dead_code)]
+
+pub mod route_source;
 
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex, OnceLock};
 
 use serde_json::Value;
+
+/// Every (METHOD, path template) the application's router mounts, once each; the
+/// document must describe exactly these.
+///
+/// For now read from the router's source by [`route_source`]. Once the crate lists the
+/// routes it mounts, this body becomes a call to that list (and `route_source` goes, with
+/// the test of its tokenizer in `tests/openapi.rs`).
+pub fn mounted_routes() -> Vec<(String, String)> {
+    route_source::routes()
+}
 
 /// Where the contract lives.
 pub const SPEC_PATH: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/openapi/openapi.yaml");
