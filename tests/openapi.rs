@@ -54,8 +54,52 @@ fn spec_covers_exactly_the_mounted_routes() {
 
 // ------------------------------------------------------------------ document shape
 
+/// One operation of the document.
+struct Operation {
+    /// Uppercase, e.g. `GET`.
+    method: String,
+    /// The path template, e.g. `/v1/jobs/{id}`.
+    template: String,
+    /// The path item holding it.
+    item: &'static Value,
+    /// The operation object.
+    op: &'static Value,
+}
+
+impl Operation {
+    /// `METHOD template`, for messages.
+    fn what(&self) -> String {
+        format!("{} {}", self.method, self.template)
+    }
+
+    /// The operation's `responses` object.
+    fn responses(&self) -> &'static serde_json::Map<String, Value> {
+        self.op["responses"]
+            .as_object()
+            .unwrap_or_else(|| panic!("{}: no responses", self.what()))
+    }
+}
+
+/// Every operation of the document, in document order.
+fn each_operation() -> Vec<Operation> {
+    let spec = openapi::spec();
+    openapi::operations()
+        .into_iter()
+        .map(|(method, template)| {
+            let item = &spec["paths"][template.as_str()];
+            let op = &item[method.to_ascii_lowercase().as_str()];
+            Operation {
+                method,
+                template,
+                item,
+                op,
+            }
+        })
+        .collect()
+}
+
 #[test]
-fn document_is_openapi_31_and_every_operation_is_complete() {
+fn document_is_openapi_31_with_a_global_bearer_scheme() {
     let spec = openapi::spec();
     let version = spec["openapi"].as_str().expect("`openapi` is a string");
     assert!(
@@ -67,12 +111,19 @@ fn document_is_openapi_31_and_every_operation_is_complete() {
         spec["components"]["securitySchemes"]["bearerAuth"]["scheme"],
         "bearer"
     );
-    let open_routes = ["/healthz", "/readyz", "/metrics", "/openapi.yaml"];
+    assert!(
+        spec["security"]
+            .as_array()
+            .is_some_and(|a| a.iter().any(|s| s.get("bearerAuth").is_some())),
+        "the global security must name bearerAuth"
+    );
+}
+
+#[test]
+fn every_operation_has_a_unique_id_a_summary_and_described_responses() {
     let mut ids = BTreeSet::new();
-    for (method, template) in openapi::operations() {
-        let item = &spec["paths"][template.as_str()];
-        let op = &item[method.to_ascii_lowercase().as_str()];
-        let what = format!("{method} {template}");
+    for o in each_operation() {
+        let (what, op) = (o.what(), o.op);
         let id = op["operationId"]
             .as_str()
             .unwrap_or_else(|| panic!("{what}: no operationId"));
@@ -84,9 +135,7 @@ fn document_is_openapi_31_and_every_operation_is_complete() {
             op["summary"].as_str().is_some_and(|s| !s.trim().is_empty()),
             "{what}: no summary"
         );
-        let responses = op["responses"]
-            .as_object()
-            .unwrap_or_else(|| panic!("{what}: no responses"));
+        let responses = o.responses();
         assert!(
             responses.keys().any(|k| k.starts_with('2')),
             "{what}: no 2xx response"
@@ -99,38 +148,53 @@ fn document_is_openapi_31_and_every_operation_is_complete() {
             );
             let (_, r) = openapi::deref(format!(
                 "/paths/{}/{}/responses/{code}",
-                openapi::escape_pointer(&template),
-                method.to_ascii_lowercase()
+                openapi::escape_pointer(&o.template),
+                o.method.to_ascii_lowercase()
             ));
             assert!(
                 r["description"].is_string(),
                 "{what} {code}: a response needs a description"
             );
         }
-        // Path parameters: every `{name}` of the template is declared in the path item or
-        // the operation, as a required path parameter.
-        let declared: Vec<&Value> = item["parameters"]
+    }
+}
+
+#[test]
+fn every_path_parameter_is_declared_as_required() {
+    // Every `{name}` of a template is declared in the path item or the operation, as a
+    // required path parameter.
+    for o in each_operation() {
+        let declared: Vec<&Value> = o.item["parameters"]
             .as_array()
             .into_iter()
-            .chain(op["parameters"].as_array())
+            .chain(o.op["parameters"].as_array())
             .flatten()
             .map(|p| match p.get("$ref").and_then(Value::as_str) {
                 Some(r) => openapi::deref(openapi::percent_decode(&r[1..])).1,
                 None => p,
             })
             .collect();
-        for seg in template.split('/') {
+        for seg in o.template.split('/') {
             if let Some(name) = seg.strip_prefix('{').and_then(|s| s.strip_suffix('}')) {
                 assert!(
                     declared
                         .iter()
                         .any(|p| p["in"] == "path" && p["name"] == name && p["required"] == true),
-                    "{what}: path parameter {name} is not declared"
+                    "{}: path parameter {name} is not declared",
+                    o.what()
                 );
             }
         }
-        // Security: open routes say `security: []`; /v1 routes inherit the bearer scheme.
-        if open_routes.contains(&template.as_str()) {
+    }
+}
+
+#[test]
+fn operations_routes_are_open_and_v1_routes_need_the_token() {
+    // Open routes say `security: []`; /v1 routes inherit the bearer scheme and can answer 401.
+    let open_routes = ["/healthz", "/readyz", "/metrics", "/openapi.yaml"];
+    for o in each_operation() {
+        let (what, op) = (o.what(), o.op);
+        if open_routes.contains(&o.template.as_str()) {
             assert_eq!(
                 op["security"],
                 json!([]),
@@ -142,17 +206,11 @@ fn document_is_openapi_31_and_every_operation_is_complete() {
                 "{what}: must inherit the global security"
             );
             assert!(
-                responses.contains_key("401"),
+                o.responses().contains_key("401"),
                 "{what}: a /v1 route can answer 401"
             );
         }
     }
-    assert!(
-        spec["security"]
-            .as_array()
-            .is_some_and(|a| a.iter().any(|s| s.get("bearerAuth").is_some())),
-        "the global security must name bearerAuth"
-    );
 }
 
 #[test]
@@ -504,14 +562,19 @@ fn paths_match_their_templates_and_required_headers_are_listed() {
 /// How long a job or study of these tests may take.
 const LIMIT: Duration = Duration::from_secs(120);
 
-/// A server with one worker and a 1 MiB body limit.
+/// The body limit of [`server`], bytes: above every body these tests send but one.
+const BODY_LIMIT: usize = 16 * 1024;
+
+/// A server with one worker and a [`BODY_LIMIT`].
 fn server() -> Server {
-    TestApp::new().workers(1).max_body_bytes(1048576).start()
+    TestApp::new().workers(1).max_body_bytes(BODY_LIMIT).start()
 }
 
-/// A body twice the limit of [`server`].
+/// A body twice the limit of [`server`]. (Small enough for the socket buffers: the server
+/// answers 413 without reading the body and closes the connection, so a client still
+/// writing a body of megabytes sees a broken pipe instead of the answer.)
 fn over_the_limit() -> Vec<u8> {
-    vec![b' '; 2 * 1024 * 1024]
+    vec![b' '; 2 * BODY_LIMIT]
 }
 
 /// A tiny simulated dataset and a small LS job on it that has succeeded: (dataset, job).
