@@ -1,10 +1,10 @@
-//! The model as JSON (SPEC section 4): self-describing, so a user can evaluate the
+//! The model as JSON (docs/model-format.md): self-describing, so a user can evaluate the
 //! feedforward in any language from the document alone. What a job returns, what `init`
 //! accepts and what evaluation uses.
 
 use serde::{Deserialize, Serialize};
 
-use super::network::{Activation, InputTransform, ModelError, Network};
+use super::network::{Activation, ModelError, Network};
 
 /// The `format` tag of version 1 documents.
 pub const FORMAT_V1: &str = "ivnn.feedforward.v1";
@@ -83,75 +83,14 @@ impl Network {
         let mut n_in = doc.lags + 1;
         let last = doc.layers.len() - 1;
         for (l, layer) in doc.layers.iter().enumerate() {
-            let path = format!("/layers/{l}");
-            let n_out = layer.weights.len();
-            if n_out == 0 {
-                return Err(ModelError::new(format!("{path}/weights"), "has no rows"));
-            }
-            for (i, row) in layer.weights.iter().enumerate() {
-                if row.len() != n_in {
-                    return Err(ModelError::new(
-                        format!("{path}/weights/{i}"),
-                        format!(
-                            "must have {n_in} entries (inputs of this layer), has {}",
-                            row.len()
-                        ),
-                    ));
-                }
-                if let Some(j) = row.iter().position(|v| !v.is_finite()) {
-                    return Err(ModelError::new(
-                        format!("{path}/weights/{i}/{j}"),
-                        "must be finite",
-                    ));
-                }
-            }
-            if layer.bias.len() != n_out {
-                return Err(ModelError::new(
-                    format!("{path}/bias"),
-                    format!(
-                        "must have {n_out} entries (one per row of weights), has {}",
-                        layer.bias.len()
-                    ),
-                ));
-            }
-            if let Some(j) = layer.bias.iter().position(|v| !v.is_finite()) {
-                return Err(ModelError::new(
-                    format!("{path}/bias/{j}"),
-                    "must be finite",
-                ));
-            }
-            let expected = if l == last {
-                Activation::Linear
-            } else {
-                Activation::Tanh
-            };
-            if layer.activation != expected {
-                return Err(ModelError::new(
-                    format!("{path}/activation"),
-                    if l == last {
-                        "the output layer must be linear"
-                    } else {
-                        "hidden layers must be tanh"
-                    },
-                ));
-            }
-            if l == last && n_out != 1 {
-                return Err(ModelError::new(
-                    format!("{path}/weights"),
-                    "the output layer must have exactly one neuron",
-                ));
-            }
+            let n_out = layer.check(&format!("/layers/{l}"), n_in, l == last)?;
             if l != last {
                 hidden.push(n_out);
             }
             n_in = n_out;
         }
-        let mut net = Network::new(
-            doc.ts,
-            doc.lags,
-            &InputTransform::Matrix(doc.input_transform.clone()),
-            &hidden,
-        )?;
+        let mut net =
+            Network::from_architecture(doc.ts, doc.lags, Some(&doc.input_transform), &hidden)?;
         let mut params = Vec::with_capacity(net.n_params());
         for layer in &doc.layers {
             for row in &layer.weights {
@@ -164,9 +103,66 @@ impl Network {
     }
 }
 
+impl LayerDocument {
+    /// Checks this layer (at JSON pointer `path`) against its `n_in` inputs and its place
+    /// (the output layer or a hidden one); returns its number of neurons.
+    fn check(&self, path: &str, n_in: usize, output: bool) -> Result<usize, ModelError> {
+        let n_out = self.weights.len();
+        if n_out == 0 {
+            return Err(ModelError::new(format!("{path}/weights"), "has no rows"));
+        }
+        for (i, row) in self.weights.iter().enumerate() {
+            if row.len() != n_in {
+                return Err(ModelError::new(
+                    format!("{path}/weights/{i}"),
+                    format!(
+                        "must have {n_in} entries (inputs of this layer), has {}",
+                        row.len()
+                    ),
+                ));
+            }
+            check_finite(&format!("{path}/weights/{i}"), row)?;
+        }
+        if self.bias.len() != n_out {
+            return Err(ModelError::new(
+                format!("{path}/bias"),
+                format!(
+                    "must have {n_out} entries (one per row of weights), has {}",
+                    self.bias.len()
+                ),
+            ));
+        }
+        check_finite(&format!("{path}/bias"), &self.bias)?;
+        let (expected, wrong) = if output {
+            (Activation::Linear, "the output layer must be linear")
+        } else {
+            (Activation::Tanh, "hidden layers must be tanh")
+        };
+        if self.activation != expected {
+            return Err(ModelError::new(format!("{path}/activation"), wrong));
+        }
+        if output && n_out != 1 {
+            return Err(ModelError::new(
+                format!("{path}/weights"),
+                "the output layer must have exactly one neuron",
+            ));
+        }
+        Ok(n_out)
+    }
+}
+
+/// Names the first entry of `values` (at JSON pointer `path`) that is not finite.
+fn check_finite(path: &str, values: &[f64]) -> Result<(), ModelError> {
+    match values.iter().position(|v| !v.is_finite()) {
+        Some(j) => Err(ModelError::new(format!("{path}/{j}"), "must be finite")),
+        None => Ok(()),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::nn::InputTransform;
 
     #[test]
     fn json_round_trip_is_exact() {

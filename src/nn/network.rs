@@ -108,6 +108,74 @@ impl ModelError {
     }
 }
 
+/// The `(p+1) x (p+1)` input transform of `lags` = p lags, checked, flattened row-major.
+fn flat_transform(lags: usize, rows: &[Vec<f64>]) -> Result<Vec<f64>, ModelError> {
+    let n = lags + 1;
+    if rows.len() != n {
+        return Err(ModelError::new(
+            "/input_transform",
+            format!("must have lags + 1 = {n} rows, has {}", rows.len()),
+        ));
+    }
+    let mut t = Vec::with_capacity(n * n);
+    for (i, row) in rows.iter().enumerate() {
+        if row.len() != n {
+            return Err(ModelError::new(
+                format!("/input_transform/{i}"),
+                format!("must have {n} entries, has {}", row.len()),
+            ));
+        }
+        if let Some(j) = row.iter().position(|v| !v.is_finite()) {
+            return Err(ModelError::new(
+                format!("/input_transform/{i}/{j}"),
+                "must be finite",
+            ));
+        }
+        t.extend_from_slice(row);
+    }
+    Ok(t)
+}
+
+/// The layer shapes for `n_in` inputs, `hidden` tanh layers and one linear output, with
+/// the number of parameters (at most [`MAX_PARAMS`]).
+fn layer_shapes(n_in: usize, hidden: &[usize]) -> Result<(Vec<LayerShape>, usize), ModelError> {
+    let mut sizes = vec![n_in];
+    for (i, &h) in hidden.iter().enumerate() {
+        if h == 0 {
+            return Err(ModelError::new(
+                format!("/hidden/{i}"),
+                "a layer needs at least one neuron",
+            ));
+        }
+        sizes.push(h);
+    }
+    sizes.push(1);
+    let mut layers = Vec::new();
+    let mut offset = 0usize;
+    for w in sizes.windows(2) {
+        let activation = if layers.len() + 2 == sizes.len() {
+            Activation::Linear
+        } else {
+            Activation::Tanh
+        };
+        let shape = LayerShape {
+            n_in: w[0],
+            n_out: w[1],
+            activation,
+            offset,
+        };
+        offset = offset.saturating_add(shape.n_params());
+        layers.push(shape);
+    }
+    if offset > MAX_PARAMS {
+        return Err(ModelError::new(
+            "/hidden",
+            format!("network has {offset} parameters, at most {MAX_PARAMS} allowed"),
+        ));
+    }
+    Ok((layers, offset))
+}
+
 /// Largest network accepted, in parameters; keeps a request from asking for gigabytes.
 pub const MAX_PARAMS: usize = 100_000;
 
@@ -145,79 +213,40 @@ impl Network {
         transform: &InputTransform,
         hidden: &[usize],
     ) -> Result<Self, ModelError> {
+        let rows = match transform {
+            InputTransform::Derivative => None,
+            InputTransform::Matrix(m) => Some(m.as_slice()),
+        };
+        Self::from_architecture(ts, lags, rows, hidden)
+    }
+
+    /// A network with zero parameters as a job or a model document describes it: sample
+    /// time `ts` (s), `lags` p, the rows of the input transform (`(p+1) x (p+1)`, row-major;
+    /// the derivative basis when `None`) and the hidden layer sizes. Errors are JSON
+    /// pointers into a model document (`/ts`, `/lags`, `/input_transform/...`, `/hidden/...`).
+    pub fn from_architecture(
+        ts: f64,
+        lags: usize,
+        input_transform: Option<&[Vec<f64>]>,
+        hidden: &[usize],
+    ) -> Result<Self, ModelError> {
         if !(ts.is_finite() && ts > 0.0) {
             return Err(ModelError::new("/ts", "must be positive and finite (s)"));
         }
-        let n = lags + 1;
         if lags > 64 {
             return Err(ModelError::new("/lags", "at most 64 lags"));
         }
-        let rows = match transform {
-            InputTransform::Derivative => derivative_basis(lags, ts),
-            InputTransform::Matrix(m) => m.clone(),
+        let transform = match input_transform {
+            Some(rows) => flat_transform(lags, rows)?,
+            None => flat_transform(lags, &derivative_basis(lags, ts))?,
         };
-        if rows.len() != n {
-            return Err(ModelError::new(
-                "/input_transform",
-                format!("must have lags + 1 = {n} rows, has {}", rows.len()),
-            ));
-        }
-        let mut t = Vec::with_capacity(n * n);
-        for (i, row) in rows.iter().enumerate() {
-            if row.len() != n {
-                return Err(ModelError::new(
-                    format!("/input_transform/{i}"),
-                    format!("must have {n} entries, has {}", row.len()),
-                ));
-            }
-            if let Some(j) = row.iter().position(|v| !v.is_finite()) {
-                return Err(ModelError::new(
-                    format!("/input_transform/{i}/{j}"),
-                    "must be finite",
-                ));
-            }
-            t.extend_from_slice(row);
-        }
-        let mut sizes = vec![n];
-        for (i, &h) in hidden.iter().enumerate() {
-            if h == 0 {
-                return Err(ModelError::new(
-                    format!("/hidden/{i}"),
-                    "a layer needs at least one neuron",
-                ));
-            }
-            sizes.push(h);
-        }
-        sizes.push(1);
-        let mut layers = Vec::new();
-        let mut offset = 0usize;
-        for w in sizes.windows(2) {
-            let activation = if layers.len() + 2 == sizes.len() {
-                Activation::Linear
-            } else {
-                Activation::Tanh
-            };
-            let shape = LayerShape {
-                n_in: w[0],
-                n_out: w[1],
-                activation,
-                offset,
-            };
-            offset = offset.saturating_add(shape.n_params());
-            layers.push(shape);
-        }
-        if offset > MAX_PARAMS {
-            return Err(ModelError::new(
-                "/hidden",
-                format!("network has {offset} parameters, at most {MAX_PARAMS} allowed"),
-            ));
-        }
+        let (layers, n_params) = layer_shapes(lags + 1, hidden)?;
         Ok(Self {
             ts,
             lags,
-            transform: t,
+            transform,
             layers,
-            params: vec![0.0; offset],
+            params: vec![0.0; n_params],
         })
     }
 
@@ -258,6 +287,13 @@ impl Network {
     /// the parameter vector. The paper's Fig. 4 tracks W0(3,1) (1-based) = `w0_index(2, 0)`.
     pub fn w0_index(&self, i: usize, j: usize) -> usize {
         self.layers[0].offset + i * self.layers[0].n_in + j
+    }
+
+    /// The paper's Fig. 4 coefficient W0(3,1) (1-based: from the first input to the third
+    /// neuron of the first layer), when that layer has at least three neurons. A job's
+    /// metrics and the study's rows report it as `w0_31`.
+    pub fn w0_31(&self) -> Option<f64> {
+        (self.layers[0].n_out >= 3).then(|| self.params[self.w0_index(2, 0)])
     }
 
     /// Forward pass on one delay line `window = [x(k), x(k-1), ..., x(k-p)]` (m) with the

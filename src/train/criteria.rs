@@ -16,6 +16,7 @@ use faer::linalg::matmul::triangular::{BlockStructure, matmul as tri_matmul};
 use faer::{Accum, Mat, MatMut, MatRef, Par};
 use serde::{Deserialize, Serialize};
 
+use super::lm::{LeastSquares, Linearization};
 #[cfg(test)]
 use crate::nn::network::fill_window;
 use crate::nn::{BatchWorkspace, Network};
@@ -29,7 +30,7 @@ pub const CHUNK: usize = 512;
 /// that rows are not 4 KiB apart (which maps them all to the same cache sets).
 const STRIDE: usize = CHUNK + 8;
 
-/// Which instrumental variables z(k) to use (SPEC section 2).
+/// Which instrumental variables z(k) to use (docs/mathematics.md).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum InstrumentKind {
@@ -85,6 +86,25 @@ impl Instruments {
     /// Whether there are no columns (never true for a valid set).
     pub fn is_empty(&self) -> bool {
         self.len() == 0
+    }
+
+    /// Checks the instruments against a dataset of `n` samples and the network they are
+    /// used with.
+    fn check(&self, n: usize, net: &Network) -> Result<(), CriterionError> {
+        match &self.source {
+            InstrumentSource::Lags { signal, count } => {
+                if *count == 0 {
+                    return Err(CriterionError::NoInstruments);
+                }
+                check_len("instruments", n, signal.len())?;
+                check_finite("instruments", signal)
+            }
+            InstrumentSource::Jacobian { reference, params } => {
+                check_len("r", n, reference.len())?;
+                check_len("instrument parameters", net.n_params(), params.len())?;
+                check_finite("r", reference)
+            }
+        }
     }
 
     /// Writes z(k) for k in `range` as the columns of `zt` (L x range.len(), column-major):
@@ -188,6 +208,24 @@ impl Instruments {
             zt[(l - 1) * stride..(l - 1) * stride + b].fill(1.0);
         }
     }
+
+    /// The rows of Z for the chunk `range` (at most [`CHUNK`] samples): read in place from
+    /// the lagged signal where they can be (the constant row, if any, is then left out),
+    /// filled into `zt` (row stride [`STRIDE`]) otherwise.
+    fn chunk_rows<'z>(
+        &'z self,
+        net: &Network,
+        range: Range<usize>,
+        zt: &'z mut [f64],
+        ws: &mut BatchWorkspace,
+    ) -> MatRef<'z, f64> {
+        if let Some(z) = self.lag_view(range.clone()) {
+            return z;
+        }
+        let (l, b) = (self.len(), range.len());
+        self.fill_rows(net, range, zt, STRIDE, ws);
+        MatRef::from_row_major_slice_with_stride(&zt[..(l - 1) * STRIDE + b], l, b, STRIDE)
+    }
 }
 
 /// The training criterion.
@@ -197,6 +235,16 @@ pub enum Criterion {
     Ls,
     /// Instrumental variables: residual `Z^T (u - F(y))`, length L.
     Iv(Instruments),
+}
+
+impl Criterion {
+    /// Instrument columns L; 0 for LS.
+    fn instrument_count(&self) -> usize {
+        match self {
+            Criterion::Ls => 0,
+            Criterion::Iv(ins) => ins.len(),
+        }
+    }
 }
 
 /// Why a criterion cannot be set up on the given data.
@@ -241,6 +289,19 @@ pub fn check_finite(field: &'static str, x: &[f64]) -> Result<(), CriterionError
     }
 }
 
+/// Checks that a signal has the `expected` length.
+fn check_len(field: &'static str, expected: usize, got: usize) -> Result<(), CriterionError> {
+    if got == expected {
+        Ok(())
+    } else {
+        Err(CriterionError::Length {
+            field,
+            expected,
+            got,
+        })
+    }
+}
+
 /// Sums that one pass over the samples accumulates.
 struct Partial {
     /// `sum e^2` for LS; unused for IV (its cost is `|s|^2`, formed after the sum).
@@ -252,16 +313,69 @@ struct Partial {
     mat: Mat<f64>,
 }
 
-/// The linearization the optimizer needs at one point: cost, gradient `g = J^T res`, and
-/// `G = J^T J`, where `res` is the criterion's residual and `J = d res / d phi`.
-#[derive(Debug, Clone)]
-pub struct Linearization {
-    /// `|res|^2`.
-    pub cost: f64,
-    /// Gradient `J^T res` (half the gradient of the cost).
-    pub gradient: Vec<f64>,
-    /// Gauss-Newton matrix `J^T J`, full (both triangles).
-    pub normal: Mat<f64>,
+impl Partial {
+    /// Zero sums for `p` parameters and `l` instrument columns (0 for LS); the matrix only
+    /// when the pass forms the Jacobian.
+    fn zeros(p: usize, l: usize, jacobian: bool) -> Self {
+        let rows = if l == 0 { p } else { l };
+        Partial {
+            sse: 0.0,
+            vec: vec![0.0; if l == 0 && !jacobian { 0 } else { rows }],
+            mat: if jacobian {
+                Mat::zeros(rows, p)
+            } else {
+                Mat::zeros(0, 0)
+            },
+        }
+    }
+
+    /// Adds one chunk of LS: `sum e^2`, and with the chunk's Jacobian `jt` (N_phi x b) the
+    /// lower triangle of `J_F^T J_F` and `J_F^T e`.
+    fn add_ls(&mut self, e: &[f64], jt: Option<MatRef<'_, f64>>) {
+        self.sse += e.iter().map(|v| v * v).sum::<f64>();
+        if let Some(j) = jt {
+            tri_matmul(
+                self.mat.as_mut(),
+                BlockStructure::TriangularLower,
+                Accum::Add,
+                j,
+                BlockStructure::Rectangular,
+                j.transpose(),
+                BlockStructure::Rectangular,
+                1.0,
+                Par::Seq,
+            );
+            matmul(col_mut(&mut self.vec), Accum::Add, j, col(e), 1.0, Par::Seq);
+        }
+    }
+
+    /// Adds one chunk of IV: `s += Z^T e` and with the chunk's Jacobian `A += Z^T J_F`. `z`
+    /// holds the first rows of Z (all `l` of them, or all but the constant one, which is
+    /// then the row of `ones`).
+    fn add_iv(
+        &mut self,
+        z: MatRef<'_, f64>,
+        ones: &[f64],
+        e: &[f64],
+        jt: Option<MatRef<'_, f64>>,
+    ) {
+        let rows = z.nrows();
+        let constant = rows < self.vec.len();
+        let ev = col(e);
+        let ones = MatRef::from_row_major_slice(&ones[..e.len()], 1, e.len());
+        let (s_lags, s_const) = self.vec.split_at_mut(rows);
+        matmul(col_mut(s_lags), Accum::Add, z, ev, 1.0, Par::Seq);
+        if constant {
+            matmul(col_mut(s_const), Accum::Add, ones, ev, 1.0, Par::Seq);
+        }
+        if let Some(j) = jt {
+            let (a_lags, a_const) = self.mat.as_mut().split_at_row_mut(rows);
+            matmul(a_lags, Accum::Add, z, j.transpose(), 1.0, Par::Seq);
+            if constant {
+                matmul(a_const, Accum::Add, ones, j.transpose(), 1.0, Par::Seq);
+            }
+        }
+    }
 }
 
 /// Buffers one block of a pass works in, kept between passes (one set per block, so the
@@ -279,6 +393,21 @@ struct Scratch {
     zt: Vec<f64>,
     /// `CHUNK` ones (IV only), the constant instrument.
     ones: Vec<f64>,
+}
+
+impl Scratch {
+    /// Buffers for one chunk of `net` with `l` instrument columns (0 for LS).
+    fn new(net: &Network, l: usize) -> Self {
+        Scratch {
+            ws: net.batch_workspace(CHUNK),
+            zws: net.batch_workspace(CHUNK),
+            f: vec![0.0; CHUNK],
+            e: vec![0.0; CHUNK],
+            jt: vec![0.0; net.n_params() * STRIDE],
+            zt: vec![0.0; l * STRIDE],
+            ones: if l > 0 { vec![1.0; CHUNK] } else { Vec::new() },
+        }
+    }
 }
 
 /// One criterion on one dataset: the closed-loop signals u (N) and y (m), the network
@@ -304,51 +433,14 @@ impl<'a> Objective<'a> {
         threads: usize,
     ) -> Result<Self, CriterionError> {
         let n = u.len();
-        if y.len() != n {
-            return Err(CriterionError::Length {
-                field: "y",
-                expected: n,
-                got: y.len(),
-            });
-        }
+        check_len("y", n, y.len())?;
         if n <= net.lags {
             return Err(CriterionError::TooFewSamples { n, lags: net.lags });
         }
         check_finite("u", u)?;
         check_finite("y", y)?;
         if let Criterion::Iv(ins) = &criterion {
-            match &ins.source {
-                InstrumentSource::Lags { signal, count } => {
-                    if *count == 0 {
-                        return Err(CriterionError::NoInstruments);
-                    }
-                    if signal.len() != n {
-                        return Err(CriterionError::Length {
-                            field: "instruments",
-                            expected: n,
-                            got: signal.len(),
-                        });
-                    }
-                    check_finite("instruments", signal)?;
-                }
-                InstrumentSource::Jacobian { reference, params } => {
-                    if reference.len() != n {
-                        return Err(CriterionError::Length {
-                            field: "r",
-                            expected: n,
-                            got: reference.len(),
-                        });
-                    }
-                    if params.len() != net.n_params() {
-                        return Err(CriterionError::Length {
-                            field: "instrument parameters",
-                            expected: net.n_params(),
-                            got: params.len(),
-                        });
-                    }
-                    check_finite("r", reference)?;
-                }
-            }
+            ins.check(n, net)?;
         }
         let threads = threads.max(1);
         let pool = if threads > 1 {
@@ -360,23 +452,10 @@ impl<'a> Objective<'a> {
         } else {
             None
         };
-        let l = match &criterion {
-            Criterion::Ls => 0,
-            Criterion::Iv(ins) => ins.len(),
-        };
+        let l = criterion.instrument_count();
         let blocks = split(net.lags..n, threads).len();
         let scratch = (0..blocks)
-            .map(|_| {
-                Mutex::new(Scratch {
-                    ws: net.batch_workspace(CHUNK),
-                    zws: net.batch_workspace(CHUNK),
-                    f: vec![0.0; CHUNK],
-                    e: vec![0.0; CHUNK],
-                    jt: vec![0.0; net.n_params() * STRIDE],
-                    zt: vec![0.0; l * STRIDE],
-                    ones: if l > 0 { vec![1.0; CHUNK] } else { Vec::new() },
-                })
-            })
+            .map(|_| Mutex::new(Scratch::new(net, l)))
             .collect();
         Ok(Self {
             net,
@@ -403,7 +482,7 @@ impl<'a> Objective<'a> {
     }
 }
 
-impl crate::train::lm::LeastSquares for Objective<'_> {
+impl LeastSquares for Objective<'_> {
     fn n_params(&self) -> usize {
         self.net.n_params()
     }
@@ -492,6 +571,7 @@ impl Objective<'_> {
         total
     }
 
+    /// The sums of one block of samples (`index` into the scratch buffers), chunk by chunk.
     fn block(&self, index: usize, params: &[f64], range: Range<usize>, jacobian: bool) -> Partial {
         let net = self.net;
         let p = net.n_params();
@@ -507,20 +587,7 @@ impl Objective<'_> {
             zt,
             ones,
         } = &mut *guard;
-        let l = match &self.criterion {
-            Criterion::Ls => 0,
-            Criterion::Iv(ins) => ins.len(),
-        };
-        let vec_len = if l == 0 { p } else { l };
-        let mut part = Partial {
-            sse: 0.0,
-            vec: vec![0.0; if l == 0 && !jacobian { 0 } else { vec_len }],
-            mat: if jacobian {
-                Mat::zeros(if l == 0 { p } else { l }, p)
-            } else {
-                Mat::zeros(0, 0)
-            },
-        };
+        let mut part = Partial::zeros(p, self.criterion.instrument_count(), jacobian);
         let mut start = range.start;
         while start < range.end {
             let end = (start + CHUNK).min(range.end);
@@ -532,63 +599,24 @@ impl Objective<'_> {
             if jacobian {
                 net.jacobian_batch(params, ws, jt, STRIDE);
             }
-            let ev = MatRef::from_column_major_slice(&e[..b], b, 1);
             let j = jacobian.then(|| {
                 MatRef::from_row_major_slice_with_stride(&jt[..(p - 1) * STRIDE + b], p, b, STRIDE)
             });
             match &self.criterion {
-                Criterion::Ls => {
-                    part.sse += e[..b].iter().map(|v| v * v).sum::<f64>();
-                    if let Some(j) = j {
-                        tri_matmul(
-                            part.mat.as_mut(),
-                            BlockStructure::TriangularLower,
-                            Accum::Add,
-                            j,
-                            BlockStructure::Rectangular,
-                            j.transpose(),
-                            BlockStructure::Rectangular,
-                            1.0,
-                            Par::Seq,
-                        );
-                        matmul(col_mut(&mut part.vec), Accum::Add, j, ev, 1.0, Par::Seq);
-                    }
-                }
+                Criterion::Ls => part.add_ls(&e[..b], j),
                 Criterion::Iv(ins) => {
-                    // Lag instruments are read in place where they can be; the constant
-                    // row is then a separate row of ones.
-                    let z = match ins.lag_view(start..end) {
-                        Some(z) => z,
-                        None => {
-                            ins.fill_rows(net, start..end, zt, STRIDE, zws);
-                            MatRef::from_row_major_slice_with_stride(
-                                &zt[..(l - 1) * STRIDE + b],
-                                l,
-                                b,
-                                STRIDE,
-                            )
-                        }
-                    };
-                    let rows = z.nrows();
-                    let ones = MatRef::from_row_major_slice(&ones[..b], 1, b);
-                    let (s_lags, s_const) = part.vec.split_at_mut(rows);
-                    matmul(col_mut(s_lags), Accum::Add, z, ev, 1.0, Par::Seq);
-                    if rows < l {
-                        matmul(col_mut(s_const), Accum::Add, ones, ev, 1.0, Par::Seq);
-                    }
-                    if let Some(j) = j {
-                        let (a_lags, a_const) = part.mat.as_mut().split_at_row_mut(rows);
-                        matmul(a_lags, Accum::Add, z, j.transpose(), 1.0, Par::Seq);
-                        if rows < l {
-                            matmul(a_const, Accum::Add, ones, j.transpose(), 1.0, Par::Seq);
-                        }
-                    }
+                    let z = ins.chunk_rows(net, start..end, zt, zws);
+                    part.add_iv(z, ones, &e[..b], j);
                 }
             }
             start = end;
         }
         part
     }
+}
+
+fn col(v: &[f64]) -> MatRef<'_, f64> {
+    MatRef::from_column_major_slice(v, v.len(), 1)
 }
 
 fn col_mut(v: &mut [f64]) -> MatMut<'_, f64> {
@@ -610,7 +638,6 @@ mod tests {
     use super::*;
     use crate::nn::InputTransform;
     use crate::nn::network::fill_window;
-    use crate::train::lm::LeastSquares;
 
     fn setup() -> (Network, Vec<f64>, Vec<f64>, Vec<f64>) {
         let mut net = Network::new(1e-3, 2, &InputTransform::Derivative, &[6, 5]).unwrap();

@@ -13,10 +13,10 @@ use faer::linalg::solvers::Solve;
 use faer::{Mat, Side};
 use serde::{Deserialize, Serialize};
 
-use super::criteria::Linearization;
-
 /// A nonlinear least-squares problem `min |res(phi)|^2` as the optimizer sees it: the cost
-/// at a point, and the linearization (cost, `J^T res`, `J^T J`) at a point.
+/// at a point, and the linearization (cost, `J^T res`, `J^T J`) at a point. The training
+/// criteria implement it (`train::criteria::Objective`); the optimizer knows nothing else of
+/// them.
 pub trait LeastSquares {
     /// Number of parameters.
     fn n_params(&self) -> usize;
@@ -24,6 +24,18 @@ pub trait LeastSquares {
     fn cost(&self, params: &[f64]) -> f64;
     /// Cost, gradient `J^T res` and Gauss–Newton matrix `J^T J` at `params`.
     fn linearize(&self, params: &[f64]) -> Linearization;
+}
+
+/// The linearization the optimizer needs at one point: cost, gradient `g = J^T res`, and
+/// `G = J^T J`, where `res` is the problem's residual and `J = d res / d phi`.
+#[derive(Debug, Clone)]
+pub struct Linearization {
+    /// `|res|^2`.
+    pub cost: f64,
+    /// Gradient `J^T res` (half the gradient of the cost).
+    pub gradient: Vec<f64>,
+    /// Gauss-Newton matrix `J^T J`, full (both triangles).
+    pub normal: Mat<f64>,
 }
 
 /// Stopping rules of the optimizer. All tolerances are relative.
@@ -211,6 +223,129 @@ impl LmState {
             termination: None,
         }
     }
+
+    /// The stop that holds before an iteration starts: one recorded earlier, a zero cost,
+    /// or the iteration limit.
+    fn stop_before_iteration(&self, opts: &LmOptions) -> Option<Termination> {
+        if let Some(t) = self.termination {
+            Some(t)
+        } else if self.cost == 0.0 {
+            Some(Termination::ZeroCost)
+        } else if self.iterations >= opts.max_iterations {
+            Some(Termination::MaxIterations)
+        } else {
+            None
+        }
+    }
+
+    /// One iteration's search: tries damped steps, growing the damping after each one that
+    /// fails (no factorization) or is rejected, until a step is accepted or a stopping test
+    /// fires. Returns the test that fired.
+    fn search(
+        &mut self,
+        obj: &impl LeastSquares,
+        lin: &Linearization,
+        opts: &LmOptions,
+    ) -> Option<Termination> {
+        let mut rejects = 0;
+        loop {
+            let (accepted, stop) = match damped_step(lin, &self.diag, self.lambda) {
+                Some(step) => self.try_step(obj, lin, &step, opts),
+                None => (false, None),
+            };
+            if accepted {
+                return stop;
+            }
+            self.lambda *= self.nu;
+            self.nu *= 2.0;
+            rejects += 1;
+            if stop.is_some() {
+                return stop;
+            }
+            if self.lambda > LAMBDA_MAX || rejects > MAX_REJECTS {
+                return Some(Termination::NoProgress);
+            }
+        }
+    }
+
+    /// Evaluates the trial point `params + step`, takes it when the gain ratio says so
+    /// (shrinking the damping), and runs MINPACK's tests on this trial whether or not it was
+    /// taken. Returns (accepted, the test that fired). A rejected trial leaves the damping
+    /// to the caller.
+    fn try_step(
+        &mut self,
+        obj: &impl LeastSquares,
+        lin: &Linearization,
+        step: &[f64],
+        opts: &LmOptions,
+    ) -> (bool, Option<Termination>) {
+        let trial: Vec<f64> = self.params.iter().zip(step).map(|(a, b)| a + b).collect();
+        let trial_cost = obj.cost(&trial);
+        self.evaluations += 1;
+        let dg: f64 = step.iter().zip(&lin.gradient).map(|(s, g)| s * g).sum();
+        let dd: f64 = step
+            .iter()
+            .zip(&self.diag)
+            .map(|(s, d)| (s * d).powi(2))
+            .sum();
+        let predicted = (-dg + self.lambda * dd).max(0.0);
+        let actual = self.cost - trial_cost;
+        let rho = if predicted > 0.0 {
+            actual / predicted
+        } else {
+            -1.0
+        };
+        let xnorm = self
+            .params
+            .iter()
+            .zip(&self.diag)
+            .map(|(a, d)| (a * d).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        let accepted = trial_cost.is_finite() && rho > 1e-4;
+        if accepted {
+            self.params = trial;
+            self.cost = trial_cost;
+            self.lambda *= (1.0f64 / 3.0).max(1.0 - (2.0 * rho - 1.0).powi(3));
+            self.nu = 2.0;
+        }
+        let rel_actual = if trial_cost.is_finite() {
+            actual.abs() / self.cost.max(trial_cost)
+        } else {
+            f64::INFINITY
+        };
+        let rel_pred = predicted / self.cost.max(f64::MIN_POSITIVE);
+        let stop = if rel_actual <= opts.ftol && rel_pred <= opts.ftol && rho <= 2.0 {
+            Some(Termination::Ftol)
+        } else if dd.sqrt() <= opts.xtol * xnorm {
+            Some(Termination::Xtol)
+        } else {
+            None
+        };
+        (accepted, stop)
+    }
+
+    /// What the hook is told after an iteration.
+    fn progress(&self, opts: &LmOptions) -> Progress {
+        Progress {
+            iteration: self.iterations,
+            max_iterations: opts.max_iterations,
+            cost: self.cost,
+            lambda: self.lambda,
+        }
+    }
+
+    fn into_report(self, termination: Termination) -> LmReport {
+        LmReport {
+            params: self.params,
+            iterations: self.iterations,
+            termination,
+            cost_initial: self.cost_initial,
+            cost_final: self.cost,
+            cost_history: self.cost_history,
+            evaluations: self.evaluations,
+        }
+    }
 }
 
 /// Minimizes the objective from `params`, calling `hook` after every iteration; the hook
@@ -245,103 +380,22 @@ pub fn minimize(
     assert_eq!(p, obj.n_params(), "parameters have the wrong length");
     assert_eq!(st.diag.len(), p, "scaling has the wrong length");
     let termination = loop {
-        if let Some(t) = st.termination {
+        if let Some(t) = st.stop_before_iteration(opts) {
             break t;
         }
-        if st.cost == 0.0 {
-            break Termination::ZeroCost;
-        }
-        if st.iterations >= opts.max_iterations {
-            break Termination::MaxIterations;
-        }
-        let lin = match fresh_lin.take() {
-            Some(lin) => lin,
-            None => obj.linearize(&st.params),
-        };
+        let lin = fresh_lin
+            .take()
+            .unwrap_or_else(|| obj.linearize(&st.params));
         st.iterations += 1;
         update_scaling(&lin, &mut st.diag);
         if scaled_gradient(&lin, st.cost) <= opts.gtol {
             st.cost_history.push(st.cost);
             break Termination::Gtol;
         }
-        let mut stop = None;
-        let mut rejects = 0;
-        loop {
-            let Some(step) = damped_step(&lin, &st.diag, st.lambda) else {
-                st.lambda *= st.nu;
-                st.nu *= 2.0;
-                rejects += 1;
-                if st.lambda > LAMBDA_MAX || rejects > MAX_REJECTS {
-                    stop = Some(Termination::NoProgress);
-                    break;
-                }
-                continue;
-            };
-            let trial: Vec<f64> = st.params.iter().zip(&step).map(|(a, b)| a + b).collect();
-            let trial_cost = obj.cost(&trial);
-            st.evaluations += 1;
-            let dg: f64 = step.iter().zip(&lin.gradient).map(|(s, g)| s * g).sum();
-            let dd: f64 = step
-                .iter()
-                .zip(&st.diag)
-                .map(|(s, d)| (s * d).powi(2))
-                .sum();
-            let predicted = (-dg + st.lambda * dd).max(0.0);
-            let actual = st.cost - trial_cost;
-            let rho = if predicted > 0.0 {
-                actual / predicted
-            } else {
-                -1.0
-            };
-            let xnorm = st
-                .params
-                .iter()
-                .zip(&st.diag)
-                .map(|(a, d)| (a * d).powi(2))
-                .sum::<f64>()
-                .sqrt();
-            let accepted = trial_cost.is_finite() && rho > 1e-4;
-            if accepted {
-                st.params = trial;
-                st.cost = trial_cost;
-                st.lambda *= (1.0f64 / 3.0).max(1.0 - (2.0 * rho - 1.0).powi(3));
-                st.nu = 2.0;
-            } else {
-                st.lambda *= st.nu;
-                st.nu *= 2.0;
-                rejects += 1;
-            }
-            // MINPACK's tests, on this trial whether or not it was taken.
-            let rel_actual = if trial_cost.is_finite() {
-                actual.abs() / st.cost.max(trial_cost)
-            } else {
-                f64::INFINITY
-            };
-            let rel_pred = predicted / st.cost.max(f64::MIN_POSITIVE);
-            if rel_actual <= opts.ftol && rel_pred <= opts.ftol && rho <= 2.0 {
-                stop = Some(Termination::Ftol);
-            } else if dd.sqrt() <= opts.xtol * xnorm {
-                stop = Some(Termination::Xtol);
-            }
-            if accepted || stop.is_some() {
-                break;
-            }
-            if st.lambda > LAMBDA_MAX || rejects > MAX_REJECTS {
-                stop = Some(Termination::NoProgress);
-                break;
-            }
-        }
+        let stop = st.search(obj, &lin, opts);
         st.cost_history.push(st.cost);
         st.termination = stop;
-        let flow = hook(
-            &Progress {
-                iteration: st.iterations,
-                max_iterations: opts.max_iterations,
-                cost: st.cost,
-                lambda: st.lambda,
-            },
-            &st,
-        );
+        let flow = hook(&st.progress(opts), &st);
         if let Some(t) = stop {
             break t;
         }
@@ -349,15 +403,7 @@ pub fn minimize(
             break Termination::Cancelled;
         }
     };
-    LmReport {
-        params: st.params,
-        iterations: st.iterations,
-        termination,
-        cost_initial: st.cost_initial,
-        cost_final: st.cost,
-        cost_history: st.cost_history,
-        evaluations: st.evaluations,
-    }
+    st.into_report(termination)
 }
 
 /// D_j = max(D_j, |column j of the residual Jacobian|), floored so that columns the data

@@ -11,8 +11,8 @@ pub use criteria::{
     Criterion, CriterionError, InstrumentKind, InstrumentSource, Instruments, Objective,
 };
 pub use lm::{
-    LeastSquares, LmOptions, LmReport, LmState, Progress, Termination, levenberg_marquardt,
-    minimize,
+    LeastSquares, Linearization, LmOptions, LmReport, LmState, Progress, Termination,
+    levenberg_marquardt, minimize,
 };
 
 /// LS or IV.
