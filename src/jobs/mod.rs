@@ -2,6 +2,7 @@
 //! queued jobs from the store, train them, and write progress and results back, with
 //! cancellation by flag and a clean hand-back of running jobs at shutdown.
 
+pub mod result;
 pub mod runner;
 
 use std::collections::HashMap;
@@ -11,7 +12,8 @@ use std::thread::JoinHandle;
 use std::time::Duration;
 
 use crate::pipeline::spec::JobSpec;
-use crate::store::{JobRecord, JobStatus, Store};
+use crate::store::{JobRecord, JobStatus, Store, StoreResult};
+pub use result::{JobModelError, succeeded_model};
 use runner::RunOutcome;
 
 /// How often a running job's progress is written to the store.
@@ -175,15 +177,36 @@ impl WorkerPool {
     fn run_one(&self, job: JobRecord) {
         let span = tracing::info_span!("job", id = %job.id, attempt = job.attempt);
         let _enter = span.enter();
-        let flag = Arc::new(AtomicBool::new(job.cancel_requested));
+        let cancel = self.register(&job);
+        tracing::info!("training started");
+        let outcome = match serde_json::from_value::<JobSpec>(job.spec.clone()) {
+            Ok(spec) => self.train(&job, &spec, &cancel),
+            Err(e) => RunOutcome::Failed(format!("stored job spec does not parse: {e}")),
+        };
+        self.lock_running().remove(&job.id);
+        match self.write_outcome(&job, &outcome) {
+            Ok(true) => tracing::info!(outcome = outcome_name(&outcome), "training ended"),
+            Ok(false) => tracing::warn!("job was taken over; result discarded"),
+            Err(e) => tracing::error!(error = %e, "writing the job's end failed"),
+        }
+    }
+
+    /// Adds a claimed job to the running set; returns its cancellation flag.
+    fn register(&self, job: &JobRecord) -> Arc<AtomicBool> {
+        let cancel = Arc::new(AtomicBool::new(job.cancel_requested));
         self.lock_running().insert(
             job.id.clone(),
             Running {
-                cancel: Arc::clone(&flag),
+                cancel: Arc::clone(&cancel),
                 attempt: job.attempt,
             },
         );
-        tracing::info!("training started");
+        cancel
+    }
+
+    /// Trains a claimed job, resuming from its checkpoint on a later attempt, with progress
+    /// and checkpoints written to the store under the job's attempt (fenced).
+    fn train(&self, job: &JobRecord, spec: &JobSpec, cancel: &AtomicBool) -> RunOutcome {
         let resume = if job.attempt > 1 {
             self.store.get_checkpoint(&job.id).unwrap_or_else(|e| {
                 tracing::error!(error = %e, "reading the checkpoint failed; starting afresh");
@@ -192,63 +215,68 @@ impl WorkerPool {
         } else {
             None
         };
-        let mut save = |bytes: &[u8]| match self.store.save_checkpoint(&job.id, job.attempt, bytes)
-        {
-            Ok(ok) => ok,
-            Err(e) => {
-                tracing::error!(error = %e, "writing a checkpoint failed");
-                true
-            }
+        let mut save = |bytes: &[u8]| {
+            still_ours(
+                self.store.save_checkpoint(&job.id, job.attempt, bytes),
+                "writing a checkpoint",
+            )
         };
         let checkpoints = runner::Checkpoints {
             resume,
             every: self.checkpoint_every,
             save: &mut save,
         };
-        let outcome = match serde_json::from_value::<JobSpec>(job.spec.clone()) {
-            Ok(spec) => runner::run(
-                self.store.as_ref(),
-                &spec,
-                &flag,
-                &self.shutdown,
-                PROGRESS_INTERVAL,
-                checkpoints,
-                |p| match self.store.update_progress(&job.id, job.attempt, p) {
-                    Ok(ok) => ok,
-                    Err(e) => {
-                        tracing::error!(error = %e, "writing progress failed");
-                        true
-                    }
-                },
-            ),
-            Err(e) => RunOutcome::Failed(format!("stored job spec does not parse: {e}")),
+        let report = |p| {
+            still_ours(
+                self.store.update_progress(&job.id, job.attempt, p),
+                "writing progress",
+            )
         };
-        self.lock_running().remove(&job.id);
-        let written = match &outcome {
-            RunOutcome::Succeeded(result) => self.store.finish_job(
-                &job.id,
-                job.attempt,
-                JobStatus::Succeeded,
-                Some(result),
-                None,
-            ),
+        let (store, shutdown) = (self.store.as_ref(), &self.shutdown);
+        runner::run(
+            store,
+            spec,
+            cancel,
+            shutdown,
+            PROGRESS_INTERVAL,
+            checkpoints,
+            report,
+        )
+    }
+
+    /// Writes how a job ended: its result, error or cancellation, or gives it back to the
+    /// queue. False when the job was taken over meanwhile.
+    fn write_outcome(&self, job: &JobRecord, outcome: &RunOutcome) -> StoreResult<bool> {
+        let (id, attempt) = (job.id.as_str(), job.attempt);
+        match outcome {
+            RunOutcome::Succeeded(r) => {
+                let stored = result::encode(r);
+                let status = JobStatus::Succeeded;
+                self.store
+                    .finish_job(id, attempt, status, Some(&stored), None)
+            }
             RunOutcome::Failed(reason) => {
                 tracing::warn!(%reason, "training failed");
+                let status = JobStatus::Failed;
                 self.store
-                    .finish_job(&job.id, job.attempt, JobStatus::Failed, None, Some(reason))
+                    .finish_job(id, attempt, status, None, Some(reason))
             }
             RunOutcome::Cancelled => {
-                self.store
-                    .finish_job(&job.id, job.attempt, JobStatus::Cancelled, None, None)
+                let status = JobStatus::Cancelled;
+                self.store.finish_job(id, attempt, status, None, None)
             }
-            RunOutcome::Interrupted => self.store.release_job(&job.id, job.attempt),
-        };
-        match written {
-            Ok(true) => tracing::info!(outcome = outcome_name(&outcome), "training ended"),
-            Ok(false) => tracing::warn!("job was taken over; result discarded"),
-            Err(e) => tracing::error!(error = %e, "writing the job's end failed"),
+            RunOutcome::Interrupted => self.store.release_job(id, attempt),
         }
     }
+}
+
+/// Whether a fenced write found the job still ours; a store error is logged and counts as
+/// yes (the lease decides whether the job is taken over).
+fn still_ours(written: StoreResult<bool>, what: &str) -> bool {
+    written.unwrap_or_else(|e| {
+        tracing::error!(error = %e, "{what} failed");
+        true
+    })
 }
 
 fn outcome_name(o: &RunOutcome) -> &'static str {

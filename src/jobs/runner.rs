@@ -1,25 +1,28 @@
 //! Runs one training job from its stored spec: loads the datasets, builds the network and
-//! the criterion, runs Levenberg–Marquardt with a hook that reports progress and obeys
-//! cancellation, and computes the metrics.
+//! the criterion, runs Levenberg–Marquardt with a hook that reports progress, saves
+//! checkpoints and obeys cancellation, and computes the metrics.
 
 use std::ops::ControlFlow;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use crate::control::simulation::SimulationSpec;
-use crate::nn::{InputTransform, Network};
-use crate::pipeline::spec::{InitSpec, JobSpec};
-use crate::pipeline::{Judges, TrainingData, metrics, train_from};
-use crate::store::{Columns, JobProgress, Store};
-use crate::train::{LmState, Termination};
+use crate::control::ClosedLoop;
+use crate::control::simulation::{SimulationError, SimulationSpec};
+use crate::nn::{ModelError, Network};
+use crate::pipeline::spec::{InitSpec, JobMetrics, JobResult, JobSpec};
+use crate::pipeline::{Judges, PipelineError, TrainingData, metrics, train_from};
+use crate::store::{Columns, DatasetMeta, JobProgress, Store, StoreError};
+use crate::train::{LmReport, LmState, Progress, Termination};
 use serde::{Deserialize, Serialize};
+
+use super::result::{JobModelError, succeeded_model};
 
 /// How a run ended.
 #[derive(Debug)]
 pub enum RunOutcome {
-    /// Trained; the result document `{model, metrics}`.
-    Succeeded(serde_json::Value),
-    /// Could not train; the reason.
+    /// Trained; the model and its metrics.
+    Succeeded(Box<JobResult>),
+    /// Could not train; the reason (stored as the job's error).
     Failed(String),
     /// A user cancelled it.
     Cancelled,
@@ -27,15 +30,46 @@ pub enum RunOutcome {
     Interrupted,
 }
 
-fn load(store: &dyn Store, id: &str) -> Result<(crate::store::DatasetMeta, Columns), String> {
-    let meta = store
-        .get_dataset(id)
-        .map_err(|e| e.to_string())?
-        .ok_or_else(|| format!("dataset {id} no longer exists"))?;
-    let cols = store
-        .get_columns(id)
-        .map_err(|e| e.to_string())?
-        .ok_or_else(|| format!("dataset {id} no longer exists"))?;
+/// Why a job cannot be trained; its text is the failed job's stored error.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// The store failed.
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    /// A dataset the job reads was deleted.
+    #[error("dataset {0} no longer exists")]
+    DatasetGone(String),
+    /// The training dataset lacks a signal.
+    #[error("dataset has no {0} column")]
+    NoColumn(&'static str),
+    /// The test dataset lacks a signal.
+    #[error("test dataset has no {0}")]
+    NoTestColumn(&'static str),
+    /// The init or reference job's model cannot be read.
+    #[error(transparent)]
+    JobModel(#[from] JobModelError),
+    /// A network in the spec (architecture or model document) is invalid.
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    /// The data do not fit the criterion.
+    #[error(transparent)]
+    Pipeline(#[from] PipelineError),
+    /// The recorded closed loop cannot be rebuilt.
+    #[error(transparent)]
+    Simulation(#[from] SimulationError),
+    /// The dataset's stored simulation settings do not parse (see [`recorded_loop`]).
+    #[error("{0}")]
+    RecordedLoop(String),
+    /// The optimizer ended on a non-finite cost or parameters.
+    #[error("training diverged: the cost or the parameters are not finite")]
+    Diverged,
+}
+
+/// A dataset's metadata and columns.
+fn load(store: &dyn Store, id: &str) -> Result<(DatasetMeta, Columns), RunError> {
+    let gone = || RunError::DatasetGone(id.to_string());
+    let meta = store.get_dataset(id)?.ok_or_else(gone)?;
+    let cols = store.get_columns(id)?.ok_or_else(gone)?;
     Ok((meta, cols))
 }
 
@@ -70,47 +104,34 @@ pub fn run(
     checkpoints: Checkpoints<'_>,
     mut report: impl FnMut(JobProgress) -> bool,
 ) -> RunOutcome {
-    match run_inner(
-        store,
-        spec,
-        cancel,
-        shutdown,
-        every,
-        checkpoints,
-        &mut report,
-    ) {
+    let mut supervisor = Supervisor::new(cancel, shutdown, every, checkpoints, &mut report);
+    match run_inner(store, spec, &mut supervisor) {
         Ok(outcome) => outcome,
-        Err(reason) => RunOutcome::Failed(reason),
+        Err(reason) => RunOutcome::Failed(reason.to_string()),
     }
 }
 
 /// Builds the initial network of a job (`Job` inits read the earlier job's stored model).
-pub fn initial_network(store: &dyn Store, spec: &JobSpec, ts: f64) -> Result<Network, String> {
+pub fn initial_network(store: &dyn Store, spec: &JobSpec, ts: f64) -> Result<Network, RunError> {
     match &spec.init {
         InitSpec::Random { seed } => {
-            let transform = match &spec.input_transform {
-                Some(m) => InputTransform::Matrix(m.clone()),
-                None => InputTransform::Derivative,
-            };
-            let mut net =
-                Network::new(ts, spec.lags, &transform, &spec.hidden).map_err(|e| e.to_string())?;
+            let mut net = Network::from_architecture(
+                ts,
+                spec.lags,
+                spec.input_transform.as_deref(),
+                &spec.hidden,
+            )?;
             net.randomize(*seed);
             Ok(net)
         }
-        InitSpec::Weights { model } => Network::from_document(model).map_err(|e| e.to_string()),
+        InitSpec::Weights { model } => Ok(Network::from_document(model)?),
         InitSpec::Job { job_id } => stored_model(store, job_id),
     }
 }
 
-/// The model a succeeded job stored.
-pub fn stored_model(store: &dyn Store, job_id: &str) -> Result<Network, String> {
-    let result = store
-        .get_result(job_id)
-        .map_err(|e| e.to_string())?
-        .ok_or_else(|| format!("job {job_id} has no result"))?;
-    let doc: crate::nn::ModelDocument =
-        serde_json::from_value(result["model"].clone()).map_err(|e| e.to_string())?;
-    Network::from_document(&doc).map_err(|e| e.to_string())
+/// The network a succeeded job stored.
+pub fn stored_model(store: &dyn Store, job_id: &str) -> Result<Network, RunError> {
+    Ok(Network::from_document(&succeeded_model(store, job_id)?)?)
 }
 
 /// The closed loop a simulated dataset was recorded on, from its stored settings.
@@ -128,19 +149,16 @@ pub fn recorded_loop(meta: &crate::store::DatasetMeta) -> Result<Option<Simulati
         .map_err(|e| e.to_string())
 }
 
+/// Loads the job's data, trains (resuming from a checkpoint that fits) under the
+/// supervisor's hook, and judges the result.
 fn run_inner(
     store: &dyn Store,
     spec: &JobSpec,
-    cancel: &AtomicBool,
-    shutdown: &AtomicBool,
-    every: Duration,
-    checkpoints: Checkpoints<'_>,
-    report: &mut dyn FnMut(JobProgress) -> bool,
-) -> Result<RunOutcome, String> {
+    supervisor: &mut Supervisor<'_>,
+) -> Result<RunOutcome, RunError> {
     let (meta, cols) = load(store, &spec.dataset_id)?;
-    let u = cols.get("u").ok_or("dataset has no u column")?;
-    let y = cols.get("y").ok_or("dataset has no y column")?;
-    let r = cols.get("r");
+    let column = |name| cols.get(name).ok_or(RunError::NoColumn(name));
+    let (u, y) = (column("u")?, column("y")?);
     let other = match spec
         .instruments
         .as_ref()
@@ -152,17 +170,179 @@ fn run_inner(
     let data = TrainingData {
         u,
         y,
-        r,
+        r: cols.get("r"),
         instrument_y: other.as_ref().and_then(|c| c.get("y")),
     };
     let net = initial_network(store, spec, meta.ts)?;
-    let opts = spec.optimizer;
-    let Checkpoints {
+    let resume = supervisor.start(&net, spec.optimizer.max_iterations);
+    let (trained, rep) = train_from(
+        &net,
         resume,
-        every: save_every,
-        save,
-    } = checkpoints;
-    let resume = resume.and_then(|bytes| match serde_json::from_slice::<Checkpoint>(&bytes) {
+        spec.criterion,
+        spec.instruments.as_ref(),
+        &data,
+        &spec.optimizer,
+        |p, st| supervisor.after_iteration(p, st),
+    )?;
+    let seconds = supervisor.finish(&rep, spec.optimizer.max_iterations);
+    if let Some(stopped) = supervisor.stopped(&rep) {
+        return Ok(stopped);
+    }
+    if !rep.cost_final.is_finite() || trained.params.iter().any(|v| !v.is_finite()) {
+        return Err(RunError::Diverged);
+    }
+    let judging = Judging::load(store, spec, &meta, data.r)?;
+    let metrics = judging.metrics(spec, &net, &trained, &rep, &data, seconds)?;
+    Ok(RunOutcome::Succeeded(Box::new(JobResult {
+        model: trained.to_document(),
+        metrics,
+    })))
+}
+
+/// The optimizer's hook for one run: counts iterations, reports progress at most every
+/// `report_every`, saves a checkpoint every `save_every` and when shutdown stops the run,
+/// and stops the run on cancellation, shutdown or a lost lease.
+struct Supervisor<'a> {
+    cancel: &'a AtomicBool,
+    shutdown: &'a AtomicBool,
+    report: &'a mut (dyn FnMut(JobProgress) -> bool + 'a),
+    report_every: Duration,
+    last_report: Instant,
+    /// The checkpoint an earlier attempt saved, until [`Supervisor::start`] reads it.
+    resume: Option<Vec<u8>>,
+    save: &'a mut (dyn FnMut(&[u8]) -> bool + 'a),
+    save_every: Duration,
+    last_save: Instant,
+    /// Training seconds of the earlier attempts that led to the checkpoint resumed.
+    seconds_before: f64,
+    started: Instant,
+    /// The job was taken away (a write was fenced): the run stops and writes nothing more.
+    fenced: bool,
+}
+
+impl<'a> Supervisor<'a> {
+    fn new<'c: 'a>(
+        cancel: &'a AtomicBool,
+        shutdown: &'a AtomicBool,
+        report_every: Duration,
+        checkpoints: Checkpoints<'c>,
+        report: &'a mut (dyn FnMut(JobProgress) -> bool + 'a),
+    ) -> Self {
+        Self {
+            cancel,
+            shutdown,
+            report,
+            report_every,
+            // The clocks start in `start`.
+            last_report: Instant::now(),
+            resume: checkpoints.resume,
+            save: checkpoints.save,
+            save_every: checkpoints.every,
+            last_save: Instant::now(),
+            seconds_before: 0.0,
+            started: Instant::now(),
+            fenced: false,
+        }
+    }
+
+    /// Starts the clock and reports where training starts; returns the saved state to
+    /// resume from, when there is one that fits `net`.
+    fn start(&mut self, net: &Network, max_iterations: usize) -> Option<LmState> {
+        let resume = self
+            .resume
+            .take()
+            .and_then(|bytes| fitting_checkpoint(&bytes, net));
+        self.seconds_before = resume.as_ref().map_or(0.0, |c| c.seconds);
+        self.started = Instant::now();
+        self.last_report = Instant::now() - self.report_every;
+        self.last_save = Instant::now();
+        (self.report)(JobProgress {
+            iteration: resume.as_ref().map_or(0, |c| c.lm.iterations),
+            max_iterations,
+            cost: resume.as_ref().map(|c| c.lm.cost),
+        });
+        resume.map(|c| c.lm)
+    }
+
+    /// The hook: called after every iteration with the optimizer's state.
+    fn after_iteration(&mut self, p: &Progress, st: &LmState) -> ControlFlow<()> {
+        crate::telemetry::METRICS
+            .lm_iterations
+            .fetch_add(1, Ordering::Relaxed);
+        if self.last_report.elapsed() >= self.report_every {
+            self.last_report = Instant::now();
+            let progress = JobProgress {
+                iteration: p.iteration,
+                max_iterations: p.max_iterations,
+                cost: Some(p.cost),
+            };
+            if !(self.report)(progress) {
+                self.fenced = true;
+                return ControlFlow::Break(());
+            }
+        }
+        let stopping = self.shutdown.load(Ordering::Relaxed);
+        // Saved periodically, and when shutdown stops the run here (it resumes exactly).
+        if (stopping || self.last_save.elapsed() >= self.save_every) && st.termination.is_none() {
+            self.last_save = Instant::now();
+            if !self.save_checkpoint(st) {
+                self.fenced = true;
+                return ControlFlow::Break(());
+            }
+        }
+        if self.cancel.load(Ordering::Relaxed) || stopping {
+            ControlFlow::Break(())
+        } else {
+            ControlFlow::Continue(())
+        }
+    }
+
+    /// Saves the state; false when the job was taken away.
+    fn save_checkpoint(&mut self, st: &LmState) -> bool {
+        let c = Checkpoint {
+            lm: st.clone(),
+            seconds: self.seconds_before + self.started.elapsed().as_secs_f64(),
+        };
+        match serde_json::to_vec(&c) {
+            Ok(bytes) => (self.save)(&bytes),
+            Err(e) => {
+                tracing::error!(error = %e, "checkpoint does not serialize");
+                true
+            }
+        }
+    }
+
+    /// After training: reports the final progress of a run that was not stopped, and books
+    /// the training time. Returns the job's training seconds, earlier attempts included.
+    fn finish(&mut self, rep: &LmReport, max_iterations: usize) -> f64 {
+        if !self.fenced && rep.termination != Termination::Cancelled {
+            self.fenced = !(self.report)(JobProgress {
+                iteration: rep.iterations,
+                max_iterations,
+                cost: Some(rep.cost_final),
+            });
+        }
+        let seconds = self.started.elapsed().as_secs_f64();
+        crate::telemetry::METRICS.add_training_seconds(seconds);
+        self.seconds_before + seconds
+    }
+
+    /// How a run the hook stopped ends: back to the queue at shutdown or when the job was
+    /// taken away, cancelled otherwise. None when the optimizer ended on its own.
+    fn stopped(&self, rep: &LmReport) -> Option<RunOutcome> {
+        if rep.termination != Termination::Cancelled && !self.fenced {
+            None
+        } else if self.shutdown.load(Ordering::Relaxed) || self.fenced {
+            Some(RunOutcome::Interrupted)
+        } else {
+            Some(RunOutcome::Cancelled)
+        }
+    }
+}
+
+/// The checkpoint to resume from, when it parses and fits `net`.
+fn fitting_checkpoint(bytes: &[u8], net: &Network) -> Option<Checkpoint> {
+    match serde_json::from_slice::<Checkpoint>(bytes) {
         Ok(c) if c.lm.params.len() == net.n_params() && c.lm.diag.len() == net.n_params() => {
             tracing::info!(iteration = c.lm.iterations, "resuming from a checkpoint");
             Some(c)
@@ -175,130 +355,85 @@ fn run_inner(
             tracing::warn!(error = %e, "checkpoint does not parse; starting afresh");
             None
         }
-    });
-    let seconds_before = resume.as_ref().map_or(0.0, |c| c.seconds);
-    let started = Instant::now();
-    let mut last_report = Instant::now() - every;
-    let mut last_save = Instant::now();
-    let mut fenced = false;
-    report(JobProgress {
-        iteration: resume.as_ref().map_or(0, |c| c.lm.iterations),
-        max_iterations: opts.max_iterations,
-        cost: resume.as_ref().map(|c| c.lm.cost),
-    });
-    let (trained, rep) = train_from(
-        &net,
-        resume.map(|c| c.lm),
-        spec.criterion,
-        spec.instruments.as_ref(),
-        &data,
-        &opts,
-        |p, st| {
-            crate::telemetry::METRICS
-                .lm_iterations
-                .fetch_add(1, Ordering::Relaxed);
-            if last_report.elapsed() >= every {
-                last_report = Instant::now();
-                if !report(JobProgress {
-                    iteration: p.iteration,
-                    max_iterations: p.max_iterations,
-                    cost: Some(p.cost),
-                }) {
-                    fenced = true;
-                    return ControlFlow::Break(());
-                }
-            }
-            let stopping = shutdown.load(Ordering::Relaxed);
-            // Saved periodically, and when shutdown stops the run here (it resumes exactly).
-            if (stopping || last_save.elapsed() >= save_every) && st.termination.is_none() {
-                last_save = Instant::now();
-                let c = Checkpoint {
-                    lm: st.clone(),
-                    seconds: seconds_before + started.elapsed().as_secs_f64(),
-                };
-                match serde_json::to_vec(&c) {
-                    Ok(bytes) if !save(&bytes) => {
-                        fenced = true;
-                        return ControlFlow::Break(());
-                    }
-                    Ok(_) => {}
-                    Err(e) => tracing::error!(error = %e, "checkpoint does not serialize"),
-                }
-            }
-            if cancel.load(Ordering::Relaxed) || stopping {
-                ControlFlow::Break(())
-            } else {
-                ControlFlow::Continue(())
-            }
-        },
-    )?;
-    if !fenced && rep.termination != Termination::Cancelled {
-        fenced = !report(JobProgress {
-            iteration: rep.iterations,
-            max_iterations: opts.max_iterations,
-            cost: Some(rep.cost_final),
-        });
     }
-    let seconds = started.elapsed().as_secs_f64();
-    crate::telemetry::METRICS.add_training_seconds(seconds);
-    let seconds = seconds_before + seconds;
-    if rep.termination == Termination::Cancelled || fenced {
-        return Ok(if shutdown.load(Ordering::Relaxed) || fenced {
-            RunOutcome::Interrupted
-        } else {
-            RunOutcome::Cancelled
-        });
-    }
-    if !rep.cost_final.is_finite() || trained.params.iter().any(|v| !v.is_finite()) {
-        return Ok(RunOutcome::Failed(
-            "training diverged: the cost or the parameters are not finite".into(),
-        ));
-    }
-    let test = match &spec.test_dataset_id {
-        Some(id) => Some(load(store, id)?.1),
-        None => None,
-    };
-    let test_pair = match &test {
-        Some(c) => Some((
-            c.get("u").ok_or("test dataset has no u")?,
-            c.get("y").ok_or("test dataset has no y")?,
-        )),
-        None => None,
-    };
-    let reference = match (&spec.reference_model, &spec.reference_job_id) {
-        (Some(doc), _) => Some(Network::from_document(doc).map_err(|e| e.to_string())?),
-        (None, Some(job)) => Some(stored_model(store, job)?),
-        _ => None,
-    };
-    let sim = recorded_loop(&meta)?;
-    let loop_parts = match &sim {
-        Some(sim) => {
-            let cl = sim.closed_loop().map_err(|e| e.to_string())?;
-            let reference = match r {
-                Some(r) => r.to_vec(),
-                None => sim.reference().map_err(|e| e.to_string())?,
-            };
-            Some((cl, reference))
+}
+
+/// What a trained job is judged on besides its training data, as its spec names it: a
+/// test set, a reference model, and the closed loop the data was recorded on.
+struct Judging {
+    /// The test dataset's columns (checked to hold u and y).
+    test: Option<Columns>,
+    reference: Option<Network>,
+    /// The recorded loop and its noise-free reference r, m.
+    closed_loop: Option<(ClosedLoop, Vec<f64>)>,
+}
+
+impl Judging {
+    /// Loads them; `r` is the training dataset's reference, when recorded.
+    fn load(
+        store: &dyn Store,
+        spec: &JobSpec,
+        meta: &DatasetMeta,
+        r: Option<&[f64]>,
+    ) -> Result<Self, RunError> {
+        let test = match &spec.test_dataset_id {
+            Some(id) => Some(load(store, id)?.1),
+            None => None,
+        };
+        if let Some(c) = &test {
+            for name in ["u", "y"] {
+                c.get(name).ok_or(RunError::NoTestColumn(name))?;
+            }
         }
-        None => None,
-    };
-    let judges = Judges {
-        test: test_pair,
-        reference: reference.as_ref(),
-        closed_loop: loop_parts.as_ref().map(|(cl, r)| (cl, r.as_slice())),
-    };
-    let m = metrics(
-        &net,
-        &trained,
-        &rep,
-        spec.criterion,
-        spec.instruments.as_ref(),
-        &data,
-        &judges,
-        seconds,
-    )?;
-    Ok(RunOutcome::Succeeded(serde_json::json!({
-        "model": trained.to_document(),
-        "metrics": m,
-    })))
+        let reference = match (&spec.reference_model, &spec.reference_job_id) {
+            (Some(doc), _) => Some(Network::from_document(doc)?),
+            (None, Some(job)) => Some(stored_model(store, job)?),
+            _ => None,
+        };
+        let closed_loop = match recorded_loop(meta).map_err(RunError::RecordedLoop)? {
+            Some(sim) => {
+                let cl = sim.closed_loop()?;
+                let reference = match r {
+                    Some(r) => r.to_vec(),
+                    None => sim.reference()?,
+                };
+                Some((cl, reference))
+            }
+            None => None,
+        };
+        Ok(Self {
+            test,
+            reference,
+            closed_loop,
+        })
+    }
+
+    /// The metrics of the network trained from `start`.
+    fn metrics(
+        &self,
+        spec: &JobSpec,
+        start: &Network,
+        trained: &Network,
+        rep: &LmReport,
+        data: &TrainingData,
+        seconds: f64,
+    ) -> Result<JobMetrics, PipelineError> {
+        let judges = Judges {
+            test: self.test.as_ref().and_then(|c| c.get("u").zip(c.get("y"))),
+            reference: self.reference.as_ref(),
+            closed_loop: self.closed_loop.as_ref().map(|(cl, r)| (cl, r.as_slice())),
+        };
+        let kind = spec.criterion;
+        let instruments = spec.instruments.as_ref();
+        metrics(
+            start,
+            trained,
+            rep,
+            kind,
+            instruments,
+            data,
+            &judges,
+            seconds,
+        )
+    }
 }

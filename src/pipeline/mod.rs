@@ -10,10 +10,24 @@ use crate::control::ClosedLoop;
 use crate::nn::Network;
 use crate::train::metrics::{norm, parameter_distance, residuals, tracking};
 use crate::train::{
-    Criterion, CriterionKind, InstrumentKind, InstrumentSource, Instruments, LeastSquares,
-    LmOptions, LmReport, LmState, Objective, Progress, minimize,
+    Criterion, CriterionError, CriterionKind, InstrumentKind, InstrumentSource, Instruments,
+    LeastSquares, LmOptions, LmReport, LmState, Objective, Progress, minimize,
 };
 use spec::{InstrumentSpec, JobMetrics};
+
+/// Why a job's data cannot be trained on as asked.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PipelineError {
+    /// IV with reference instruments on a dataset without r.
+    #[error("IV needs the reference r in the dataset")]
+    NoReference,
+    /// `dataset_output_lags` without the other realization's y.
+    #[error("dataset_output_lags needs the other dataset's y")]
+    NoInstrumentOutput,
+    /// The criterion does not fit the signals.
+    #[error(transparent)]
+    Criterion(#[from] CriterionError),
+}
 
 /// The signals one training needs, already loaded.
 pub struct TrainingData<'a> {
@@ -44,13 +58,13 @@ pub fn criterion_for(
     instruments: Option<&InstrumentSpec>,
     net: &Network,
     data: &TrainingData,
-) -> Result<Criterion, String> {
+) -> Result<Criterion, PipelineError> {
     Ok(match kind {
         CriterionKind::Ls => Criterion::Ls,
         CriterionKind::Iv => {
             let ins = instruments.cloned().unwrap_or_default();
             let count = ins.lags.unwrap_or(net.n_params());
-            let need_r = || data.r.ok_or("IV needs the reference r in the dataset");
+            let need_r = || data.r.ok_or(PipelineError::NoReference);
             let source = match ins.kind {
                 InstrumentKind::ReferenceLags => InstrumentSource::Lags {
                     signal: need_r()?.to_vec(),
@@ -59,7 +73,7 @@ pub fn criterion_for(
                 InstrumentKind::DatasetOutputLags => InstrumentSource::Lags {
                     signal: data
                         .instrument_y
-                        .ok_or("dataset_output_lags needs the other dataset's y")?
+                        .ok_or(PipelineError::NoInstrumentOutput)?
                         .to_vec(),
                     count,
                 },
@@ -84,7 +98,7 @@ pub fn train(
     data: &TrainingData,
     opts: &LmOptions,
     mut hook: impl FnMut(&Progress) -> ControlFlow<()>,
-) -> Result<(Network, LmReport), String> {
+) -> Result<(Network, LmReport), PipelineError> {
     train_from(net, None, kind, instruments, data, opts, |p, _| hook(p))
 }
 
@@ -99,17 +113,17 @@ pub fn train_from(
     data: &TrainingData,
     opts: &LmOptions,
     hook: impl FnMut(&Progress, &LmState) -> ControlFlow<()>,
-) -> Result<(Network, LmReport), String> {
+) -> Result<(Network, LmReport), PipelineError> {
     let criterion = criterion_for(kind, instruments, net, data)?;
-    let obj = Objective::new(net, data.u, data.y, criterion, 1).map_err(|e| e.to_string())?;
+    let obj = Objective::new(net, data.u, data.y, criterion, 1)?;
     let rep = minimize(&obj, resume, net.params.clone(), opts, hook);
     let mut trained = net.clone();
     trained.params = rep.params.clone();
     Ok((trained, rep))
 }
 
-/// The metrics of SPEC section 3 for a trained model. `start` is the initial network (the
-/// IV instruments of `reference_jacobian` are taken there).
+/// The metrics of a trained model (defined in docs/mathematics.md). `start` is the initial
+/// network (the IV instruments of `reference_jacobian` are taken there).
 #[allow(clippy::too_many_arguments)]
 pub fn metrics(
     start: &Network,
@@ -120,20 +134,13 @@ pub fn metrics(
     data: &TrainingData,
     judges: &Judges,
     seconds: f64,
-) -> Result<JobMetrics, String> {
+) -> Result<JobMetrics, PipelineError> {
     let res = residuals(trained, data.u, data.y);
     let j_ls = norm(&res).powi(2);
     let j_iv = match (kind, data.r) {
-        (CriterionKind::Iv, _) => {
-            let c = criterion_for(kind, instruments, start, data)?;
-            let obj = Objective::new(start, data.u, data.y, c, 1).map_err(|e| e.to_string())?;
-            Some(obj.cost(&trained.params))
-        }
-        (CriterionKind::Ls, Some(_)) => {
-            let c = criterion_for(CriterionKind::Iv, None, start, data)?;
-            let obj = Objective::new(start, data.u, data.y, c, 1).map_err(|e| e.to_string())?;
-            Some(obj.cost(&trained.params))
-        }
+        (CriterionKind::Iv, _) => Some(iv_cost(start, trained, instruments, data)?),
+        // An LS job is judged with the default (reference-lag) instruments when it can be.
+        (CriterionKind::Ls, Some(_)) => Some(iv_cost(start, trained, None, data)?),
         _ => None,
     };
     let test_residual_norm = judges.test.map(|(u, y)| norm(&residuals(trained, u, y)));
@@ -149,7 +156,6 @@ pub fn metrics(
         },
         None => (None, None),
     };
-    let w0_31 = (trained.layers[0].n_out >= 3).then(|| trained.params[trained.w0_index(2, 0)]);
     Ok(JobMetrics {
         criterion: kind,
         iterations: rep.iterations,
@@ -163,8 +169,20 @@ pub fn metrics(
         parameter_distance,
         tracking_error_norm,
         tracking_error_norm_without_feedforward: without,
-        w0_31,
+        w0_31: trained.w0_31(),
         cost_history: rep.cost_history.clone(),
         training_seconds: seconds,
     })
+}
+
+/// The IV criterion `J_IV` at the trained parameters, with the instruments built at `start`.
+fn iv_cost(
+    start: &Network,
+    trained: &Network,
+    instruments: Option<&InstrumentSpec>,
+    data: &TrainingData,
+) -> Result<f64, PipelineError> {
+    let c = criterion_for(CriterionKind::Iv, instruments, start, data)?;
+    let obj = Objective::new(start, data.u, data.y, c, 1)?;
+    Ok(obj.cost(&trained.params))
 }

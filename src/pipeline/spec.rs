@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 use crate::nn::ModelDocument;
 use crate::train::{CriterionKind, InstrumentKind, LmOptions};
 
-/// Instrument choice of an IV job (SPEC section 2).
+/// Instrument choice of an IV job (the instruments are defined in docs/mathematics.md).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct InstrumentSpec {
@@ -125,7 +125,7 @@ pub struct StudyRun {
     pub realization: usize,
 }
 
-/// What a finished job reports (SPEC section 3).
+/// What a finished job reports (the metrics are defined in docs/mathematics.md).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct JobMetrics {
     /// `ls` or `iv`.

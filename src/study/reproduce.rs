@@ -8,11 +8,13 @@ use std::time::Instant;
 
 use rayon::prelude::*;
 
-use super::figures::{Figure, render};
-use super::{Row, StudySpec, Summary, summarize};
-use crate::nn::{InputTransform, Network};
-use crate::pipeline::{Judges, TrainingData, metrics, train};
-use crate::train::CriterionKind;
+use super::figures::{Figure, FigureError, draw};
+use super::{PlannedRun, Row, StudySpec, Summary, summarize};
+use crate::control::LoopSignals;
+use crate::control::simulation::SimulationError;
+use crate::nn::{ModelError, Network};
+use crate::pipeline::{Judges, PipelineError, TrainingData, metrics, train};
+use crate::train::{CriterionKind, LmReport, Progress};
 
 /// What a reproduction produced.
 pub struct Reproduction {
@@ -30,42 +32,58 @@ pub struct Reproduction {
     pub seconds: f64,
 }
 
+/// Why the study cannot be reproduced or its outputs written.
+#[derive(Debug, thiserror::Error)]
+pub enum ReproduceError {
+    /// The study spec is invalid at `field` (a JSON pointer).
+    #[error("{field}: {reason}")]
+    Spec {
+        /// JSON pointer into the spec.
+        field: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A closed-loop simulation cannot run.
+    #[error(transparent)]
+    Simulation(#[from] SimulationError),
+    /// The model architecture is invalid.
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    /// A training cannot be set up on its data.
+    #[error(transparent)]
+    Pipeline(#[from] PipelineError),
+    /// The worker threads cannot be started.
+    #[error(transparent)]
+    Threads(#[from] rayon::ThreadPoolBuildError),
+    /// An output file or folder cannot be written.
+    #[error("{path}: {source}")]
+    Write {
+        /// The folder, or the file's name.
+        path: String,
+        /// The I/O error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A figure cannot be drawn.
+    #[error(transparent)]
+    Figure(#[from] FigureError),
+}
+
 /// Runs the study. `progress(done, total)` is called after each training (phi0 included).
 pub fn run(
     spec: &StudySpec,
     workers: usize,
     progress: impl Fn(usize, usize) + Sync,
-) -> Result<Reproduction, String> {
-    spec.validate().map_err(|(f, r)| format!("{f}: {r}"))?;
+) -> Result<Reproduction, ReproduceError> {
+    spec.validate()
+        .map_err(|(field, reason)| ReproduceError::Spec { field, reason })?;
     let started = Instant::now();
     let clean_spec = spec.simulation_for(0.0, 0);
-    let cl = clean_spec.closed_loop().map_err(|e| e.to_string())?;
-    let clean = clean_spec.run(None).map_err(|e| e.to_string())?;
+    let cl = clean_spec.closed_loop()?;
+    let clean = clean_spec.run(None)?;
     let runs = spec.runs();
     let total = runs.len() + 1;
-    // phi0: LS on the noiseless data from a seeded random init.
-    let mut start = Network::new(
-        clean_spec.ts,
-        spec.model.lags,
-        &InputTransform::Derivative,
-        &spec.model.hidden,
-    )
-    .map_err(|e| e.to_string())?;
-    start.randomize(spec.init_seed());
-    let data = TrainingData {
-        u: &clean.u,
-        y: &clean.y,
-        r: Some(&clean.r),
-        instrument_y: None,
-    };
-    let (phi0, rep0) = train(
-        &start,
-        CriterionKind::Ls,
-        None,
-        &data,
-        &spec.phi0_optimizer,
-        |_| ControlFlow::Continue(()),
-    )?;
+    let (phi0, rep0) = fit_phi0(spec, &clean, clean_spec.ts)?;
     let phi0_seconds = started.elapsed().as_secs_f64();
     let phi0_rms = (rep0.cost_final / (clean.u.len() - spec.model.lags) as f64).sqrt();
     progress(1, total);
@@ -73,43 +91,18 @@ pub fn run(
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(workers.max(1))
         .thread_name(|i| format!("ivnn-study-{i}"))
-        .build()
-        .map_err(|e| e.to_string())?;
+        .build()?;
     let judges = Judges {
         test: Some((&clean.u, &clean.y)),
         reference: Some(&phi0),
         closed_loop: Some((&cl, &clean.r)),
     };
-    let rows: Vec<Result<Row, String>> = pool.install(|| {
+    let rows: Vec<Result<Row, ReproduceError>> = pool.install(|| {
         runs.par_iter()
             .map(|run| {
-                let sim = spec
-                    .simulation_for(run.sigma, spec.noise_seed(run.sigma_index, run.realization));
-                let sig = sim.run(None).map_err(|e| e.to_string())?;
-                let data = TrainingData {
-                    u: &sig.u,
-                    y: &sig.y,
-                    r: Some(&sig.r),
-                    instrument_y: None,
-                };
-                let t = Instant::now();
-                let ins = (run.criterion == CriterionKind::Iv).then_some(&spec.instruments);
-                let (trained, rep) =
-                    train(&phi0, run.criterion, ins, &data, &spec.optimizer, |_| {
-                        ControlFlow::Continue(())
-                    })?;
-                let m = metrics(
-                    &phi0,
-                    &trained,
-                    &rep,
-                    run.criterion,
-                    ins,
-                    &data,
-                    &judges,
-                    t.elapsed().as_secs_f64(),
-                )?;
+                let row = train_run(spec, run, &phi0, &judges)?;
                 progress(done.fetch_add(1, Ordering::Relaxed) + 1, total);
-                Ok(Row::new(run, None, "succeeded", Some(&m)))
+                Ok(row)
             })
             .collect()
     });
@@ -125,20 +118,93 @@ pub fn run(
     })
 }
 
+/// phi0: LS on the noiseless data from a seeded random init.
+fn fit_phi0(
+    spec: &StudySpec,
+    clean: &LoopSignals,
+    ts: f64,
+) -> Result<(Network, LmReport), ReproduceError> {
+    let mut start = Network::from_architecture(ts, spec.model.lags, None, &spec.model.hidden)?;
+    start.randomize(spec.init_seed());
+    let data = TrainingData {
+        u: &clean.u,
+        y: &clean.y,
+        r: Some(&clean.r),
+        instrument_y: None,
+    };
+    let optimizer = &spec.phi0_optimizer;
+    let continue_ = |_: &Progress| ControlFlow::Continue(());
+    Ok(train(
+        &start,
+        CriterionKind::Ls,
+        None,
+        &data,
+        optimizer,
+        continue_,
+    )?)
+}
+
+/// One run of the grid: its noisy realization, trained from phi0 and judged.
+fn train_run(
+    spec: &StudySpec,
+    run: &PlannedRun,
+    phi0: &Network,
+    judges: &Judges,
+) -> Result<Row, ReproduceError> {
+    let sim = spec.simulation_for(run.sigma, spec.noise_seed(run.sigma_index, run.realization));
+    let sig = sim.run(None)?;
+    let data = TrainingData {
+        u: &sig.u,
+        y: &sig.y,
+        r: Some(&sig.r),
+        instrument_y: None,
+    };
+    let t = Instant::now();
+    let ins = (run.criterion == CriterionKind::Iv).then_some(&spec.instruments);
+    let (trained, rep) = train(phi0, run.criterion, ins, &data, &spec.optimizer, |_| {
+        ControlFlow::Continue(())
+    })?;
+    let seconds = t.elapsed().as_secs_f64();
+    let m = metrics(
+        phi0,
+        &trained,
+        &rep,
+        run.criterion,
+        ins,
+        &data,
+        judges,
+        seconds,
+    )?;
+    Ok(Row::new(run, None, "succeeded", Some(&m)))
+}
+
 /// Writes `rows.csv`, `summary.md` and the three SVG figures into `dir`.
-pub fn write_outputs(dir: &Path, spec: &StudySpec, rep: &Reproduction) -> Result<(), String> {
-    std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+pub fn write_outputs(
+    dir: &Path,
+    spec: &StudySpec,
+    rep: &Reproduction,
+) -> Result<(), ReproduceError> {
+    std::fs::create_dir_all(dir).map_err(|source| ReproduceError::Write {
+        path: dir.display().to_string(),
+        source,
+    })?;
     let write = |name: &str, text: &str| {
-        std::fs::write(dir.join(name), text).map_err(|e| format!("{name}: {e}"))
+        std::fs::write(dir.join(name), text).map_err(|source| ReproduceError::Write {
+            path: name.to_string(),
+            source,
+        })
     };
     write("rows.csv", &super::rows_csv(&rep.rows))?;
     write("summary.md", &super::summary_markdown(spec, &rep.summaries))?;
-    let w031 = (rep.phi0.layers[0].n_out >= 3).then(|| rep.phi0.params[rep.phi0.w0_index(2, 0)]);
     for fig in Figure::ALL {
-        let phi0 = if fig == Figure::Parameter { w031 } else { None };
+        let phi0 = if fig == Figure::Parameter {
+            rep.phi0.w0_31()
+        } else {
+            None
+        };
         write(
             &format!("{}.svg", fig.name()),
-            &render(fig, spec, &rep.rows, phi0)?,
+            &draw(fig, spec, &rep.rows, phi0)?,
         )?;
     }
     Ok(())

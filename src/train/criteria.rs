@@ -352,13 +352,7 @@ impl Partial {
     /// Adds one chunk of IV: `s += Z^T e` and with the chunk's Jacobian `A += Z^T J_F`. `z`
     /// holds the first rows of Z (all `l` of them, or all but the constant one, which is
     /// then the row of `ones`).
-    fn add_iv(
-        &mut self,
-        z: MatRef<'_, f64>,
-        ones: &[f64],
-        e: &[f64],
-        jt: Option<MatRef<'_, f64>>,
-    ) {
+    fn add_iv(&mut self, z: MatRef<'_, f64>, ones: &[f64], e: &[f64], jt: Option<MatRef<'_, f64>>) {
         let rows = z.nrows();
         let constant = rows < self.vec.len();
         let ev = col(e);

@@ -283,11 +283,7 @@ impl LmState {
         let trial_cost = obj.cost(&trial);
         self.evaluations += 1;
         let dg: f64 = step.iter().zip(&lin.gradient).map(|(s, g)| s * g).sum();
-        let dd: f64 = step
-            .iter()
-            .zip(&self.diag)
-            .map(|(s, d)| (s * d).powi(2))
-            .sum();
+        let dd = scaled_square(step, &self.diag);
         let predicted = (-dg + self.lambda * dd).max(0.0);
         let actual = self.cost - trial_cost;
         let rho = if predicted > 0.0 {
@@ -295,13 +291,7 @@ impl LmState {
         } else {
             -1.0
         };
-        let xnorm = self
-            .params
-            .iter()
-            .zip(&self.diag)
-            .map(|(a, d)| (a * d).powi(2))
-            .sum::<f64>()
-            .sqrt();
+        let xnorm = scaled_square(&self.params, &self.diag).sqrt();
         let accepted = trial_cost.is_finite() && rho > 1e-4;
         if accepted {
             self.params = trial;
@@ -404,6 +394,11 @@ pub fn minimize(
         }
     };
     st.into_report(termination)
+}
+
+/// `|D v|^2`: the squared norm of `v` in the scaling `D`.
+fn scaled_square(v: &[f64], diag: &[f64]) -> f64 {
+    v.iter().zip(diag).map(|(a, d)| (a * d).powi(2)).sum()
 }
 
 /// D_j = max(D_j, |column j of the residual Jacobian|), floored so that columns the data

@@ -1,5 +1,5 @@
-//! The figures a finished job reports (SPEC section 3), computed from the model and the
-//! data, never from the optimizer's own bookkeeping.
+//! The figures a finished job reports (defined in docs/mathematics.md), computed from the
+//! model and the data, never from the optimizer's own bookkeeping.
 
 use crate::control::ClosedLoop;
 use crate::nn::Network;
