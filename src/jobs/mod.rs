@@ -232,12 +232,11 @@ impl WorkerPool {
                 "writing progress",
             )
         };
-        let (store, shutdown) = (self.store.as_ref(), &self.shutdown);
         runner::run(
-            store,
+            self.store.as_ref(),
             spec,
             cancel,
-            shutdown,
+            &self.shutdown,
             PROGRESS_INTERVAL,
             checkpoints,
             report,
@@ -248,25 +247,17 @@ impl WorkerPool {
     /// queue. False when the job was taken over meanwhile.
     fn write_outcome(&self, job: &JobRecord, outcome: &RunOutcome) -> StoreResult<bool> {
         let (id, attempt) = (job.id.as_str(), job.attempt);
-        match outcome {
-            RunOutcome::Succeeded(r) => {
-                let stored = result::encode(r);
-                let status = JobStatus::Succeeded;
-                self.store
-                    .finish_job(id, attempt, status, Some(&stored), None)
-            }
+        let (status, stored, error) = match outcome {
+            RunOutcome::Succeeded(r) => (JobStatus::Succeeded, Some(result::encode(r)), None),
             RunOutcome::Failed(reason) => {
                 tracing::warn!(%reason, "training failed");
-                let status = JobStatus::Failed;
-                self.store
-                    .finish_job(id, attempt, status, None, Some(reason))
+                (JobStatus::Failed, None, Some(reason.as_str()))
             }
-            RunOutcome::Cancelled => {
-                let status = JobStatus::Cancelled;
-                self.store.finish_job(id, attempt, status, None, None)
-            }
-            RunOutcome::Interrupted => self.store.release_job(id, attempt),
-        }
+            RunOutcome::Cancelled => (JobStatus::Cancelled, None, None),
+            RunOutcome::Interrupted => return self.store.release_job(id, attempt),
+        };
+        self.store
+            .finish_job(id, attempt, status, stored.as_ref(), error)
     }
 }
 
