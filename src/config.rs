@@ -3,7 +3,7 @@
 use std::net::SocketAddr;
 use std::path::PathBuf;
 
-/// How the service runs (SPEC section 6).
+/// How the service runs; every flag has an `IVNN_*` environment variable.
 #[derive(Debug, Clone, clap::Args)]
 pub struct Config {
     /// Address to listen on.

@@ -2,10 +2,13 @@
 //! squares or by the instrumental-variable criterion of Kon, Heertjes and Oomen (IVNN).
 //!
 //! The science lives in [`control`] (plant, planner, closed loop), [`nn`] (the network and
-//! its JSON form) and [`train`] (criteria, Levenberg–Marquardt, metrics).
+//! its JSON form) and [`train`] (criteria, Levenberg–Marquardt, metrics). [`domain`] turns
+//! requests into what the science runs (job specs, study plans, simulated datasets), for
+//! [`http`] and the command line alike.
 
 pub mod config;
 pub mod control;
+pub mod domain;
 pub mod http;
 pub mod jobs;
 pub mod nn;

@@ -64,21 +64,26 @@ fn main() -> ExitCode {
             let workers = workers.unwrap_or_else(|| cli.config.worker_count());
             reproduce(quick, &out, workers, seed)
         }
-        Command::Simulate { sigma, seed } => {
-            let mut spec = ivnn::control::simulation::SimulationSpec::default();
-            spec.disturbance.sigma = sigma;
-            spec.seed = seed;
-            match spec.run(None) {
-                Ok(sig) => {
-                    let e: f64 = sig.r.iter().zip(&sig.y).map(|(r, y)| (r - y).powi(2)).sum();
-                    println!("N = {}, ||r - y|| = {:.6e} m", sig.r.len(), e.sqrt());
-                    ExitCode::SUCCESS
-                }
-                Err(e) => {
-                    eprintln!("error: {e}");
-                    ExitCode::from(2)
-                }
-            }
+        Command::Simulate { sigma, seed } => simulate(sigma, seed),
+    }
+}
+
+/// `ivnn simulate`: the paper's experiment at noise level `sigma` (N), checked and run by
+/// the domain layer as `POST /v1/simulations` would, without storing it.
+fn simulate(sigma: f64, seed: u64) -> ExitCode {
+    use ivnn::domain::simulations::{Experiment, tracking_error_norm};
+    let mut spec = ivnn::control::simulation::SimulationSpec::default();
+    spec.disturbance.sigma = sigma;
+    spec.seed = seed;
+    match Experiment::new(spec).and_then(|e| e.run(None)) {
+        Ok(sig) => {
+            let e = tracking_error_norm(&sig);
+            println!("N = {}, ||r - y|| = {e:.6e} m", sig.r.len());
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(2)
         }
     }
 }

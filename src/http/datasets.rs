@@ -1,23 +1,21 @@
 //! `/v1/datasets`: upload (JSON or CSV), list, metadata (arrays on request), delete.
 
+use axum::Json;
 use axum::extract::{Path, Request, State};
 use axum::http::{StatusCode, header};
 use axum::response::{IntoResponse, Response};
-use axum::routing::get;
-use axum::{Json, Router};
 use serde::Deserialize;
 
 use super::error::{ApiError, FieldError};
 use super::extract::{BodyLimit, QueryParams, body_bytes, decode_json, media_type};
+use super::routes::{Routes, get};
 use super::{AppState, Page, PageQuery, WriteGate, blocking};
-use crate::store::{Columns, DatasetMeta, DatasetSource, DeleteOutcome, NewDataset};
-
-/// Most samples per dataset column (10 million: 2.8 h at 1 kHz, 80 MB per column).
-pub const MAX_SAMPLES: usize = 10_000_000;
+use crate::domain::datasets::{MAX_SAMPLES, check_ts, ts_from_t, upload as new_upload};
+use crate::store::{Columns, DatasetMeta, DeleteOutcome};
 
 /// The routes of this resource.
-pub fn router() -> Router<AppState> {
-    Router::new()
+pub fn routes() -> Routes {
+    Routes::new()
         .route("/v1/datasets", get(list).post(upload))
         .route("/v1/datasets/{id}", get(show).delete(remove))
 }
@@ -43,56 +41,8 @@ struct UploadQuery {
     name: Option<String>,
 }
 
-/// Checks signals of a dataset: equal lengths, finite, within the limits.
-pub fn validate_columns(ts: f64, columns: &Columns) -> Result<(), ApiError> {
-    let mut errors = Vec::new();
-    if !(ts.is_finite() && ts > 0.0) {
-        errors.push(FieldError {
-            field: "/ts".into(),
-            reason: "sample time must be positive and finite (s)".into(),
-        });
-    }
-    let n = columns.first().map_or(0, |c| c.1.len());
-    for (name, data) in columns.iter() {
-        if data.len() != n {
-            errors.push(FieldError {
-                field: format!("/{name}"),
-                reason: format!("has {} samples, {} has {n}", data.len(), columns[0].0),
-            });
-        }
-        if data.len() > MAX_SAMPLES {
-            errors.push(FieldError {
-                field: format!("/{name}"),
-                reason: format!("has {} samples, at most {MAX_SAMPLES} allowed", data.len()),
-            });
-        }
-        if let Some(i) = data.iter().position(|v| !v.is_finite()) {
-            errors.push(FieldError {
-                field: format!("/{name}/{i}"),
-                reason: "must be a finite number".into(),
-            });
-        }
-    }
-    if n < 3 {
-        errors.push(FieldError {
-            field: "/u".into(),
-            reason: format!("a dataset needs at least 3 samples, got {n}"),
-        });
-    }
-    if errors.is_empty() {
-        Ok(())
-    } else {
-        Err(ApiError::Validation(errors))
-    }
-}
-
 fn parse_csv(bytes: &[u8]) -> Result<Columns, ApiError> {
-    let bad = |reason: String| {
-        ApiError::Malformed(FieldError {
-            field: String::new(),
-            reason,
-        })
-    };
+    let bad = |reason: String| ApiError::Malformed(FieldError::new("", reason));
     let mut rdr = csv::ReaderBuilder::new()
         .trim(csv::Trim::All)
         .from_reader(bytes);
@@ -156,39 +106,14 @@ fn parse_csv(bytes: &[u8]) -> Result<Columns, ApiError> {
     Ok(Columns(cols))
 }
 
-/// Sample time from a `t` column: its mean step, which must be uniform to 1e-6 relative.
-fn ts_from_t(t: &[f64]) -> Result<f64, ApiError> {
-    if t.len() < 2 {
-        return Err(ApiError::field("/t", "needs at least 2 samples to give ts"));
-    }
-    let ts = (t[t.len() - 1] - t[0]) / (t.len() - 1) as f64;
-    for (i, w) in t.windows(2).enumerate() {
-        if ((w[1] - w[0]) - ts).abs() > 1e-6 * ts.abs() {
-            return Err(ApiError::field(
-                format!("/t/{}", i + 1),
-                format!(
-                    "time steps must be uniform; step {} differs from the mean {ts}",
-                    w[1] - w[0]
-                ),
-            ));
-        }
-    }
-    Ok(ts)
-}
-
 async fn upload(
     State(app): State<AppState>,
     gate: WriteGate,
     QueryParams(q): QueryParams<UploadQuery>,
     req: Request,
 ) -> Result<Response, ApiError> {
-    if let Some(ts) = q.ts
-        && !(ts.is_finite() && ts > 0.0)
-    {
-        return Err(ApiError::field(
-            "/ts",
-            "sample time must be positive and finite (s)",
-        ));
+    if let Some(ts) = q.ts {
+        check_ts(ts)?;
     }
     let limit = req
         .extensions()
@@ -197,35 +122,8 @@ async fn upload(
     let media = media_type(&req);
     let bytes = body_bytes(req, limit).await?;
     let (ts, name, columns) = match media.as_deref() {
-        Some("application/json") => {
-            let body: UploadJson = decode_json(&bytes)?;
-            let mut cols = vec![("u".to_string(), body.u), ("y".to_string(), body.y)];
-            if let Some(r) = body.r {
-                cols.push(("r".to_string(), r));
-            }
-            (body.ts, body.name, Columns(cols))
-        }
-        Some("text/csv") => {
-            let mut cols = parse_csv(&bytes)?;
-            let t = cols
-                .iter()
-                .position(|c| c.0 == "t")
-                .map(|i| cols.0.remove(i).1);
-            let ts = match (q.ts, t) {
-                (Some(ts), _) => ts,
-                (None, Some(t)) => ts_from_t(&t)?,
-                (None, None) => {
-                    return Err(ApiError::field(
-                        "/ts",
-                        "give the sample time as ?ts=SECONDS or a t column",
-                    ));
-                }
-            };
-            // Store in the canonical order u, y, r.
-            cols.0
-                .sort_by_key(|c| ["u", "y", "r"].iter().position(|n| *n == c.0));
-            (ts, q.name, cols)
-        }
+        Some("application/json") => from_json(&bytes)?,
+        Some("text/csv") => from_csv(&bytes, q)?,
         other => {
             return Err(ApiError::MediaType(format!(
                 "expected application/json or text/csv, got {}",
@@ -233,19 +131,44 @@ async fn upload(
             )));
         }
     };
-    validate_columns(ts, &columns)?;
+    let ds = new_upload(ts, name, columns)?;
     gate.enter_or_timeout()?;
-    let meta = blocking(move || {
-        app.store.insert_dataset(NewDataset {
-            name,
-            ts,
-            source: DatasetSource::Upload,
-            simulation: None,
-            columns,
-        })
-    })
-    .await?;
+    let meta = blocking(move || app.store.insert_dataset(ds)).await?;
     Ok(created(&meta))
+}
+
+/// Sample time (s), name and columns of a JSON upload.
+fn from_json(bytes: &[u8]) -> Result<(f64, Option<String>, Columns), ApiError> {
+    let body: UploadJson = decode_json(bytes)?;
+    let mut cols = vec![("u".to_string(), body.u), ("y".to_string(), body.y)];
+    if let Some(r) = body.r {
+        cols.push(("r".to_string(), r));
+    }
+    Ok((body.ts, body.name, Columns(cols)))
+}
+
+/// Sample time (s, from the query or a `t` column), name and columns (u, y, r) of a CSV
+/// upload.
+fn from_csv(bytes: &[u8], q: UploadQuery) -> Result<(f64, Option<String>, Columns), ApiError> {
+    let mut cols = parse_csv(bytes)?;
+    let t = cols
+        .iter()
+        .position(|c| c.0 == "t")
+        .map(|i| cols.0.remove(i).1);
+    let ts = match (q.ts, t) {
+        (Some(ts), _) => ts,
+        (None, Some(t)) => ts_from_t(&t)?,
+        (None, None) => {
+            return Err(ApiError::field(
+                "/ts",
+                "give the sample time as ?ts=SECONDS or a t column",
+            ));
+        }
+    };
+    // Store in the canonical order u, y, r.
+    cols.0
+        .sort_by_key(|c| ["u", "y", "r"].iter().position(|n| *n == c.0));
+    Ok((ts, q.name, cols))
 }
 
 /// `201 Created` with the dataset and its Location.
@@ -301,7 +224,7 @@ async fn show(
     let meta = blocking(move || store.get_dataset(&key))
         .await?
         .ok_or_else(|| ApiError::NotFound(format!("dataset {id}")))?;
-    let mut value = serde_json::to_value(&meta).map_err(|e| ApiError::Internal(e.to_string()))?;
+    let mut value = serde_json::to_value(&meta).map_err(ApiError::internal)?;
     if with_data {
         let cols = blocking(move || app.store.get_columns(&id))
             .await?

@@ -12,6 +12,7 @@ use sha2::{Digest, Sha256};
 
 use super::error::ApiError;
 use super::{AppState, blocking};
+use crate::domain::Context;
 use crate::store::{IdempotencyState, StoredResponse};
 
 /// The request header.
@@ -66,7 +67,7 @@ pub async fn idempotency(State(app): State<AppState>, req: Request, next: Next) 
     let task = tokio::spawn(keyed(app, key, scope, digest, parts, bytes, next));
     match task.await {
         Ok(resp) => resp,
-        Err(e) => ApiError::Internal(format!("idempotent request failed: {e}")).into_response(),
+        Err(e) => ApiError::internal(Context::new("idempotent request failed", e)).into_response(),
     }
 }
 
@@ -108,7 +109,9 @@ async fn keyed(
             let (rparts, rbody) = resp.into_parts();
             let rbytes = match to_bytes(rbody, usize::MAX).await {
                 Ok(b) => b,
-                Err(e) => return ApiError::Internal(format!("response body: {e}")).into_response(),
+                Err(e) => {
+                    return ApiError::internal(Context::new("response body", e)).into_response();
+                }
             };
             let stored = StoredResponse {
                 status: rparts.status.as_u16(),

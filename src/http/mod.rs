@@ -1,5 +1,7 @@
-//! The HTTP API (SPEC section 5): one module per resource, problem+json errors, and the
-//! middleware stack (tracing, request ids, body limit, timeouts, auth, request metrics).
+//! The HTTP API (its contract is `openapi/openapi.yaml`): one module per resource, each
+//! converting a request, calling the domain layer ([`crate::domain`]) and answering;
+//! problem+json errors; the route table; and the middleware stack (tracing, request ids,
+//! body limit, timeouts, auth, request metrics).
 
 pub mod datasets;
 pub mod error;
@@ -7,6 +9,7 @@ pub mod extract;
 pub mod idempotency;
 pub mod jobs;
 pub mod models;
+pub mod routes;
 pub mod server;
 pub mod simulations;
 pub mod studies;
@@ -15,20 +18,21 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use axum::extract::{DefaultBodyLimit, MatchedPath, Request, State};
-use axum::http::{HeaderName, StatusCode, header};
+use axum::http::{HeaderName, Method, StatusCode, header};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
-use axum::routing::get;
 use axum::{Json, Router};
 use serde::{Deserialize, Serialize};
 use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
 use tower_http::trace::TraceLayer;
 
 use crate::config::Config;
+use crate::domain::Context;
 use crate::jobs::WorkerPool;
-use crate::store::Store;
+use crate::store::{Batch, NewBatch, Store};
 use error::ApiError;
 use extract::BodyLimit;
+use routes::{Routes, get};
 
 /// The hand-written OpenAPI document, served at `/openapi.yaml`.
 pub const OPENAPI_YAML: &str = include_str!("../../openapi/openapi.yaml");
@@ -46,15 +50,6 @@ pub struct AppState {
     pub shutdown: tokio::sync::watch::Receiver<bool>,
 }
 
-/// Jobs waiting for a worker (what `--max-queue` bounds).
-pub fn queued_jobs(store: &dyn Store) -> Result<usize, ApiError> {
-    Ok(store
-        .count_jobs()?
-        .into_iter()
-        .find(|(s, _)| *s == crate::store::JobStatus::Queued)
-        .map_or(0, |(_, n)| n as usize))
-}
-
 /// Runs a blocking store or compute call off the async runtime's threads.
 pub async fn blocking<T, E>(
     f: impl FnOnce() -> Result<T, E> + Send + 'static,
@@ -66,7 +61,7 @@ where
 {
     match tokio::task::spawn_blocking(f).await {
         Ok(r) => r.map_err(ApiError::from),
-        Err(e) => Err(ApiError::Internal(format!("blocking task failed: {e}"))),
+        Err(e) => Err(ApiError::internal(Context::new("blocking task failed", e))),
     }
 }
 
@@ -140,6 +135,12 @@ impl WriteGate {
         } else {
             Err(self.closed())
         }
+    }
+
+    /// Writes a planned batch once the gate lets it (blocking: call it off the runtime).
+    pub fn write_batch(&self, store: &dyn Store, batch: NewBatch) -> Result<Batch, ApiError> {
+        self.enter_or_timeout()?;
+        Ok(store.write_batch(batch)?)
     }
 }
 
@@ -274,16 +275,39 @@ impl<T> Page<T> {
     }
 }
 
+/// The routes under the request timeout and the Idempotency-Key layer.
+fn timed_routes() -> Routes {
+    datasets::routes()
+        .merge(simulations::routes())
+        .merge(jobs::routes())
+        .merge(models::routes())
+        .merge(studies::routes())
+}
+
+/// The routes open without a token.
+fn open_routes() -> Routes {
+    Routes::new()
+        .route("/healthz", get(healthz))
+        .route("/readyz", get(readyz))
+        .route("/metrics", get(metrics))
+        .route("/openapi.yaml", get(openapi))
+}
+
+/// Every (method, path) [`app`] mounts, from the same route table (for the OpenAPI suite,
+/// which checks that the document describes exactly these).
+pub fn mounted_routes() -> Vec<(Method, &'static str)> {
+    [timed_routes(), jobs::stream_routes(), open_routes()]
+        .into_iter()
+        .flat_map(Routes::into_mounted)
+        .collect()
+}
+
 /// The whole application: routes and middleware.
 pub fn app(state: AppState) -> Router {
     let limit = state.config.max_body_bytes;
     let timeout = Duration::from_secs(state.config.request_timeout);
-    let api = Router::new()
-        .merge(datasets::router())
-        .merge(simulations::router())
-        .merge(jobs::router())
-        .merge(models::router())
-        .merge(studies::router())
+    let api = timed_routes()
+        .into_router()
         .route_layer(middleware::from_fn_with_state(
             state.clone(),
             idempotency::idempotency,
@@ -292,17 +316,12 @@ pub fn app(state: AppState) -> Router {
         .route_layer(middleware::from_fn(move |req: Request, next: Next| {
             request_timeout(timeout, req, next)
         }))
-        .merge(jobs::stream_router())
+        .merge(jobs::stream_routes().into_router())
         .route_layer(middleware::from_fn_with_state(state.clone(), require_token));
-    let open = Router::new()
-        .route("/healthz", get(healthz))
-        .route("/readyz", get(readyz))
-        .route("/metrics", get(metrics))
-        .route("/openapi.yaml", get(openapi));
     let request_id = HeaderName::from_static("x-request-id");
     Router::new()
         .merge(api)
-        .merge(open)
+        .merge(open_routes().into_router())
         .fallback(not_found)
         .method_not_allowed_fallback(method_not_allowed)
         .with_state(state)
@@ -394,4 +413,89 @@ async fn metrics(State(app): State<AppState>) -> Result<Response, ApiError> {
 
 async fn openapi() -> Response {
     ([(header::CONTENT_TYPE, "application/yaml")], OPENAPI_YAML).into_response()
+}
+
+#[cfg(test)]
+mod tests {
+    use std::sync::Arc;
+
+    use axum::body::{Body, to_bytes};
+    use axum::http::Request;
+    use clap::Parser;
+    use tower::ServiceExt;
+
+    use super::*;
+
+    #[derive(Parser)]
+    struct Flags {
+        #[command(flatten)]
+        config: Config,
+    }
+
+    /// A path of the table with every `{param}` filled in.
+    fn concrete(path: &str) -> String {
+        path.split('/')
+            .map(|s| if s.starts_with('{') { "x" } else { s })
+            .collect::<Vec<_>>()
+            .join("/")
+    }
+
+    /// The status of `method path` through the whole app, and whether the router's
+    /// fallback (no such route) answered it.
+    async fn answer(app: &Router, method: &Method, path: &str) -> (StatusCode, bool) {
+        let req = Request::builder()
+            .method(method)
+            .uri(path)
+            .body(Body::empty())
+            .unwrap();
+        let resp = app.clone().oneshot(req).await.unwrap();
+        let status = resp.status();
+        let body = to_bytes(resp.into_body(), usize::MAX).await.unwrap();
+        let detail = serde_json::from_slice::<serde_json::Value>(&body)
+            .ok()
+            .and_then(|v| v["detail"].as_str().map(str::to_string))
+            .unwrap_or_default();
+        (status, detail.starts_with("route "))
+    }
+
+    #[tokio::test]
+    async fn every_listed_route_is_mounted() {
+        let dir = std::env::temp_dir().join(format!("ivnn-routes-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let store: Arc<dyn Store> =
+            Arc::new(crate::store::sqlite::SqliteStore::open(&dir).unwrap());
+        let pool = WorkerPool::start(Arc::clone(&store), 1);
+        let (_tx, rx) = tokio::sync::watch::channel(false);
+        let data_dir = dir.display().to_string();
+        let config = Flags::parse_from(["ivnn", "--data-dir", &data_dir]).config;
+        let app = app(AppState {
+            store,
+            pool: Arc::clone(&pool),
+            config: Arc::new(config),
+            shutdown: rx,
+        });
+        let routes = mounted_routes();
+        assert!(routes.len() >= 15, "{routes:?}");
+        let mut seen = std::collections::HashSet::new();
+        for (method, path) in &routes {
+            assert!(
+                seen.insert((method.clone(), *path)),
+                "{method} {path} twice"
+            );
+            let (status, fallback) = answer(&app, method, &concrete(path)).await;
+            assert!(
+                status != StatusCode::METHOD_NOT_ALLOWED && !fallback,
+                "{method} {path}: {status}"
+            );
+        }
+        // The check can fail: what is not in the table is answered by the fallbacks.
+        assert_eq!(
+            answer(&app, &Method::GET, "/v1/nothing").await,
+            (StatusCode::NOT_FOUND, true)
+        );
+        let (status, _) = answer(&app, &Method::PUT, "/v1/jobs").await;
+        assert_eq!(status, StatusCode::METHOD_NOT_ALLOWED);
+        pool.shutdown();
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

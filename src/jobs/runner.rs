@@ -115,17 +115,7 @@ pub fn stored_model(store: &dyn Store, job_id: &str) -> Result<Network, String> 
 
 /// The closed loop a simulated dataset was recorded on, from its stored settings.
 pub fn recorded_loop(meta: &crate::store::DatasetMeta) -> Result<Option<SimulationSpec>, String> {
-    let Some(sim) = &meta.simulation else {
-        return Ok(None);
-    };
-    let mut sim = sim.clone();
-    // The feedforward used while recording is not part of the loop itself.
-    if let Some(o) = sim.as_object_mut() {
-        o.remove("feedforward");
-    }
-    serde_json::from_value(sim)
-        .map(Some)
-        .map_err(|e| e.to_string())
+    Ok(meta.simulation.as_ref().map(|s| s.spec.clone()))
 }
 
 fn run_inner(

@@ -47,7 +47,7 @@ pub struct DatasetMeta {
     pub source: DatasetSource,
     /// The simulation settings used, for simulated datasets.
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub simulation: Option<serde_json::Value>,
+    pub simulation: Option<RecordedSimulation>,
     /// RFC 3339 UTC.
     pub created_at: String,
 }
@@ -62,9 +62,46 @@ pub struct NewDataset {
     /// Upload or simulation.
     pub source: DatasetSource,
     /// Simulation settings.
-    pub simulation: Option<serde_json::Value>,
+    pub simulation: Option<RecordedSimulation>,
     /// Named columns, all of the same length.
     pub columns: Columns,
+}
+
+/// The settings a simulated dataset was recorded with: the experiment (its closed loop is
+/// what the tracking metrics replay) and the feedforward applied while recording, which is
+/// not part of the loop.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RecordedSimulation {
+    /// The experiment.
+    #[serde(flatten)]
+    pub spec: crate::control::simulation::SimulationSpec,
+    /// The feedforward applied, if any.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub feedforward: Option<FeedforwardRecord>,
+}
+
+/// Which feedforward a simulation applied.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum FeedforwardRecord {
+    /// The model of this job.
+    Job {
+        /// The job's id.
+        job_id: String,
+    },
+    /// A model document given in the request (not kept).
+    Inline {
+        /// Always [`InlineModel::GivenInline`].
+        model: InlineModel,
+    },
+}
+
+/// The record of an inline model: only that there was one.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum InlineModel {
+    /// Stored as `"given inline"`.
+    #[serde(rename = "given inline")]
+    GivenInline,
 }
 
 /// Life cycle of a job.

@@ -1,0 +1,85 @@
+//! Uploaded datasets: the checks a dataset's signals must pass before they are stored.
+
+use super::{DomainError, FieldErrors};
+use crate::store::{Columns, DatasetSource, NewDataset};
+
+/// Most samples per dataset column (10 million: 2.8 h at 1 kHz, 80 MB per column).
+pub const MAX_SAMPLES: usize = 10_000_000;
+
+/// An uploaded dataset ready to store, once its sample time `ts` (s) and its columns
+/// pass [`validate_columns`].
+pub fn upload(ts: f64, name: Option<String>, columns: Columns) -> Result<NewDataset, DomainError> {
+    validate_columns(ts, &columns)?;
+    Ok(NewDataset {
+        name,
+        ts,
+        source: DatasetSource::Upload,
+        simulation: None,
+        columns,
+    })
+}
+
+/// Checks a sample time given on its own (s): positive and finite.
+pub fn check_ts(ts: f64) -> Result<(), DomainError> {
+    if ts.is_finite() && ts > 0.0 {
+        Ok(())
+    } else {
+        Err(DomainError::field(
+            "/ts",
+            "sample time must be positive and finite (s)",
+        ))
+    }
+}
+
+/// Checks signals of a dataset: equal lengths, finite, within the limits; every problem
+/// is reported.
+pub fn validate_columns(ts: f64, columns: &Columns) -> Result<(), DomainError> {
+    let mut errors = FieldErrors::default();
+    errors.gather(check_ts(ts))?;
+    let n = columns.samples();
+    for (name, data) in columns.iter() {
+        if data.len() != n {
+            errors.push(
+                format!("/{name}"),
+                format!("has {} samples, {} has {n}", data.len(), columns[0].0),
+            );
+        }
+        if data.len() > MAX_SAMPLES {
+            errors.push(
+                format!("/{name}"),
+                format!("has {} samples, at most {MAX_SAMPLES} allowed", data.len()),
+            );
+        }
+        if let Some(i) = data.iter().position(|v| !v.is_finite()) {
+            errors.push(format!("/{name}/{i}"), "must be a finite number");
+        }
+    }
+    if n < 3 {
+        errors.push("/u", format!("a dataset needs at least 3 samples, got {n}"));
+    }
+    errors.finish()
+}
+
+/// Sample time (s) from a `t` column: its mean step, which must be uniform to 1e-6
+/// relative.
+pub fn ts_from_t(t: &[f64]) -> Result<f64, DomainError> {
+    if t.len() < 2 {
+        return Err(DomainError::field(
+            "/t",
+            "needs at least 2 samples to give ts",
+        ));
+    }
+    let ts = (t[t.len() - 1] - t[0]) / (t.len() - 1) as f64;
+    for (i, w) in t.windows(2).enumerate() {
+        if ((w[1] - w[0]) - ts).abs() > 1e-6 * ts.abs() {
+            return Err(DomainError::field(
+                format!("/t/{}", i + 1),
+                format!(
+                    "time steps must be uniform; step {} differs from the mean {ts}",
+                    w[1] - w[0]
+                ),
+            ));
+        }
+    }
+    Ok(ts)
+}

@@ -1,0 +1,475 @@
+//! Training jobs: a request (training data, start, criterion and instruments, optimizer,
+//! judges) resolved and checked against the store into a self-contained [`JobSpec`], and
+//! the write batch that enqueues it.
+
+use serde::Deserialize;
+
+use super::models::{ModelRef, network_from, succeeded_model};
+use super::simulations::{SimulationRequest, simulate};
+use super::{DomainError, FieldErrors, queued_jobs};
+use crate::nn::{InputTransform, ModelDocument, Network};
+use crate::pipeline::spec::{InitSpec, InstrumentSpec, JobSpec};
+use crate::store::{NewBatch, NewDataset, NewJob, Store, new_id};
+use crate::train::{CriterionKind, InstrumentKind, LmOptions};
+
+/// Network architecture of a job trained from random init.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelRequest {
+    /// Delay-line lags p.
+    #[serde(default = "default_lags")]
+    pub lags: usize,
+    /// Hidden layer sizes.
+    #[serde(default = "default_hidden")]
+    pub hidden: Vec<usize>,
+    /// `"derivative"` (the default) or a (lags+1) x (lags+1) matrix, row-major.
+    #[serde(default)]
+    pub input_transform: Option<TransformRequest>,
+}
+
+fn default_lags() -> usize {
+    2
+}
+fn default_hidden() -> Vec<usize> {
+    vec![10, 10]
+}
+
+impl Default for ModelRequest {
+    fn default() -> Self {
+        Self {
+            lags: default_lags(),
+            hidden: default_hidden(),
+            input_transform: None,
+        }
+    }
+}
+
+/// An input transform by name or as a matrix.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(untagged)]
+pub enum TransformRequest {
+    /// A named transform (only `"derivative"`).
+    Named(String),
+    /// Rows of the matrix.
+    Matrix(Vec<Vec<f64>>),
+}
+
+/// Where training starts.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase", deny_unknown_fields)]
+pub enum InitRequest {
+    /// Glorot-uniform from a seed.
+    Random {
+        /// Seed of the stream.
+        #[serde(default)]
+        seed: u64,
+    },
+    /// The model of a succeeded job.
+    Job {
+        /// The job.
+        job_id: String,
+    },
+    /// Given weights.
+    Weights {
+        /// The model document (docs/model-format.md).
+        model: Box<ModelDocument>,
+    },
+}
+
+/// `POST /v1/jobs`: what to train, on what, and how to judge it.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JobRequest {
+    /// A stored training dataset (or give `simulation`).
+    #[serde(default)]
+    pub dataset_id: Option<String>,
+    /// A simulation to run and store as the training dataset.
+    #[serde(default)]
+    pub simulation: Option<SimulationRequest>,
+    /// LS or IV.
+    pub criterion: CriterionKind,
+    /// IV instruments.
+    #[serde(default)]
+    pub instruments: Option<InstrumentSpec>,
+    /// Architecture, for a random init.
+    #[serde(default)]
+    pub model: Option<ModelRequest>,
+    /// Starting point (random with seed 0 by default).
+    #[serde(default)]
+    pub init: Option<InitRequest>,
+    /// Optimizer settings.
+    #[serde(default)]
+    pub optimizer: Option<LmOptions>,
+    /// Dataset for `test_residual_norm`.
+    #[serde(default)]
+    pub test_dataset_id: Option<String>,
+    /// Model for `parameter_distance`.
+    #[serde(default)]
+    pub reference_model: Option<ModelRef>,
+}
+
+/// A checked job request: the spec, and the dataset of an inline simulation that must be
+/// stored with it (the spec's `dataset_id` is then still empty).
+#[derive(Debug)]
+pub struct ResolvedJob {
+    /// The job as a worker will run it.
+    pub spec: JobSpec,
+    /// The simulated training dataset, not yet stored.
+    pub simulated: Option<NewDataset>,
+}
+
+/// The write batch of one job request: a cheap early refusal when the queue is full, the
+/// request resolved ([`resolve_job`]), and its inline simulation's dataset and the job
+/// written together. The batch re-checks the queue inside its transaction.
+pub fn plan_job(
+    store: &dyn Store,
+    req: JobRequest,
+    max_queue: usize,
+) -> Result<NewBatch, DomainError> {
+    let queued = queued_jobs(store)?;
+    if queued >= max_queue {
+        return Err(DomainError::QueueFull {
+            queued,
+            adding: 1,
+            max_queue,
+        });
+    }
+    let ResolvedJob {
+        mut spec,
+        simulated,
+    } = resolve_job(store, req)?;
+    let mut batch = NewBatch {
+        max_queued: Some(max_queue),
+        ..NewBatch::default()
+    };
+    if let Some(ds) = simulated {
+        spec.dataset_id = new_id("ds");
+        batch.datasets.push((spec.dataset_id.clone(), ds));
+    }
+    batch
+        .jobs
+        .push((new_id("job"), new_job(&spec, None, None)?));
+    Ok(batch)
+}
+
+/// The store record that enqueues a job spec: after the job `depends_on` succeeds, and as
+/// part of a study when given.
+pub fn new_job(
+    spec: &JobSpec,
+    depends_on: Option<String>,
+    study_id: Option<String>,
+) -> Result<NewJob, DomainError> {
+    Ok(NewJob {
+        criterion: spec.criterion,
+        dataset_id: spec.dataset_id.clone(),
+        uses: spec.datasets(),
+        spec: serde_json::to_value(spec)?,
+        max_iterations: spec.optimizer.max_iterations,
+        depends_on,
+        study_id,
+    })
+}
+
+/// What validation needs to know of a dataset.
+struct DatasetFacts {
+    /// Samples per column.
+    n: usize,
+    /// Sample time, s.
+    ts: f64,
+    /// Whether it holds the reference r.
+    has_r: bool,
+}
+
+/// The facts of a stored dataset; a field error at `field` when it does not exist.
+fn facts(store: &dyn Store, id: &str, field: &str) -> Result<DatasetFacts, DomainError> {
+    let meta = store
+        .get_dataset(id)?
+        .ok_or_else(|| DomainError::field(field, format!("dataset {id} does not exist")))?;
+    Ok(DatasetFacts {
+        n: meta.n,
+        ts: meta.ts,
+        has_r: meta.columns.iter().any(|c| c == "r"),
+    })
+}
+
+/// The starting point of a job: its spec, the job it came from, and its network when
+/// given (a random init's network is built from the requested architecture).
+struct Start {
+    init: InitSpec,
+    job_id: Option<String>,
+    network: Option<Network>,
+}
+
+/// Resolves and checks a job request into its spec, reading the datasets and models it
+/// names (and running an inline simulation); nothing is written. Field errors are gathered
+/// so that the client sees all of them, except where a later check cannot run without an
+/// earlier one (the training data, the start, the architecture).
+pub fn resolve_job(store: &dyn Store, req: JobRequest) -> Result<ResolvedJob, DomainError> {
+    let (data, simulated) = training_data(store, &req)?;
+    let start = start(store, req.init.as_ref())?;
+    let model = req.model.clone().unwrap_or_default();
+    let input_transform = input_transform(&model)?;
+    let mut errors = FieldErrors::default();
+    let net = match start.network {
+        Some(net) => {
+            check_start(&net, &data, req.model.as_ref(), &mut errors);
+            net
+        }
+        None => architecture(&model, &input_transform, data.ts)?,
+    };
+    if data.n <= net.lags + 1 {
+        let field = if simulated.is_some() {
+            "/simulation/reference"
+        } else {
+            "/dataset_id"
+        };
+        errors.push(
+            field,
+            format!(
+                "the dataset has {} samples; {} lags need at least {}",
+                data.n,
+                net.lags,
+                net.lags + 2
+            ),
+        );
+    }
+    let instruments = instruments(store, &req, &data, &mut errors)?;
+    let optimizer = req.optimizer.unwrap_or_default();
+    if let Err((name, reason)) = optimizer.validate() {
+        errors.push(format!("/optimizer/{name}"), reason);
+    }
+    if let Some(id) = &req.test_dataset_id
+        && let Some(f) = errors.gather(facts(store, id, "/test_dataset_id"))?
+        && f.n <= net.lags
+    {
+        errors.push(
+            "/test_dataset_id",
+            format!("has {} samples, too few for {} lags", f.n, net.lags),
+        );
+    }
+    let reference_model = reference_model(store, req.reference_model.as_ref(), &net, &mut errors)?;
+    errors.finish()?;
+    let spec = JobSpec {
+        criterion: req.criterion,
+        dataset_id: req.dataset_id.unwrap_or_default(),
+        instruments,
+        lags: net.lags,
+        hidden: hidden_sizes(&net),
+        input_transform,
+        init: start.init,
+        optimizer,
+        test_dataset_id: req.test_dataset_id,
+        reference_model,
+        reference_job_id: None,
+        study_run: None,
+        init_job_id: start.job_id,
+    };
+    Ok(ResolvedJob { spec, simulated })
+}
+
+/// The training data: a stored dataset, or an inline simulation (run, not yet stored).
+fn training_data(
+    store: &dyn Store,
+    req: &JobRequest,
+) -> Result<(DatasetFacts, Option<NewDataset>), DomainError> {
+    match (&req.dataset_id, &req.simulation) {
+        (Some(id), None) => Ok((facts(store, id, "/dataset_id")?, None)),
+        (None, Some(sim)) => {
+            let ds = simulate(store, sim).map_err(|e| e.under("/simulation"))?;
+            let f = DatasetFacts {
+                n: ds.columns.samples(),
+                ts: ds.ts,
+                has_r: true,
+            };
+            Ok((f, Some(ds)))
+        }
+        _ => Err(DomainError::field(
+            "/dataset_id",
+            "give exactly one of dataset_id and simulation",
+        )),
+    }
+}
+
+/// The starting point; an earlier job's model is read now and kept in the spec.
+fn start(store: &dyn Store, init: Option<&InitRequest>) -> Result<Start, DomainError> {
+    let given = |model: Box<ModelDocument>, job_id| -> Result<Start, DomainError> {
+        let net = network_from(&model).map_err(|e| e.under("/init/model"))?;
+        Ok(Start {
+            init: InitSpec::Weights { model },
+            job_id,
+            network: Some(net),
+        })
+    };
+    match init {
+        None => Ok(random(0)),
+        Some(InitRequest::Random { seed }) => Ok(random(*seed)),
+        Some(InitRequest::Job { job_id }) => {
+            let doc = succeeded_model(store, job_id).map_err(|e| e.under("/init/job_id"))?;
+            given(Box::new(doc), Some(job_id.clone()))
+        }
+        Some(InitRequest::Weights { model }) => given(model.clone(), None),
+    }
+}
+
+fn random(seed: u64) -> Start {
+    Start {
+        init: InitSpec::Random { seed },
+        job_id: None,
+        network: None,
+    }
+}
+
+/// The requested input transform as matrix rows; `None` for the derivative basis.
+fn input_transform(model: &ModelRequest) -> Result<Option<Vec<Vec<f64>>>, DomainError> {
+    match &model.input_transform {
+        None => Ok(None),
+        Some(TransformRequest::Named(n)) if n == "derivative" => Ok(None),
+        Some(TransformRequest::Named(n)) => Err(DomainError::field(
+            "/model/input_transform",
+            format!("unknown transform {n:?}; use \"derivative\" or a (lags+1) x (lags+1) matrix"),
+        )),
+        Some(TransformRequest::Matrix(rows)) => Ok(Some(rows.clone())),
+    }
+}
+
+/// Checks a given starting network against the data's sample time and against an
+/// architecture requested beside it.
+fn check_start(
+    net: &Network,
+    data: &DatasetFacts,
+    model: Option<&ModelRequest>,
+    errors: &mut FieldErrors,
+) {
+    if (net.ts - data.ts).abs() > 1e-12 * data.ts {
+        errors.push(
+            "/init/model/ts",
+            format!(
+                "model ts {} s differs from the dataset's {} s",
+                net.ts, data.ts
+            ),
+        );
+    }
+    if let Some(m) = model
+        && (m.lags != net.lags || m.hidden != hidden_sizes(net))
+    {
+        errors.push(
+            "/model",
+            "differs from the architecture of the init model; omit it",
+        );
+    }
+}
+
+/// The network of a random init, at the data's sample time `ts` (s).
+fn architecture(
+    model: &ModelRequest,
+    input_transform: &Option<Vec<Vec<f64>>>,
+    ts: f64,
+) -> Result<Network, DomainError> {
+    let transform = match input_transform {
+        Some(rows) => InputTransform::Matrix(rows.clone()),
+        None => InputTransform::Derivative,
+    };
+    Network::new(ts, model.lags, &transform, &model.hidden).map_err(|e| {
+        if e.path == "/ts" {
+            DomainError::field("/dataset_id", e.reason)
+        } else {
+            DomainError::from(e).under("/model")
+        }
+    })
+}
+
+/// Sizes of the hidden layers of a network.
+fn hidden_sizes(net: &Network) -> Vec<usize> {
+    net.layers[..net.layers.len() - 1]
+        .iter()
+        .map(|l| l.n_out)
+        .collect()
+}
+
+/// The instruments of the criterion, checked against the data.
+fn instruments(
+    store: &dyn Store,
+    req: &JobRequest,
+    data: &DatasetFacts,
+    errors: &mut FieldErrors,
+) -> Result<Option<InstrumentSpec>, DomainError> {
+    if req.criterion == CriterionKind::Ls {
+        if req.instruments.is_some() {
+            errors.push("/instruments", "instruments apply to criterion \"iv\" only");
+        }
+        return Ok(None);
+    }
+    let ins = req.instruments.clone().unwrap_or_default();
+    match ins.kind {
+        InstrumentKind::ReferenceLags | InstrumentKind::ReferenceJacobian => {
+            if !data.has_r {
+                errors.push(
+                    "/criterion",
+                    "IV with reference instruments needs the reference r in the dataset; upload it with an r column",
+                );
+            }
+            if ins.dataset_id.is_some() {
+                errors.push(
+                    "/instruments/dataset_id",
+                    "only dataset_output_lags takes a dataset",
+                );
+            }
+        }
+        InstrumentKind::DatasetOutputLags => match &ins.dataset_id {
+            None => errors.push(
+                "/instruments/dataset_id",
+                "dataset_output_lags needs the id of another realization's dataset",
+            ),
+            Some(id) => {
+                if let Some(f) = errors.gather(facts(store, id, "/instruments/dataset_id"))?
+                    && f.n != data.n
+                {
+                    errors.push(
+                        "/instruments/dataset_id",
+                        format!("has {} samples, the training dataset {}", f.n, data.n),
+                    );
+                }
+            }
+        },
+    }
+    if ins.kind == InstrumentKind::ReferenceJacobian && ins.lags.is_some() {
+        errors.push(
+            "/instruments/lags",
+            "reference_jacobian has one column per parameter; lags does not apply",
+        );
+    }
+    if let Some(l) = ins.lags
+        && (l == 0 || l > 10_000)
+    {
+        errors.push("/instruments/lags", "must be between 1 and 10000");
+    }
+    Ok(Some(ins))
+}
+
+/// The reference model for `parameter_distance`, which must have the trained network's
+/// number of parameters.
+fn reference_model(
+    store: &dyn Store,
+    given: Option<&ModelRef>,
+    net: &Network,
+    errors: &mut FieldErrors,
+) -> Result<Option<Box<ModelDocument>>, DomainError> {
+    let Some(r) = given else {
+        return Ok(None);
+    };
+    let resolved = r.resolve(store).map_err(|e| e.under("/reference_model"));
+    let Some((rnet, doc)) = errors.gather(resolved)? else {
+        return Ok(None);
+    };
+    if rnet.n_params() != net.n_params() {
+        errors.push(
+            "/reference_model",
+            format!(
+                "has {} parameters, the trained network {}",
+                rnet.n_params(),
+                net.n_params()
+            ),
+        );
+    }
+    Ok(Some(Box::new(doc)))
+}

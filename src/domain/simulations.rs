@@ -1,0 +1,169 @@
+//! Closed-loop simulations (docs/mathematics.md, "Plant" and "Closed loop"): a request
+//! with the paper's defaults (docs/defaults.md), checked into an [`Experiment`], run with
+//! or without a feedforward, and recorded as a dataset that keeps the true disturbance d
+//! and the settings used.
+
+use serde::{Deserialize, Serialize};
+
+use super::DomainError;
+use super::datasets::MAX_SAMPLES;
+use super::models::ModelRef;
+use crate::control::simulation::{DisturbanceSpec, ReferenceSpec, SimulationSpec};
+use crate::control::{ClosedLoop, LoopSignals, PlantParams, TransferFunction};
+use crate::nn::Network;
+use crate::store::{
+    DatasetSource, FeedforwardRecord, InlineModel, NewDataset, RecordedSimulation, Store,
+};
+
+/// A simulation request: every field optional with the paper's defaults.
+#[derive(Debug, Clone, Default, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimulationRequest {
+    /// Sample time, s.
+    #[serde(default)]
+    pub ts: Option<f64>,
+    /// Noise seed.
+    #[serde(default)]
+    pub seed: Option<u64>,
+    /// Plant parameters.
+    #[serde(default)]
+    pub plant: Option<PlantParams>,
+    /// Feedback controller.
+    #[serde(default)]
+    pub controller: Option<TransferFunction>,
+    /// Disturbance filter and sigma.
+    #[serde(default)]
+    pub disturbance: Option<DisturbanceSpec>,
+    /// Reference.
+    #[serde(default)]
+    pub reference: Option<ReferenceSpec>,
+    /// Feedforward applied during the experiment.
+    #[serde(default)]
+    pub feedforward: Option<ModelRef>,
+    /// Name of the resulting dataset.
+    #[serde(default)]
+    pub name: Option<String>,
+}
+
+impl SimulationRequest {
+    /// The spec with defaults filled in.
+    pub fn spec(&self) -> SimulationSpec {
+        let d = SimulationSpec::default();
+        SimulationSpec {
+            ts: self.ts.unwrap_or(d.ts),
+            seed: self.seed.unwrap_or(d.seed),
+            plant: self.plant.unwrap_or(d.plant),
+            controller: self.controller.clone().unwrap_or(d.controller),
+            disturbance: self.disturbance.clone().unwrap_or(d.disturbance),
+            reference: self.reference.clone().unwrap_or(d.reference),
+        }
+    }
+}
+
+/// Runs a simulation request into a dataset ready to store (nothing is stored). Field
+/// errors point into the request.
+pub fn simulate(store: &dyn Store, req: &SimulationRequest) -> Result<NewDataset, DomainError> {
+    let experiment = Experiment::new(req.spec())?;
+    let feedforward = match &req.feedforward {
+        Some(m) => Some(m.resolve(store).map_err(|e| e.under("/feedforward"))?.0),
+        None => None,
+    };
+    let signals = experiment.run(feedforward.as_ref())?;
+    let record = req.feedforward.as_ref().map(|m| match m {
+        ModelRef::Job { job_id } => FeedforwardRecord::Job {
+            job_id: job_id.clone(),
+        },
+        ModelRef::Model { .. } => FeedforwardRecord::Inline {
+            model: InlineModel::GivenInline,
+        },
+    });
+    Ok(recorded(req.name.clone(), experiment.spec, record, signals))
+}
+
+/// A checked experiment: its closed loop and reference, ready to run.
+pub struct Experiment {
+    /// The settings, defaults filled in.
+    pub spec: SimulationSpec,
+    /// Plant, controller and disturbance filter.
+    pub closed_loop: ClosedLoop,
+    /// Reference r, m, 3 to [`MAX_SAMPLES`] samples.
+    pub reference: Vec<f64>,
+}
+
+impl Experiment {
+    /// Checks the settings; field errors point into them.
+    pub fn new(spec: SimulationSpec) -> Result<Self, DomainError> {
+        let closed_loop = spec.closed_loop()?;
+        let reference = spec.reference()?;
+        if reference.len() < 3 {
+            return Err(DomainError::field(
+                "/reference",
+                format!(
+                    "the reference has {} samples; at least 3 are needed",
+                    reference.len()
+                ),
+            ));
+        }
+        if reference.len() > MAX_SAMPLES {
+            return Err(DomainError::field(
+                "/reference",
+                format!("at most {MAX_SAMPLES} samples"),
+            ));
+        }
+        Ok(Self {
+            spec,
+            closed_loop,
+            reference,
+        })
+    }
+
+    /// Runs the loop, with the feedforward `F(r)` of a network when given.
+    pub fn run(&self, feedforward: Option<&Network>) -> Result<LoopSignals, DomainError> {
+        let f = feedforward.map(|net| net.evaluate(&self.reference));
+        self.closed_loop
+            .simulate(
+                &self.reference,
+                f.as_deref(),
+                self.spec.disturbance.sigma,
+                self.spec.seed,
+            )
+            .map_err(|e| DomainError::field("", e.to_string()))
+    }
+}
+
+/// The tracking error `||r - y||`, m, of a run.
+pub fn tracking_error_norm(signals: &LoopSignals) -> f64 {
+    let e: f64 = signals
+        .r
+        .iter()
+        .zip(&signals.y)
+        .map(|(r, y)| (r - y).powi(2))
+        .sum();
+    e.sqrt()
+}
+
+/// The dataset a run is stored as: columns u, y, r, d (and f when a feedforward was
+/// applied), with the settings it was recorded with.
+pub fn recorded(
+    name: Option<String>,
+    spec: SimulationSpec,
+    feedforward: Option<FeedforwardRecord>,
+    signals: LoopSignals,
+) -> NewDataset {
+    let mut columns = vec![
+        ("u".to_string(), signals.u),
+        ("y".to_string(), signals.y),
+        ("r".to_string(), signals.r),
+        ("d".to_string(), signals.d),
+    ];
+    if feedforward.is_some() {
+        columns.push(("f".to_string(), signals.f));
+    }
+    NewDataset {
+        name,
+        ts: spec.ts,
+        source: DatasetSource::Simulation,
+        simulation: Some(RecordedSimulation { spec, feedforward }),
+        columns: columns.into(),
+    }
+}
