@@ -217,35 +217,14 @@ pub fn resolve_job(store: &dyn Store, req: JobRequest) -> Result<ResolvedJob, Do
         }
         None => architecture(&model, &input_transform, data.ts)?,
     };
-    if data.n <= net.lags + 1 {
-        let field = if simulated.is_some() {
-            "/simulation/reference"
-        } else {
-            "/dataset_id"
-        };
-        errors.push(
-            field,
-            format!(
-                "the dataset has {} samples; {} lags need at least {}",
-                data.n,
-                net.lags,
-                net.lags + 2
-            ),
-        );
-    }
+    check_length(&data, &net, simulated.is_some(), &mut errors);
     let instruments = instruments(store, &req, &data, &mut errors)?;
     let optimizer = req.optimizer.unwrap_or_default();
     if let Err((name, reason)) = optimizer.validate() {
         errors.push(format!("/optimizer/{name}"), reason);
     }
-    if let Some(id) = &req.test_dataset_id
-        && let Some(f) = errors.gather(facts(store, id, "/test_dataset_id"))?
-        && f.n <= net.lags
-    {
-        errors.push(
-            "/test_dataset_id",
-            format!("has {} samples, too few for {} lags", f.n, net.lags),
-        );
+    if let Some(id) = &req.test_dataset_id {
+        check_test_dataset(store, id, &net, &mut errors)?;
     }
     let reference_model = reference_model(store, req.reference_model.as_ref(), &net, &mut errors)?;
     errors.finish()?;
@@ -265,6 +244,45 @@ pub fn resolve_job(store: &dyn Store, req: JobRequest) -> Result<ResolvedJob, Do
         init_job_id: start.job_id,
     };
     Ok(ResolvedJob { spec, simulated })
+}
+
+/// The training data must be longer than the delay line (`simulated`: it comes from the
+/// request's simulation).
+fn check_length(data: &DatasetFacts, net: &Network, simulated: bool, errors: &mut FieldErrors) {
+    if data.n <= net.lags + 1 {
+        let field = if simulated {
+            "/simulation/reference"
+        } else {
+            "/dataset_id"
+        };
+        errors.push(
+            field,
+            format!(
+                "the dataset has {} samples; {} lags need at least {}",
+                data.n,
+                net.lags,
+                net.lags + 2
+            ),
+        );
+    }
+}
+
+/// The test dataset must exist and be longer than the delay line.
+fn check_test_dataset(
+    store: &dyn Store,
+    id: &str,
+    net: &Network,
+    errors: &mut FieldErrors,
+) -> Result<(), DomainError> {
+    if let Some(f) = errors.gather(facts(store, id, "/test_dataset_id"))?
+        && f.n <= net.lags
+    {
+        errors.push(
+            "/test_dataset_id",
+            format!("has {} samples, too few for {} lags", f.n, net.lags),
+        );
+    }
+    Ok(())
 }
 
 /// The training data: a stored dataset, or an inline simulation (run, not yet stored).

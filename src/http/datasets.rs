@@ -41,41 +41,21 @@ struct UploadQuery {
     name: Option<String>,
 }
 
+/// A CSV body that does not parse (400).
+fn bad_csv(reason: String) -> ApiError {
+    ApiError::Malformed(FieldError::new("", reason))
+}
+
+/// The columns of a CSV upload, named by its header row.
 fn parse_csv(bytes: &[u8]) -> Result<Columns, ApiError> {
-    let bad = |reason: String| ApiError::Malformed(FieldError::new("", reason));
     let mut rdr = csv::ReaderBuilder::new()
         .trim(csv::Trim::All)
         .from_reader(bytes);
-    let headers: Vec<String> = rdr
-        .headers()
-        .map_err(|e| bad(format!("CSV header: {e}")))?
-        .iter()
-        .map(|h| h.to_ascii_lowercase())
-        .collect();
-    let mut seen = std::collections::HashSet::new();
-    for h in &headers {
-        if !["u", "y", "r", "t"].contains(&h.as_str()) {
-            return Err(ApiError::field(
-                format!("/{h}"),
-                "unknown CSV column; allowed: u, y, r, t",
-            ));
-        }
-        if !seen.insert(h.clone()) {
-            return Err(ApiError::field(format!("/{h}"), "column appears twice"));
-        }
-    }
-    for need in ["u", "y"] {
-        if !seen.contains(need) {
-            return Err(ApiError::field(
-                format!("/{need}"),
-                "required CSV column is missing",
-            ));
-        }
-    }
+    let headers = csv_headers(&mut rdr)?;
     let mut cols: Vec<(String, Vec<f64>)> =
         headers.iter().map(|h| (h.clone(), Vec::new())).collect();
     for (line, rec) in rdr.records().enumerate() {
-        let rec = rec.map_err(|e| bad(format!("CSV row {}: {e}", line + 1)))?;
+        let rec = rec.map_err(|e| bad_csv(format!("CSV row {}: {e}", line + 1)))?;
         if rec.len() != headers.len() {
             return Err(ApiError::field(
                 format!("/{}", headers[0]),
@@ -104,6 +84,37 @@ fn parse_csv(bytes: &[u8]) -> Result<Columns, ApiError> {
         }
     }
     Ok(Columns(cols))
+}
+
+/// The header row, lowercased: known columns, each once, u and y among them.
+fn csv_headers(rdr: &mut csv::Reader<&[u8]>) -> Result<Vec<String>, ApiError> {
+    let headers: Vec<String> = rdr
+        .headers()
+        .map_err(|e| bad_csv(format!("CSV header: {e}")))?
+        .iter()
+        .map(|h| h.to_ascii_lowercase())
+        .collect();
+    let mut seen = std::collections::HashSet::new();
+    for h in &headers {
+        if !["u", "y", "r", "t"].contains(&h.as_str()) {
+            return Err(ApiError::field(
+                format!("/{h}"),
+                "unknown CSV column; allowed: u, y, r, t",
+            ));
+        }
+        if !seen.insert(h.clone()) {
+            return Err(ApiError::field(format!("/{h}"), "column appears twice"));
+        }
+    }
+    for need in ["u", "y"] {
+        if !seen.contains(need) {
+            return Err(ApiError::field(
+                format!("/{need}"),
+                "required CSV column is missing",
+            ));
+        }
+    }
+    Ok(headers)
 }
 
 async fn upload(

@@ -102,18 +102,51 @@ impl From<crate::store::StoreError> for ApiError {
     }
 }
 
-/// The problem document's fields for one error.
-struct Problem<'a> {
-    status: StatusCode,
-    kind: &'static str,
-    title: &'static str,
-    detail: String,
-    errors: Option<&'a [FieldError]>,
+/// A problem type: its status, the last segment of its `type` URI, and its title.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Kind(StatusCode, &'static str, &'static str);
+
+impl Kind {
+    const MALFORMED: Kind = Kind(StatusCode::BAD_REQUEST, "malformed", "Malformed request");
+    const VALIDATION: Kind = Kind(
+        StatusCode::UNPROCESSABLE_ENTITY,
+        "validation",
+        "Invalid request",
+    );
+    const NOT_FOUND: Kind = Kind(StatusCode::NOT_FOUND, "not-found", "Not found");
+    const CONFLICT: Kind = Kind(StatusCode::CONFLICT, "conflict", "Conflict");
+    const TOO_LARGE: Kind = Kind(
+        StatusCode::PAYLOAD_TOO_LARGE,
+        "too-large",
+        "Request body too large",
+    );
+    const MEDIA_TYPE: Kind = Kind(
+        StatusCode::UNSUPPORTED_MEDIA_TYPE,
+        "media-type",
+        "Unsupported media type",
+    );
+    const QUEUE_FULL: Kind = Kind(
+        StatusCode::TOO_MANY_REQUESTS,
+        "queue-full",
+        "Too many queued jobs",
+    );
+    const UNAUTHORIZED: Kind = Kind(StatusCode::UNAUTHORIZED, "unauthorized", "Unauthorized");
+    const TIMEOUT: Kind = Kind(StatusCode::REQUEST_TIMEOUT, "timeout", "Request timeout");
+    const METHOD: Kind = Kind(
+        StatusCode::METHOD_NOT_ALLOWED,
+        "method-not-allowed",
+        "Method not allowed",
+    );
+    const INTERNAL: Kind = Kind(
+        StatusCode::INTERNAL_SERVER_ERROR,
+        "internal",
+        "Internal server error",
+    );
 }
 
-/// The body as sent.
+/// The problem document as sent.
 #[derive(Serialize)]
-struct ProblemBody<'a> {
+struct Problem<'a> {
     #[serde(rename = "type")]
     kind: String,
     title: &'static str,
@@ -124,108 +157,55 @@ struct ProblemBody<'a> {
 }
 
 impl ApiError {
-    /// Status, problem type, title, detail and field list of this error.
-    fn problem(&self) -> Problem<'_> {
-        use StatusCode as S;
-        let p = |status, kind, title, detail: String| Problem {
-            status,
-            kind,
-            title,
-            detail,
-            errors: None,
-        };
-        match self {
-            ApiError::Malformed(f) => fields(
-                S::BAD_REQUEST,
-                "malformed",
-                "Malformed request",
-                std::slice::from_ref(f),
-            ),
-            ApiError::Validation(list) => fields(
-                S::UNPROCESSABLE_ENTITY,
-                "validation",
-                "Invalid request",
-                list,
-            ),
-            ApiError::NotFound(what) => p(
-                S::NOT_FOUND,
-                "not-found",
-                "Not found",
-                format!("{what} not found"),
-            ),
-            ApiError::Conflict(d) => p(S::CONFLICT, "conflict", "Conflict", d.clone()),
-            ApiError::TooLarge(limit) => p(
-                S::PAYLOAD_TOO_LARGE,
-                "too-large",
-                "Request body too large",
+    /// The problem type, detail and field list of this error.
+    fn problem(&self) -> (Kind, String, Option<&[FieldError]>) {
+        let (kind, detail) = match self {
+            ApiError::Malformed(f) => return fields(Kind::MALFORMED, std::slice::from_ref(f)),
+            ApiError::Validation(list) => return fields(Kind::VALIDATION, list),
+            ApiError::NotFound(what) => (Kind::NOT_FOUND, format!("{what} not found")),
+            ApiError::Conflict(d) => (Kind::CONFLICT, d.clone()),
+            ApiError::TooLarge(limit) => (
+                Kind::TOO_LARGE,
                 format!("the request body exceeds the limit of {limit} bytes (--max-body-bytes)"),
             ),
-            ApiError::MediaType(d) => p(
-                S::UNSUPPORTED_MEDIA_TYPE,
-                "media-type",
-                "Unsupported media type",
-                d.clone(),
-            ),
+            ApiError::MediaType(d) => (Kind::MEDIA_TYPE, d.clone()),
             ApiError::QueueFull {
                 retry_after,
                 queued,
                 adding,
                 max_queue,
-            } => p(
-                S::TOO_MANY_REQUESTS,
-                "queue-full",
-                "Too many queued jobs",
+            } => (
+                Kind::QUEUE_FULL,
                 format!(
                     "{queued} jobs are queued and this request adds {adding}; at most {max_queue} may wait; retry in {retry_after} s"
                 ),
             ),
-            ApiError::Unauthorized => p(
-                S::UNAUTHORIZED,
-                "unauthorized",
-                "Unauthorized",
+            ApiError::Unauthorized => (
+                Kind::UNAUTHORIZED,
                 "a valid `Authorization: Bearer <token>` header is required".into(),
             ),
-            ApiError::Timeout(s) => p(
-                S::REQUEST_TIMEOUT,
-                "timeout",
-                "Request timeout",
+            ApiError::Timeout(s) => (
+                Kind::TIMEOUT,
                 format!("the request took longer than {s} s (--request-timeout)"),
             ),
-            ApiError::MethodNotAllowed(d) => p(
-                S::METHOD_NOT_ALLOWED,
-                "method-not-allowed",
-                "Method not allowed",
-                d.clone(),
-            ),
-            ApiError::Internal(_) => p(
-                S::INTERNAL_SERVER_ERROR,
-                "internal",
-                "Internal server error",
+            ApiError::MethodNotAllowed(d) => (Kind::METHOD, d.clone()),
+            ApiError::Internal(_) => (
+                Kind::INTERNAL,
                 "the server failed; the cause is in its log".into(),
             ),
-        }
+        };
+        (kind, detail, None)
     }
 }
 
 /// A problem that lists field errors; its detail joins them.
-fn fields<'a>(
-    status: StatusCode,
-    kind: &'static str,
-    title: &'static str,
-    list: &'a [FieldError],
-) -> Problem<'a> {
+fn fields(kind: Kind, list: &[FieldError]) -> (Kind, String, Option<&[FieldError]>) {
     let detail = list
         .iter()
         .map(|f| format!("{}: {}", pointer_or_body(&f.field), f.reason))
         .collect::<Vec<_>>()
         .join("; ");
-    Problem {
-        status,
-        kind,
-        title,
-        detail,
-        errors: Some(list),
-    }
+    (kind, detail, Some(list))
 }
 
 impl IntoResponse for ApiError {
@@ -233,15 +213,15 @@ impl IntoResponse for ApiError {
         if let ApiError::Internal(cause) = &self {
             tracing::error!(cause = %chain(cause.as_ref()), "internal error");
         }
-        let p = self.problem();
-        let body = ProblemBody {
-            kind: format!("https://ivnn.dev/problems/{}", p.kind),
-            title: p.title,
-            status: p.status.as_u16(),
-            detail: p.detail,
-            errors: p.errors,
+        let (Kind(status, kind, title), detail, errors) = self.problem();
+        let body = Problem {
+            kind: format!("https://ivnn.dev/problems/{kind}"),
+            title,
+            status: status.as_u16(),
+            detail,
+            errors,
         };
-        let mut resp = (p.status, axum::Json(body)).into_response();
+        let mut resp = (status, axum::Json(body)).into_response();
         let headers = resp.headers_mut();
         headers.insert(
             header::CONTENT_TYPE,
@@ -260,8 +240,8 @@ impl IntoResponse for ApiError {
     }
 }
 
-/// An error and its causes, outermost first, joined by ": ".
-fn chain(e: &(dyn std::error::Error + 'static)) -> String {
+/// An error and its causes, outermost first, joined by ": " (for the server log).
+pub fn chain(e: &(dyn std::error::Error + 'static)) -> String {
     let mut out = e.to_string();
     let mut cause = e.source();
     while let Some(c) = cause {
@@ -291,9 +271,9 @@ mod tests {
             panic!("{e:?}");
         };
         assert_eq!(chain(cause.as_ref()), "opening the store: disk full");
-        let p = e.problem();
-        assert_eq!(p.status, StatusCode::INTERNAL_SERVER_ERROR);
-        assert!(!p.detail.contains("disk"), "{}", p.detail);
+        let (kind, detail, _) = e.problem();
+        assert_eq!(kind, Kind::INTERNAL);
+        assert!(!detail.contains("disk"), "{detail}");
     }
 
     #[test]
@@ -302,12 +282,12 @@ mod tests {
             FieldError::new("", "the body must be a JSON object"),
             FieldError::new("/ts", "must be positive").under("/simulation"),
         ]);
-        let p = e.problem();
-        assert_eq!(p.status, StatusCode::UNPROCESSABLE_ENTITY);
+        let (kind, detail, errors) = e.problem();
+        assert_eq!(kind, Kind::VALIDATION);
         assert_eq!(
-            p.detail,
+            detail,
             "body: the body must be a JSON object; /simulation/ts: must be positive"
         );
-        assert_eq!(p.errors.map(<[FieldError]>::len), Some(2));
+        assert_eq!(errors.map(<[FieldError]>::len), Some(2));
     }
 }

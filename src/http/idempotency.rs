@@ -10,7 +10,7 @@ use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
 use sha2::{Digest, Sha256};
 
-use super::error::ApiError;
+use super::error::{ApiError, chain};
 use super::{AppState, blocking};
 use crate::domain::Context;
 use crate::store::{IdempotencyState, StoredResponse};
@@ -102,43 +102,50 @@ async fn keyed(
         )
         .into_response(),
         IdempotencyState::Done(stored) => replay(stored),
-        IdempotencyState::Fresh => {
-            let resp = next
-                .run(Request::from_parts(parts, Body::from(bytes)))
-                .await;
-            let (rparts, rbody) = resp.into_parts();
-            let rbytes = match to_bytes(rbody, usize::MAX).await {
-                Ok(b) => b,
-                Err(e) => {
-                    return ApiError::internal(Context::new("response body", e)).into_response();
-                }
-            };
-            let stored = StoredResponse {
-                status: rparts.status.as_u16(),
-                content_type: header_str(&rparts.headers, header::CONTENT_TYPE),
-                location: header_str(&rparts.headers, header::LOCATION),
-                body: rbytes.to_vec(),
-            };
-            let store = app.store.clone();
-            // Server errors, timeouts and a full queue are not answers to keep: they say
-            // "not now", so a retry must run again.
-            let server_error = rparts.status.is_server_error()
-                || rparts.status == axum::http::StatusCode::REQUEST_TIMEOUT
-                || rparts.status == axum::http::StatusCode::TOO_MANY_REQUESTS;
-            let outcome = blocking(move || {
-                if server_error {
-                    store.idempotency_abort(&key, &scope)
-                } else {
-                    store.idempotency_finish(&key, &scope, &stored)
-                }
-            })
-            .await;
-            if let Err(e) = outcome {
-                tracing::error!(error = %e, "could not record an idempotent response");
-            }
-            Response::from_parts(rparts, Body::from(rbytes))
-        }
+        IdempotencyState::Fresh => run_and_keep(app, key, scope, parts, bytes, next).await,
     }
+}
+
+/// Runs a request whose key is reserved, then keeps its answer for retries, or releases
+/// the key when the answer says "not now" (server errors, timeouts, a full queue).
+async fn run_and_keep(
+    app: AppState,
+    key: String,
+    scope: String,
+    parts: axum::http::request::Parts,
+    bytes: axum::body::Bytes,
+    next: Next,
+) -> Response {
+    let resp = next
+        .run(Request::from_parts(parts, Body::from(bytes)))
+        .await;
+    let (rparts, rbody) = resp.into_parts();
+    let rbytes = match to_bytes(rbody, usize::MAX).await {
+        Ok(b) => b,
+        Err(e) => return ApiError::internal(Context::new("response body", e)).into_response(),
+    };
+    let stored = StoredResponse {
+        status: rparts.status.as_u16(),
+        content_type: header_str(&rparts.headers, header::CONTENT_TYPE),
+        location: header_str(&rparts.headers, header::LOCATION),
+        body: rbytes.to_vec(),
+    };
+    let store = app.store.clone();
+    let server_error = rparts.status.is_server_error()
+        || rparts.status == axum::http::StatusCode::REQUEST_TIMEOUT
+        || rparts.status == axum::http::StatusCode::TOO_MANY_REQUESTS;
+    let outcome = blocking(move || {
+        if server_error {
+            store.idempotency_abort(&key, &scope)
+        } else {
+            store.idempotency_finish(&key, &scope, &stored)
+        }
+    })
+    .await;
+    if let Err(e) = outcome {
+        tracing::error!(error = %chain(&e), "could not record an idempotent response");
+    }
+    Response::from_parts(rparts, Body::from(rbytes))
 }
 
 fn header_str(h: &axum::http::HeaderMap, name: header::HeaderName) -> Option<String> {
