@@ -1,18 +1,13 @@
 //! Errors as RFC 9457 `application/problem+json`, with a field-level list for validation
-//! errors. Internal errors are logged with their cause and answered without it.
+//! errors. Internal errors are logged with their whole chain of causes and answered
+//! without it.
 
 use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use serde::Serialize;
 
-/// One invalid field: a JSON pointer into the request and the reason.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct FieldError {
-    /// JSON pointer, e.g. `/u/17`; empty for the whole body.
-    pub field: String,
-    /// What is wrong, in words a user can act on.
-    pub reason: String,
-}
+pub use crate::domain::FieldError;
+use crate::domain::{BoxError, DomainError};
 
 /// Everything a handler can answer besides success.
 #[derive(Debug, thiserror::Error)]
@@ -57,21 +52,21 @@ pub enum ApiError {
     #[error("unauthorized")]
     Unauthorized,
     /// A bug or an infrastructure failure (500); the cause is logged, not sent.
-    #[error("internal: {0}")]
-    Internal(String),
+    #[error("internal error")]
+    Internal(#[source] BoxError),
 }
 
 impl ApiError {
     /// A single-field validation error.
     pub fn field(field: impl Into<String>, reason: impl Into<String>) -> Self {
-        ApiError::Validation(vec![FieldError {
-            field: field.into(),
-            reason: reason.into(),
-        }])
+        ApiError::Validation(vec![FieldError::new(field, reason)])
     }
-}
 
-impl ApiError {
+    /// An internal failure with its cause (any error, or a message).
+    pub fn internal(cause: impl Into<BoxError>) -> Self {
+        ApiError::Internal(cause.into())
+    }
+
     /// `adding` more jobs do not fit next to the `queued` ones: retry later (longer for a
     /// large batch, whose room takes longer to free).
     pub fn queue_full(queued: usize, adding: usize, max_queue: usize) -> Self {
@@ -84,141 +79,215 @@ impl ApiError {
     }
 }
 
-impl From<crate::store::StoreError> for ApiError {
-    fn from(e: crate::store::StoreError) -> Self {
+impl From<DomainError> for ApiError {
+    fn from(e: DomainError) -> Self {
         match e {
-            crate::store::StoreError::QueueFull {
+            DomainError::Invalid(fields) => ApiError::Validation(fields),
+            DomainError::NotFound(what) => ApiError::NotFound(what),
+            DomainError::Conflict(detail) => ApiError::Conflict(detail),
+            DomainError::QueueFull {
                 queued,
                 adding,
-                max,
-            } => ApiError::queue_full(queued, adding, max),
-            e => ApiError::Internal(e.to_string()),
+                max_queue,
+            } => ApiError::queue_full(queued, adding, max_queue),
+            DomainError::Store(e) => ApiError::internal(e),
+            DomainError::Internal(cause) => ApiError::Internal(cause),
         }
     }
 }
 
+impl From<crate::store::StoreError> for ApiError {
+    fn from(e: crate::store::StoreError) -> Self {
+        DomainError::from(e).into()
+    }
+}
+
+/// A problem type: its status, the last segment of its `type` URI, and its title.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Kind(StatusCode, &'static str, &'static str);
+
+impl Kind {
+    const MALFORMED: Kind = Kind(StatusCode::BAD_REQUEST, "malformed", "Malformed request");
+    const VALIDATION: Kind = Kind(
+        StatusCode::UNPROCESSABLE_ENTITY,
+        "validation",
+        "Invalid request",
+    );
+    const NOT_FOUND: Kind = Kind(StatusCode::NOT_FOUND, "not-found", "Not found");
+    const CONFLICT: Kind = Kind(StatusCode::CONFLICT, "conflict", "Conflict");
+    const TOO_LARGE: Kind = Kind(
+        StatusCode::PAYLOAD_TOO_LARGE,
+        "too-large",
+        "Request body too large",
+    );
+    const MEDIA_TYPE: Kind = Kind(
+        StatusCode::UNSUPPORTED_MEDIA_TYPE,
+        "media-type",
+        "Unsupported media type",
+    );
+    const QUEUE_FULL: Kind = Kind(
+        StatusCode::TOO_MANY_REQUESTS,
+        "queue-full",
+        "Too many queued jobs",
+    );
+    const UNAUTHORIZED: Kind = Kind(StatusCode::UNAUTHORIZED, "unauthorized", "Unauthorized");
+    const TIMEOUT: Kind = Kind(StatusCode::REQUEST_TIMEOUT, "timeout", "Request timeout");
+    const METHOD: Kind = Kind(
+        StatusCode::METHOD_NOT_ALLOWED,
+        "method-not-allowed",
+        "Method not allowed",
+    );
+    const INTERNAL: Kind = Kind(
+        StatusCode::INTERNAL_SERVER_ERROR,
+        "internal",
+        "Internal server error",
+    );
+}
+
+/// The problem document as sent.
 #[derive(Serialize)]
 struct Problem<'a> {
     #[serde(rename = "type")]
-    kind: &'a str,
-    title: &'a str,
+    kind: String,
+    title: &'static str,
     status: u16,
     detail: String,
     #[serde(skip_serializing_if = "Option::is_none")]
     errors: Option<&'a [FieldError]>,
 }
 
-impl IntoResponse for ApiError {
-    fn into_response(self) -> Response {
-        let (status, kind, title) = match &self {
-            ApiError::Malformed(_) => (StatusCode::BAD_REQUEST, "malformed", "Malformed request"),
-            ApiError::Validation(_) => (
-                StatusCode::UNPROCESSABLE_ENTITY,
-                "validation",
-                "Invalid request",
-            ),
-            ApiError::NotFound(_) => (StatusCode::NOT_FOUND, "not-found", "Not found"),
-            ApiError::Conflict(_) => (StatusCode::CONFLICT, "conflict", "Conflict"),
-            ApiError::TooLarge(_) => (
-                StatusCode::PAYLOAD_TOO_LARGE,
-                "too-large",
-                "Request body too large",
-            ),
-            ApiError::MediaType(_) => (
-                StatusCode::UNSUPPORTED_MEDIA_TYPE,
-                "media-type",
-                "Unsupported media type",
-            ),
-            ApiError::QueueFull { .. } => (
-                StatusCode::TOO_MANY_REQUESTS,
-                "queue-full",
-                "Too many queued jobs",
-            ),
-            ApiError::Unauthorized => (StatusCode::UNAUTHORIZED, "unauthorized", "Unauthorized"),
-            ApiError::Timeout(_) => (StatusCode::REQUEST_TIMEOUT, "timeout", "Request timeout"),
-            ApiError::MethodNotAllowed(_) => (
-                StatusCode::METHOD_NOT_ALLOWED,
-                "method-not-allowed",
-                "Method not allowed",
-            ),
-            ApiError::Internal(_) => (
-                StatusCode::INTERNAL_SERVER_ERROR,
-                "internal",
-                "Internal server error",
-            ),
-        };
-        let one;
-        let (detail, errors): (String, Option<&[FieldError]>) = match &self {
-            ApiError::Malformed(f) => {
-                one = [f.clone()];
-                (
-                    format!("{}: {}", pointer_or_body(&f.field), f.reason),
-                    Some(&one),
-                )
-            }
-            ApiError::Validation(list) => (
-                list.iter()
-                    .map(|f| format!("{}: {}", pointer_or_body(&f.field), f.reason))
-                    .collect::<Vec<_>>()
-                    .join("; "),
-                Some(list.as_slice()),
-            ),
-            ApiError::NotFound(what) => (format!("{what} not found"), None),
-            ApiError::Conflict(d) => (d.clone(), None),
+impl ApiError {
+    /// The problem type, detail and field list of this error.
+    fn problem(&self) -> (Kind, String, Option<&[FieldError]>) {
+        let (kind, detail) = match self {
+            ApiError::Malformed(f) => return fields(Kind::MALFORMED, std::slice::from_ref(f)),
+            ApiError::Validation(list) => return fields(Kind::VALIDATION, list),
+            ApiError::NotFound(what) => (Kind::NOT_FOUND, format!("{what} not found")),
+            ApiError::Conflict(d) => (Kind::CONFLICT, d.clone()),
             ApiError::TooLarge(limit) => (
+                Kind::TOO_LARGE,
                 format!("the request body exceeds the limit of {limit} bytes (--max-body-bytes)"),
-                None,
             ),
-            ApiError::MediaType(d) => (d.clone(), None),
+            ApiError::MediaType(d) => (Kind::MEDIA_TYPE, d.clone()),
             ApiError::QueueFull {
                 retry_after,
                 queued,
                 adding,
                 max_queue,
             } => (
+                Kind::QUEUE_FULL,
                 format!(
                     "{queued} jobs are queued and this request adds {adding}; at most {max_queue} may wait; retry in {retry_after} s"
                 ),
-                None,
             ),
             ApiError::Unauthorized => (
+                Kind::UNAUTHORIZED,
                 "a valid `Authorization: Bearer <token>` header is required".into(),
-                None,
             ),
             ApiError::Timeout(s) => (
+                Kind::TIMEOUT,
                 format!("the request took longer than {s} s (--request-timeout)"),
-                None,
             ),
-            ApiError::MethodNotAllowed(d) => (d.clone(), None),
-            ApiError::Internal(cause) => {
-                tracing::error!(%cause, "internal error");
-                ("the server failed; the cause is in its log".into(), None)
-            }
+            ApiError::MethodNotAllowed(d) => (Kind::METHOD, d.clone()),
+            ApiError::Internal(_) => (
+                Kind::INTERNAL,
+                "the server failed; the cause is in its log".into(),
+            ),
         };
+        (kind, detail, None)
+    }
+}
+
+/// A problem that lists field errors; its detail joins them.
+fn fields(kind: Kind, list: &[FieldError]) -> (Kind, String, Option<&[FieldError]>) {
+    let detail = list
+        .iter()
+        .map(|f| format!("{}: {}", pointer_or_body(&f.field), f.reason))
+        .collect::<Vec<_>>()
+        .join("; ");
+    (kind, detail, Some(list))
+}
+
+impl IntoResponse for ApiError {
+    fn into_response(self) -> Response {
+        if let ApiError::Internal(cause) = &self {
+            tracing::error!(cause = %chain(cause.as_ref()), "internal error");
+        }
+        let (Kind(status, kind, title), detail, errors) = self.problem();
         let body = Problem {
-            kind: &format!("https://ivnn.dev/problems/{kind}"),
+            kind: format!("https://ivnn.dev/problems/{kind}"),
             title,
             status: status.as_u16(),
             detail,
             errors,
         };
         let mut resp = (status, axum::Json(body)).into_response();
-        resp.headers_mut().insert(
+        let headers = resp.headers_mut();
+        headers.insert(
             header::CONTENT_TYPE,
             HeaderValue::from_static("application/problem+json"),
         );
-        if let ApiError::QueueFull { retry_after, .. } = self {
-            resp.headers_mut()
-                .insert(header::RETRY_AFTER, HeaderValue::from(retry_after));
-        }
-        if matches!(self, ApiError::Unauthorized) {
-            resp.headers_mut()
-                .insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
+        match &self {
+            ApiError::QueueFull { retry_after, .. } => {
+                headers.insert(header::RETRY_AFTER, HeaderValue::from(*retry_after));
+            }
+            ApiError::Unauthorized => {
+                headers.insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
+            }
+            _ => {}
         }
         resp
     }
 }
 
+/// An error and its causes, outermost first, joined by ": " (for the server log).
+pub fn chain(e: &(dyn std::error::Error + 'static)) -> String {
+    let mut out = e.to_string();
+    let mut cause = e.source();
+    while let Some(c) = cause {
+        out.push_str(": ");
+        out.push_str(&c.to_string());
+        cause = c.source();
+    }
+    out
+}
+
 fn pointer_or_body(p: &str) -> &str {
     if p.is_empty() { "body" } else { p }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(Debug, thiserror::Error)]
+    #[error("opening the store")]
+    struct Outer(#[source] std::io::Error);
+
+    #[test]
+    fn internal_errors_keep_their_cause_for_the_log_but_not_the_body() {
+        let e = ApiError::internal(Outer(std::io::Error::other("disk full")));
+        let ApiError::Internal(cause) = &e else {
+            panic!("{e:?}");
+        };
+        assert_eq!(chain(cause.as_ref()), "opening the store: disk full");
+        let (kind, detail, _) = e.problem();
+        assert_eq!(kind, Kind::INTERNAL);
+        assert!(!detail.contains("disk"), "{detail}");
+    }
+
+    #[test]
+    fn field_errors_are_listed_and_joined_in_the_detail() {
+        let e = ApiError::Validation(vec![
+            FieldError::new("", "the body must be a JSON object"),
+            FieldError::new("/ts", "must be positive").under("/simulation"),
+        ]);
+        let (kind, detail, errors) = e.problem();
+        assert_eq!(kind, Kind::VALIDATION);
+        assert_eq!(
+            detail,
+            "body: the body must be a JSON object; /simulation/ts: must be positive"
+        );
+        assert_eq!(errors.map(<[FieldError]>::len), Some(2));
+    }
 }

@@ -219,7 +219,7 @@ CREATE TABLE IF NOT EXISTS studies (
     fn assert_old_rows_read_back(s: &SqliteStore) {
         let ds = s.get_dataset("ds_old").unwrap().unwrap();
         assert_eq!((ds.n, ds.source), (2, DatasetSource::Simulation));
-        assert_eq!(ds.simulation, Some(serde_json::json!({"seed": 7})));
+        assert_eq!(ds.simulation.map(|s| s.spec.seed), Some(7));
         let cols = s.get_columns("ds_old").unwrap().unwrap();
         assert_eq!(cols.get("u"), Some(&[1.5, -0.25][..]));
         let job = s.get_job("job_old").unwrap().unwrap();

@@ -311,7 +311,10 @@ mod tests {
             name: None,
             ts: 1e-3,
             source: DatasetSource::Simulation,
-            simulation: Some(serde_json::json!({"seed": 1})),
+            simulation: Some(crate::store::RecordedSimulation {
+                spec: crate::control::simulation::SimulationSpec::default(),
+                feedforward: None,
+            }),
             columns: vec![("u".into(), vec![0.5; 3])].into(),
         };
         let clash = new_id("job");
