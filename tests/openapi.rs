@@ -16,21 +16,6 @@ use serde_json::{Value, json};
 // ------------------------------------------------------------------ the router's routes
 
 #[test]
-fn route_source_tokenizer_understands_method_chains() {
-    use openapi::route_source::{chain_methods, strip_comments};
-    assert_eq!(chain_methods("get(list).post(upload)"), ["GET", "POST"]);
-    assert_eq!(
-        chain_methods("axum::routing::get(show)\n            .delete(remove)"),
-        ["GET", "DELETE"]
-    );
-    assert_eq!(chain_methods("post(f(x, (y)))"), ["POST"]);
-    assert_eq!(
-        strip_comments("a // .route(\"/x\", get(y))\nb \"//not\" '\"' c"),
-        "a \nb \"//not\" '\"' c"
-    );
-}
-
-#[test]
 fn spec_covers_exactly_the_mounted_routes() {
     let mounted = openapi::mounted_routes();
     let router: BTreeSet<(String, String)> = mounted.iter().cloned().collect();

@@ -2,7 +2,7 @@
 //! a noiseless fit reaches a near-perfect inverse, and from that fit (phi0), at
 //! sigma = 0.005, IV's mean test residual and tracking error are below LS's.
 //!
-//! Margins measured with these seeds (see the note on issue 2): test residual LS ~5.6e-2
+//! Margins measured with these seeds (`cargo test --test paper -- --nocapture` prints them): test residual LS ~5.6e-2
 //! vs IV ~4.7e-3 (reference lags) and ~7.8e-3 (Jacobian instruments); tracking error LS
 //! ~4.7e-2 m vs IV ~1.58e-2 m. The assertions only require IV < LS.
 
@@ -149,7 +149,7 @@ fn iv_beats_ls_at_sigma_0_005() {
             names[iv]
         );
     }
-    // The paper's Fig. 4: W0(3,1) stays at phi0 under IV, drifts under LS.
+    // The paper's Fig. 5: W0(3,1) stays at phi0 under IV, drifts under LS.
     assert!(stat(1, |o| o.w0_31_offset) < stat(0, |o| o.w0_31_offset));
 }
 

@@ -6,8 +6,7 @@ use serde::{Deserialize, Serialize};
 use super::DomainError;
 use super::datasets::MAX_SAMPLES;
 use crate::nn::{ModelDocument, Network};
-use crate::pipeline::spec::JobResult;
-use crate::store::{JobStatus, Store};
+use crate::store::Store;
 
 /// A model given by an earlier job's result or inline.
 #[derive(Debug, Clone, Deserialize, Serialize)]
@@ -45,19 +44,12 @@ impl ModelRef {
 /// The model document of a succeeded job, read from its stored result; field errors point
 /// at the job id itself (pointer `""`).
 pub fn succeeded_model(store: &dyn Store, job_id: &str) -> Result<ModelDocument, DomainError> {
-    let job = store
-        .get_job(job_id)?
-        .ok_or_else(|| DomainError::field("", format!("job {job_id} does not exist")))?;
-    if job.status != JobStatus::Succeeded {
-        return Err(DomainError::field(
-            "",
-            format!("job {job_id} is {}, it has no model", job.status.as_str()),
-        ));
-    }
-    let result = store
-        .get_result(job_id)?
-        .ok_or_else(|| DomainError::internal(format!("succeeded job {job_id} has no result")))?;
-    Ok(serde_json::from_value::<JobResult>(result)?.model)
+    use crate::jobs::JobModelError as E;
+    crate::jobs::succeeded_model(store, job_id).map_err(|e| match e {
+        E::NoJob(_) | E::NotSucceeded { .. } => DomainError::field("", e.to_string()),
+        E::Store(s) => s.into(),
+        other => DomainError::internal(other),
+    })
 }
 
 /// Checks a model document; field errors point into the document.

@@ -10,7 +10,7 @@ use super::{DomainError, jobs::new_job, queued_jobs};
 use crate::nn::{InputTransform, Network};
 use crate::pipeline::spec::{InitSpec, JobResult, JobSpec, StudyRun};
 use crate::store::{JobStatus, NewBatch, NewDataset, NewStudy, Store, StudyRecord, new_id};
-use crate::study::figures::{Figure, render};
+use crate::study::figures::{Figure, draw};
 use crate::study::{PlannedRun, Row, StudySpec};
 use crate::train::CriterionKind;
 
@@ -302,5 +302,5 @@ pub fn figure(store: &dyn Store, id: &str, fig: Figure) -> Result<String, Domain
     } else {
         None
     };
-    render(fig, &state.spec, &state.rows, phi0).map_err(DomainError::internal)
+    draw(fig, &state.spec, &state.rows, phi0).map_err(DomainError::internal)
 }

@@ -1,4 +1,4 @@
-//! The feedforward network `F_phi` of the paper's eq. (9) and (16): a delay line of `p`
+//! The feedforward network `F_phi` of the paper's eq. (6)–(7) (docs/mathematics.md#network): a delay line of `p`
 //! lags, a fixed input transform `T`, tanh hidden layers and a linear output neuron, with
 //! its analytic parameter Jacobian by backpropagation.
 
@@ -284,12 +284,12 @@ impl Network {
     }
 
     /// Index of a first-layer weight `W0(i, j)` (0-based row = neuron, column = input) in
-    /// the parameter vector. The paper's Fig. 4 tracks W0(3,1) (1-based) = `w0_index(2, 0)`.
+    /// the parameter vector. The paper's Fig. 5 tracks W0(3,1) (1-based) = `w0_index(2, 0)`.
     pub fn w0_index(&self, i: usize, j: usize) -> usize {
         self.layers[0].offset + i * self.layers[0].n_in + j
     }
 
-    /// The paper's Fig. 4 coefficient W0(3,1) (1-based: from the first input to the third
+    /// The paper's Fig. 5 coefficient W0(3,1) (1-based: from the first input to the third
     /// neuron of the first layer), when that layer has at least three neurons. A job's
     /// metrics and the study's rows report it as `w0_31`.
     pub fn w0_31(&self) -> Option<f64> {

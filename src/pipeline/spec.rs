@@ -153,7 +153,7 @@ pub struct JobMetrics {
     pub tracking_error_norm: Option<f64>,
     /// The same without feedforward, m.
     pub tracking_error_norm_without_feedforward: Option<f64>,
-    /// First-layer weight W0(3,1) (the paper's Fig. 4), when the layer has 3 neurons.
+    /// First-layer weight W0(3,1) (the paper's Fig. 5), when the layer has at least 3 neurons.
     pub w0_31: Option<f64>,
     /// Cost after each iteration.
     pub cost_history: Vec<f64>,

@@ -1,5 +1,5 @@
 //! The study's figures as SVG, drawn with plotters: W0(3,1) against sigma (the paper's
-//! Fig. 4), the test residual (Fig. 5) and the tracking error. LS is drawn as red
+//! Fig. 5), the test residual (Fig. 6) and the tracking error. LS is drawn as red
 //! triangles, IV as blue circles, each with its mean per noise level as a line.
 
 use std::ops::Range;
@@ -85,17 +85,6 @@ fn marker<DB: DrawingBackend, C: Clone + 'static>(
         CriterionKind::Ls => TriangleMarker::new(at, 5, stroke).into_dyn(),
         CriterionKind::Iv => Circle::new(at, 4, stroke).into_dyn(),
     }
-}
-
-/// For the HTTP figures endpoint until it takes [`FigureError`]: [`draw`] with the error
-/// as text.
-pub fn render(
-    fig: Figure,
-    spec: &StudySpec,
-    rows: &[Row],
-    phi0: Option<f64>,
-) -> Result<String, String> {
-    draw(fig, spec, rows, phi0).map_err(|e| e.to_string())
 }
 
 /// Draws one figure as SVG. `phi0` is the noiseless fit's value of the plotted quantity,

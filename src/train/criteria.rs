@@ -1,4 +1,4 @@
-//! The LS and IV criteria of the paper's eq. (10) and (20) over the samples
+//! The LS and IV criteria of the paper's eq. (9) and (16)–(17) (docs/mathematics.md#criteria) over the samples
 //! `k = p+1 .. N`, evaluated in chunks so that no `N x N_phi` matrix is ever held: memory
 //! beyond the dataset stays the same whatever N is.
 //!

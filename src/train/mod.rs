@@ -19,9 +19,9 @@ pub use lm::{
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum CriterionKind {
-    /// Least squares (paper's eq. 10).
+    /// Least squares (paper's eq. (9), docs/mathematics.md#ls).
     Ls,
-    /// Instrumental variables (paper's eq. 20).
+    /// Instrumental variables (paper's eq. (16)–(17), docs/mathematics.md#iv).
     Iv,
 }
 

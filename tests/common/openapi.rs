@@ -19,8 +19,6 @@
 
 #![allow(dead_code)]
 
-pub mod route_source;
-
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex, OnceLock};
 
@@ -29,11 +27,13 @@ use serde_json::Value;
 /// Every (METHOD, path template) the application's router mounts, once each; the
 /// document must describe exactly these.
 ///
-/// For now read from the router's source by [`route_source`]. Once the crate lists the
-/// routes it mounts, this body becomes a call to that list (and `route_source` goes, with
-/// the test of its tokenizer in `tests/openapi.rs`).
+/// Read from the crate's own route table (`ivnn::http::mounted_routes`, the same table
+/// the router is built from), so it cannot drift from what is served.
 pub fn mounted_routes() -> Vec<(String, String)> {
-    route_source::routes()
+    ivnn::http::mounted_routes()
+        .into_iter()
+        .map(|(m, p)| (m.as_str().to_ascii_uppercase(), p.to_string()))
+        .collect()
 }
 
 /// Where the contract lives.
