@@ -7,50 +7,60 @@ use std::path::PathBuf;
 #[derive(Debug, Clone, clap::Args)]
 pub struct Config {
     /// Address to listen on.
-    #[arg(long, env = "IVNN_BIND", default_value = "127.0.0.1:8080")]
+    #[arg(
+        long,
+        global = true,
+        env = "IVNN_BIND",
+        default_value = "127.0.0.1:8080"
+    )]
     pub bind: SocketAddr,
     /// Folder of the embedded store.
-    #[arg(long, env = "IVNN_DATA_DIR", default_value = "./ivnn-data")]
+    #[arg(
+        long,
+        global = true,
+        env = "IVNN_DATA_DIR",
+        default_value = "./ivnn-data"
+    )]
     pub data_dir: PathBuf,
     /// Training worker threads (default: the number of cores).
-    #[arg(long, env = "IVNN_WORKERS")]
+    #[arg(long, global = true, env = "IVNN_WORKERS")]
     pub workers: Option<usize>,
     /// Most queued jobs; beyond it job submission answers 429.
-    #[arg(long, env = "IVNN_MAX_QUEUE", default_value_t = 1000)]
+    #[arg(long, global = true, env = "IVNN_MAX_QUEUE", default_value_t = 1000)]
     pub max_queue: usize,
     /// Largest request body, bytes (64 MiB default: ~1e6 samples of JSON).
-    #[arg(long, env = "IVNN_MAX_BODY_BYTES", default_value_t = 64 * 1024 * 1024)]
+    #[arg(long, global = true, env = "IVNN_MAX_BODY_BYTES", default_value_t = 64 * 1024 * 1024)]
     pub max_body_bytes: usize,
     /// Bearer token required on every /v1 route (health, readiness and metrics stay open).
-    #[arg(long, env = "IVNN_API_TOKEN", hide_env_values = true)]
+    #[arg(long, global = true, env = "IVNN_API_TOKEN", hide_env_values = true)]
     pub api_token: Option<String>,
     /// Seconds a worker holds a running job without renewing it; past that the job is
     /// taken over (its process is presumed dead).
-    #[arg(long, env = "IVNN_LEASE_SECONDS", default_value_t = 30, value_parser = clap::value_parser!(u64).range(1..=86_400))]
+    #[arg(long, global = true, env = "IVNN_LEASE_SECONDS", default_value_t = 30, value_parser = clap::value_parser!(u64).range(1..=86_400))]
     pub lease_seconds: u64,
     /// Attempts after which a job whose worker keeps dying fails.
-    #[arg(long, env = "IVNN_MAX_ATTEMPTS", default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..=1000))]
+    #[arg(long, global = true, env = "IVNN_MAX_ATTEMPTS", default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..=1000))]
     pub max_attempts: u32,
     /// Seconds between two saves of a running job's optimizer state (0: after every
     /// iteration); a job interrupted by a crash or a restart resumes from its last save.
-    #[arg(long, env = "IVNN_CHECKPOINT_SECONDS", default_value_t = 10, value_parser = clap::value_parser!(u64).range(0..=86_400))]
+    #[arg(long, global = true, env = "IVNN_CHECKPOINT_SECONDS", default_value_t = 10, value_parser = clap::value_parser!(u64).range(0..=86_400))]
     pub checkpoint_seconds: u64,
     /// Allows binding a non-loopback address without --api-token.
-    #[arg(long, env = "IVNN_INSECURE_NO_AUTH")]
+    #[arg(long, global = true, env = "IVNN_INSECURE_NO_AUTH")]
     pub insecure_no_auth: bool,
     /// Seconds a request may take before it is answered 408 (event streams excepted).
-    #[arg(long, env = "IVNN_REQUEST_TIMEOUT", default_value_t = 60, value_parser = clap::value_parser!(u64).range(1..=86_400))]
+    #[arg(long, global = true, env = "IVNN_REQUEST_TIMEOUT", default_value_t = 60, value_parser = clap::value_parser!(u64).range(1..=86_400))]
     pub request_timeout: u64,
     /// Seconds a client has to send a request's headers (and the longest a keep-alive
     /// connection may sit idle); a client trickling them is disconnected.
-    #[arg(long, env = "IVNN_HEADER_READ_TIMEOUT", default_value_t = 30, value_parser = clap::value_parser!(u64).range(1..=3600))]
+    #[arg(long, global = true, env = "IVNN_HEADER_READ_TIMEOUT", default_value_t = 30, value_parser = clap::value_parser!(u64).range(1..=3600))]
     pub header_read_timeout: u64,
     /// Most HTTP connections served at once; further clients wait to be accepted.
-    #[arg(long, env = "IVNN_MAX_CONNECTIONS", default_value_t = 1024, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=1_000_000))]
+    #[arg(long, global = true, env = "IVNN_MAX_CONNECTIONS", default_value_t = 1024, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=1_000_000))]
     pub max_connections: usize,
     /// Seconds from SIGTERM until the process exits at the latest: requests in flight may
     /// finish and running jobs go back to the queue within it.
-    #[arg(long, env = "IVNN_SHUTDOWN_GRACE", default_value_t = 10, value_parser = clap::value_parser!(u64).range(0..=3600))]
+    #[arg(long, global = true, env = "IVNN_SHUTDOWN_GRACE", default_value_t = 10, value_parser = clap::value_parser!(u64).range(0..=3600))]
     pub shutdown_grace: u64,
 }
 

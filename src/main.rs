@@ -278,3 +278,42 @@ async fn shutdown_signal() {
         _ = term => {},
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn server_options_are_accepted_before_and_after_the_subcommand() {
+        for args in [
+            &[
+                "ivnn",
+                "serve",
+                "--bind",
+                "127.0.0.1:9000",
+                "--workers",
+                "3",
+            ][..],
+            &[
+                "ivnn",
+                "--bind",
+                "127.0.0.1:9000",
+                "serve",
+                "--workers",
+                "3",
+            ][..],
+            &["ivnn", "--bind", "127.0.0.1:9000", "--workers", "3"][..],
+        ] {
+            let cli = match Cli::try_parse_from(args) {
+                Ok(cli) => cli,
+                Err(e) => panic!("{args:?}: {e}"),
+            };
+            assert_eq!(cli.config.bind.to_string(), "127.0.0.1:9000", "{args:?}");
+            assert_eq!(cli.config.workers, Some(3), "{args:?}");
+        }
+        match Cli::try_parse_from(["ivnn", "serve", "--help"]) {
+            Err(help) => assert!(help.to_string().contains("--bind"), "serve --help: {help}"),
+            Ok(_) => panic!("serve --help prints help"),
+        }
+    }
+}
