@@ -29,9 +29,11 @@ info:
       `additionalProperties: false`. Request fields are never nullable: an explicit `null`
       is refused with `422` naming it; omit an optional field instead.
     - Errors are RFC 9457 `application/problem+json` documents (`Problem`); validation
-      errors (`400`, `422`) carry a list of `{field, reason}` where `field` is a JSON pointer
-      into the request body (or `/name` of a query parameter; empty for the whole body).
-      Bad input changes nothing.
+      errors (`400`, `422`) carry a list of `{field, reason}` (`ValidationProblem`) where
+      `field` is a JSON pointer into the request body (or `/name` of a query parameter;
+      empty for the whole body). A problem's `status` is the response's status code, and
+      its `type` is the one its response names in `x-problem-type`. Bad input changes
+      nothing.
     - A request that exceeds the request timeout (`--request-timeout`, default 60 s; event
       streams excepted; the body is read within it) is answered `408` problem+json, and then
       nothing of it is stored (a request whose write had begun is answered with its result
@@ -152,9 +154,10 @@ paths:
           text/csv:
             schema:
               type: string
+              format: binary
               description: |
-                Comma-separated values with a header row naming the columns (`u`, `y`,
-                optional `r` and `t`), one row per sample.
+                Comma-separated values (UTF-8 text) with a header row naming the columns
+                (`u`, `y`, optional `r` and `t`), one row per sample.
             example: |
               t,u,y,r
               0.000,0.0,0.0,0.0
@@ -491,18 +494,15 @@ paths:
           content:
             text/event-stream:
               schema:
-                type: object
-                description: 'One Server-Sent Event (OpenAPI 3.1 has `schema` describe each event of a stream); its `data:` is a `Job` document as JSON.'
-                required: [event, data]
-                properties:
-                  event:
-                    type: string
-                    enum: [progress, end]
-                  data:
-                    type: string
-                    contentMediaType: application/json
-                    contentSchema:
-                      $ref: '#/components/schemas/Job'
+                description: |
+                  One Server-Sent Event: OpenAPI 3.1 tools such as schemathesis read `schema`
+                  as each event of a stream; its `data:` is a `Job` document as JSON. The
+                  second choice, the stream's whole text, is for clients without an
+                  event-stream reader (a generated client returns the text).
+                anyOf:
+                  - $ref: '#/components/schemas/JobEvent'
+                  - type: string
+                    description: The whole stream as text.
               x-event-data-schema:
                 $ref: '#/components/schemas/Job'
               example: |
@@ -817,8 +817,14 @@ paths:
           content:
             application/yaml:
               schema:
-                type: object
-                description: The document, a YAML mapping.
+                description: |
+                  The document: a YAML mapping once parsed; the second choice, its text, is
+                  for clients without a YAML parser (a generated client returns the text).
+                anyOf:
+                  - type: object
+                    description: The document, parsed.
+                  - type: string
+                    description: The document as YAML text.
 components:
   securitySchemes:
     bearerAuth:
@@ -942,23 +948,22 @@ components:
       schema:
         type: string
   responses:
+    # Every error answer is an RFC 9457 problem document of one shared schema (`Problem`, or
+    # `ValidationProblem` with its field list). Which problem a response carries is in its
+    # `x-problem-type`: the `type` the body has (its `status` is the response's code).
     Malformed:
       description: The body is not valid JSON/CSV syntax, or could not be read.
+      x-problem-type: https://ivnn.dev/problems/malformed
       headers:
         x-request-id:
           $ref: '#/components/headers/RequestId'
       content:
         application/problem+json:
           schema:
-            allOf:
-              - $ref: '#/components/schemas/ValidationProblem'
-              - properties:
-                  status:
-                    const: 400
-                  type:
-                    const: https://ivnn.dev/problems/malformed
+            $ref: '#/components/schemas/ValidationProblem'
     Unauthorized:
       description: The service requires a bearer token (`--api-token`) and the request has none or a wrong one.
+      x-problem-type: https://ivnn.dev/problems/unauthorized
       headers:
         WWW-Authenticate:
           $ref: '#/components/headers/WwwAuthenticate'
@@ -967,45 +972,30 @@ components:
       content:
         application/problem+json:
           schema:
-            allOf:
-              - $ref: '#/components/schemas/Problem'
-              - properties:
-                  status:
-                    const: 401
-                  type:
-                    const: https://ivnn.dev/problems/unauthorized
+            $ref: '#/components/schemas/Problem'
     NotFound:
       description: No resource with this id (or no route with this path).
+      x-problem-type: https://ivnn.dev/problems/not-found
       headers:
         x-request-id:
           $ref: '#/components/headers/RequestId'
       content:
         application/problem+json:
           schema:
-            allOf:
-              - $ref: '#/components/schemas/Problem'
-              - properties:
-                  status:
-                    const: 404
-                  type:
-                    const: https://ivnn.dev/problems/not-found
+            $ref: '#/components/schemas/Problem'
     RequestTimeout:
       description: The request took longer than `--request-timeout` seconds (default 60); nothing it would have created or changed was stored.
+      x-problem-type: https://ivnn.dev/problems/timeout
       headers:
         x-request-id:
           $ref: '#/components/headers/RequestId'
       content:
         application/problem+json:
           schema:
-            allOf:
-              - $ref: '#/components/schemas/Problem'
-              - properties:
-                  status:
-                    const: 408
-                  type:
-                    const: https://ivnn.dev/problems/timeout
+            $ref: '#/components/schemas/Problem'
     MethodNotAllowed:
       description: The path exists but this method is not one of its operations; `Allow` lists the ones it has.
+      x-problem-type: https://ivnn.dev/problems/method-not-allowed
       headers:
         Allow:
           $ref: '#/components/headers/Allow'
@@ -1014,75 +1004,50 @@ components:
       content:
         application/problem+json:
           schema:
-            allOf:
-              - $ref: '#/components/schemas/Problem'
-              - properties:
-                  status:
-                    const: 405
-                  type:
-                    const: https://ivnn.dev/problems/method-not-allowed
+            $ref: '#/components/schemas/Problem'
     Conflict:
       description: The resource is in a state that does not allow this request (see `detail`), or, for a POST with an `Idempotency-Key`, the first request with that key is still being processed (retry later) or was cut off by a server restart before it was answered (it may or may not have taken effect, so check, then use a new key).
+      x-problem-type: https://ivnn.dev/problems/conflict
       headers:
         x-request-id:
           $ref: '#/components/headers/RequestId'
       content:
         application/problem+json:
           schema:
-            allOf:
-              - $ref: '#/components/schemas/Problem'
-              - properties:
-                  status:
-                    const: 409
-                  type:
-                    const: https://ivnn.dev/problems/conflict
+            $ref: '#/components/schemas/Problem'
     TooLarge:
       description: The request body exceeds `--max-body-bytes` (default 64 MiB).
+      x-problem-type: https://ivnn.dev/problems/too-large
       headers:
         x-request-id:
           $ref: '#/components/headers/RequestId'
       content:
         application/problem+json:
           schema:
-            allOf:
-              - $ref: '#/components/schemas/Problem'
-              - properties:
-                  status:
-                    const: 413
-                  type:
-                    const: https://ivnn.dev/problems/too-large
+            $ref: '#/components/schemas/Problem'
     UnsupportedMediaType:
       description: The request's Content-Type is missing or not one this operation accepts.
+      x-problem-type: https://ivnn.dev/problems/media-type
       headers:
         x-request-id:
           $ref: '#/components/headers/RequestId'
       content:
         application/problem+json:
           schema:
-            allOf:
-              - $ref: '#/components/schemas/Problem'
-              - properties:
-                  status:
-                    const: 415
-                  type:
-                    const: https://ivnn.dev/problems/media-type
+            $ref: '#/components/schemas/Problem'
     ValidationFailed:
       description: Fields with wrong types, values or combinations; `errors` names each by JSON pointer.
+      x-problem-type: https://ivnn.dev/problems/validation
       headers:
         x-request-id:
           $ref: '#/components/headers/RequestId'
       content:
         application/problem+json:
           schema:
-            allOf:
-              - $ref: '#/components/schemas/ValidationProblem'
-              - properties:
-                  status:
-                    const: 422
-                  type:
-                    const: https://ivnn.dev/problems/validation
+            $ref: '#/components/schemas/ValidationProblem'
     QueueFull:
       description: 'The jobs queued already and the ones this request adds would exceed `--max-queue`; nothing was stored; retry after `Retry-After` seconds.'
+      x-problem-type: https://ivnn.dev/problems/queue-full
       headers:
         Retry-After:
           $ref: '#/components/headers/RetryAfter'
@@ -1091,43 +1056,34 @@ components:
       content:
         application/problem+json:
           schema:
-            allOf:
-              - $ref: '#/components/schemas/Problem'
-              - properties:
-                  status:
-                    const: 429
-                  type:
-                    const: https://ivnn.dev/problems/queue-full
+            $ref: '#/components/schemas/Problem'
     Internal:
       description: A bug or an infrastructure failure; the cause is in the server's log, not in the response.
+      x-problem-type: https://ivnn.dev/problems/internal
       headers:
         x-request-id:
           $ref: '#/components/headers/RequestId'
       content:
         application/problem+json:
           schema:
-            allOf:
-              - $ref: '#/components/schemas/Problem'
-              - properties:
-                  status:
-                    const: 500
-                  type:
-                    const: https://ivnn.dev/problems/internal
+            $ref: '#/components/schemas/Problem'
   schemas:
     # ---------------------------------------------------------------- errors
     Problem:
       type: object
-      description: An RFC 9457 problem document.
+      description: |
+        An RFC 9457 problem document: every error answer of the service. Which problem it is
+        is `type`; each response lists the one it carries (its `x-problem-type`).
       required: [type, title, status, detail]
       properties:
         type:
           type: string
           format: uri
           description: |
-            `https://ivnn.dev/problems/` followed by one of `malformed` (400), `unauthorized`
-            (401), `not-found` (404), `method-not-allowed` (405), `timeout` (408), `conflict`
-            (409), `too-large` (413), `media-type` (415), `validation` (422), `queue-full`
-            (429), `internal` (500).
+            The problem type: `https://ivnn.dev/problems/` followed by one of `malformed`
+            (400), `unauthorized` (401), `not-found` (404), `method-not-allowed` (405),
+            `timeout` (408), `conflict` (409), `too-large` (413), `media-type` (415),
+            `validation` (422), `queue-full` (429), `internal` (500).
           examples: [https://ivnn.dev/problems/validation]
         title:
           type: string
@@ -1137,17 +1093,12 @@ components:
           type: integer
           minimum: 400
           maximum: 599
-          description: The HTTP status code.
+          description: The HTTP status code of the response, repeated.
         detail:
           type: string
           description: What went wrong in this request, in words a user can act on.
-        errors:
-          type: array
-          description: The offending fields (present on `400` and `422` only).
-          items:
-            $ref: '#/components/schemas/FieldError'
     ValidationProblem:
-      description: A problem document with its field list (`400`, `422`).
+      description: A problem document with the list of offending fields (`400`, `422`).
       allOf:
         - $ref: '#/components/schemas/Problem'
         - type: object
@@ -1156,8 +1107,12 @@ components:
             errors:
               type: array
               minItems: 1
+              description: The offending fields, each by JSON pointer.
+              items:
+                $ref: '#/components/schemas/FieldError'
     FieldError:
       type: object
+      description: One offending field of a request.
       required: [field, reason]
       properties:
         field:
@@ -1501,37 +1456,49 @@ components:
     SegmentInput:
       description: '`{"dwell": s}` stands still for s seconds (>= 0); `{"move": m}` moves by the signed distance m metres.'
       oneOf:
-        - type: object
-          additionalProperties: false
-          required: [dwell]
-          properties:
-            dwell:
-              type: number
-              minimum: 0
-              description: Duration, s.
-        - type: object
-          additionalProperties: false
-          required: [move]
-          properties:
-            move:
-              type: number
-              description: Signed distance, m.
+        - $ref: '#/components/schemas/DwellInput'
+        - $ref: '#/components/schemas/MoveInput'
+    DwellInput:
+      type: object
+      description: Stand still.
+      additionalProperties: false
+      required: [dwell]
+      properties:
+        dwell:
+          type: number
+          minimum: 0
+          description: Duration, s.
+    MoveInput:
+      type: object
+      description: Move by a signed distance.
+      additionalProperties: false
+      required: [move]
+      properties:
+        move:
+          type: number
+          description: Signed distance, m.
     ModelRefInput:
       description: A model given by a succeeded job (`{job_id}`) or inline (`{model}`).
       oneOf:
-        - type: object
-          additionalProperties: false
-          required: [job_id]
-          properties:
-            job_id:
-              type: string
-              description: A succeeded job whose result model is used.
-        - type: object
-          additionalProperties: false
-          required: [model]
-          properties:
-            model:
-              $ref: '#/components/schemas/ModelDocumentInput'
+        - $ref: '#/components/schemas/ModelRefJob'
+        - $ref: '#/components/schemas/ModelRefInline'
+    ModelRefJob:
+      type: object
+      description: The result model of a succeeded job.
+      additionalProperties: false
+      required: [job_id]
+      properties:
+        job_id:
+          type: string
+          description: A succeeded job whose result model is used.
+    ModelRefInline:
+      type: object
+      description: A model given inline.
+      additionalProperties: false
+      required: [model]
+      properties:
+        model:
+          $ref: '#/components/schemas/ModelDocumentInput'
     # ---------------------------------------------------------------- simulations (as stored)
     ExperimentSettings:
       type: object
@@ -1770,6 +1737,14 @@ components:
       description: Exactly one of `job_id` and `model`, plus the reference.
       additionalProperties: false
       required: [r]
+      # Exactly one of the two, written so that generators keep the object type.
+      if:
+        required: [job_id]
+      then:
+        not:
+          required: [model]
+      else:
+        required: [model]
       properties:
         job_id:
           type: string
@@ -1783,9 +1758,6 @@ components:
           description: Reference samples r(1..N), m.
           items:
             type: number
-      oneOf:
-        - required: [job_id]
-        - required: [model]
     EvaluateResponse:
       type: object
       required: [f]
@@ -1801,6 +1773,14 @@ components:
       description: A training job. Exactly one of `dataset_id` and `simulation`.
       additionalProperties: false
       required: [criterion]
+      # Exactly one of the two, written so that generators keep the object type.
+      if:
+        required: [dataset_id]
+      then:
+        not:
+          required: [simulation]
+      else:
+        required: [simulation]
       properties:
         dataset_id:
           type: string
@@ -1826,9 +1806,6 @@ components:
         reference_model:
           $ref: '#/components/schemas/ModelRefInput'
           description: A model with as many parameters as the trained one, for the metric `parameter_distance` = || phi - phi_ref ||_2.
-      oneOf:
-        - required: [dataset_id]
-        - required: [simulation]
     InstrumentsInput:
       type: object
       description: Instrument choice; only for `criterion` `iv`.
@@ -2014,6 +1991,19 @@ components:
         cost:
           type: [number, 'null']
           description: Current value of the criterion (N² for LS); null until known.
+    JobEvent:
+      type: object
+      description: One event of a job's event stream, as Server-Sent Events fields.
+      required: [event, data]
+      properties:
+        event:
+          type: string
+          enum: [progress, end]
+        data:
+          type: string
+          contentMediaType: application/json
+          contentSchema:
+            $ref: '#/components/schemas/Job'
     JobLinks:
       type: object
       required: [self, events, result]
@@ -2174,12 +2164,34 @@ components:
             xtol: 1.0e-12
             gtol: 1.0e-12
         instruments:
-          description: Instruments of the IV runs (`reference_lags` by default; `dataset_output_lags` is not available in studies).
-          allOf:
-            - $ref: '#/components/schemas/InstrumentsInput'
-            - properties:
-                kind:
-                  enum: [reference_lags, reference_jacobian]
+          $ref: '#/components/schemas/StudyInstrumentsInput'
+    StudyInstrumentsInput:
+      type: object
+      description: |
+        Instruments of the study's IV runs (those of `InstrumentsInput` without
+        `dataset_output_lags`, which needs a dataset per run).
+      additionalProperties: false
+      properties:
+        kind:
+          type: string
+          enum: [reference_lags, reference_jacobian]
+          default: reference_lags
+          description: |
+            `reference_lags` (the paper's): z(k) = [r(k), ..., r(k-L+1)].
+            `reference_jacobian`: z(k) = dF/dphi on the noise-free reference at the initial
+            parameters (L = number of parameters).
+        dataset_id:
+          type: string
+          description: Not used by studies (accepted for symmetry with `InstrumentsInput`, and ignored).
+        lags:
+          type: integer
+          minimum: 1
+          maximum: 10000
+          description: Number of lags L; default the number of parameters. Not for `reference_jacobian`.
+        constant:
+          type: boolean
+          default: false
+          description: Adds a column of ones (penalizes an output offset).
     StudyModelInput:
       type: object
       description: Network architecture of every run (derivative input transform).

@@ -250,6 +250,44 @@ fn every_ref_resolves_and_every_schema_compiles() {
 }
 
 #[test]
+fn every_problem_response_uses_the_shared_schemas_and_names_its_type() {
+    // One `Problem` schema (or `ValidationProblem` with the field list) for every error
+    // answer, so that generators map them all; the type each carries is its x-problem-type.
+    let spec = openapi::spec();
+    let mut seen = 0;
+    for (name, r) in spec["components"]["responses"].as_object().unwrap() {
+        let Some(media) = r["content"].get(openapi::PROBLEM_JSON) else {
+            continue;
+        };
+        let schema = media["schema"]["$ref"].as_str();
+        assert!(
+            matches!(
+                schema,
+                Some("#/components/schemas/Problem" | "#/components/schemas/ValidationProblem")
+            ),
+            "response {name}: schema {schema:?}, want a $ref to Problem or ValidationProblem"
+        );
+        let ty = openapi::problem_type(r)
+            .unwrap_or_else(|| panic!("response {name}: no x-problem-type"));
+        assert!(!ty.is_empty(), "response {name}: empty x-problem-type");
+        seen += 1;
+    }
+    assert!(seen >= 11, "only {seen} problem responses");
+    // Operations refer to those components instead of spelling a problem out.
+    for o in each_operation() {
+        for (code, r) in o.responses() {
+            assert!(
+                r.get("content")
+                    .and_then(|c| c.get(openapi::PROBLEM_JSON))
+                    .is_none(),
+                "{} {code}: a problem response belongs in components/responses",
+                o.what()
+            );
+        }
+    }
+}
+
+#[test]
 fn examples_in_the_document_match_their_schemas() {
     // Media-type examples of JSON request bodies.
     let spec = openapi::spec();
@@ -449,6 +487,17 @@ fn timeouts_and_undocumented_methods_must_answer_their_own_problem() {
         timeout.as_bytes()
     ));
     assert!(rejects("PATCH", "/v1/jobs/x", 404, PROBLEM, na.as_bytes()));
+    // The status matches but the type is another response's.
+    let mut timeout_as_405 = serde_json::from_str::<Value>(&timeout).unwrap();
+    timeout_as_405["status"] = json!(405);
+    let timeout_as_405 = timeout_as_405.to_string();
+    assert!(rejects(
+        "PATCH",
+        "/v1/jobs/x",
+        405,
+        PROBLEM,
+        timeout_as_405.as_bytes()
+    ));
     assert_eq!(
         openapi::required_headers("PUT", "/v1/studies", 405),
         ["allow", "x-request-id"]

@@ -4,7 +4,9 @@
 //! and kept in a `OnceLock`. A response is checked by finding the path template that
 //! matches the concrete path, the operation for the method, the response for the status
 //! (or `NXX`, or `default`), the media type for the Content-Type, and — for JSON media
-//! types — validating the body with `jsonschema` against that response's schema. Answers
+//! types — validating the body with `jsonschema` against that response's schema; a
+//! problem+json body must also repeat the status code in `status` and carry the response's
+//! `x-problem-type` as its `type` (one `Problem` schema serves every error response). Answers
 //! outside the operations (an unmatched path, an undocumented method) are checked against
 //! the document's `x-global-responses` the same way.
 //!
@@ -371,9 +373,43 @@ pub fn check_response(
                 body,
             );
         }
+        if media == PROBLEM_JSON {
+            check_problem(&what, &resp_pointer, resp, status, body);
+        }
     } else if media == "text/event-stream" && media_obj.get("x-event-data-schema").is_some() {
         check_event_stream(&what, &format!("{media_pointer}/x-event-data-schema"), body);
     }
+}
+
+/// The media type of RFC 9457 problem documents.
+pub const PROBLEM_JSON: &str = "application/problem+json";
+
+/// The problem `type` a documented response carries (its `x-problem-type`), if it names one.
+pub fn problem_type(resp: &Value) -> Option<&str> {
+    resp.get("x-problem-type").and_then(Value::as_str)
+}
+
+/// The rules of a problem document that one shared schema cannot say per response: its
+/// `status` is the response's status code (RFC 9457 section 3.1.2), and its `type` is the
+/// one the response names in `x-problem-type`.
+fn check_problem(what: &str, resp_pointer: &str, resp: &Value, status: u16, body: &[u8]) {
+    let instance: Value = serde_json::from_slice(body)
+        .unwrap_or_else(|e| panic!("{what}: the body is not JSON ({e}): {}", preview(body)));
+    assert_eq!(
+        instance.get("status").and_then(Value::as_u64),
+        Some(u64::from(status)),
+        "{what}: the problem's `status` must be the response's status code; body: {}",
+        preview(body)
+    );
+    let expected = problem_type(resp).unwrap_or_else(|| {
+        panic!("{SPEC_PATH}: the problem+json response #{resp_pointer} names no x-problem-type")
+    });
+    assert_eq!(
+        instance.get("type").and_then(Value::as_str),
+        Some(expected),
+        "{what}: the problem's `type` must be {expected:?} (x-problem-type of #{resp_pointer}); body: {}",
+        preview(body)
+    );
 }
 
 /// Checks a JSON body of the expected media type against the schema at `schema_pointer`.
