@@ -5,25 +5,28 @@ generated package `ivnn_client` on the import path. Every call goes through the 
 code and every answer is checked as the type the contract promises: simulate a dataset,
 upload one as CSV, train an LS job, poll it until it ends, fetch its result, evaluate the
 model (by job and inline), read the job's event stream and the served document as text, and
-see errors arrive parsed (a 422 as a `ValidationProblem`
-with its field list, a 404 as a `Problem`). Exits non-zero on the first failed check.
+see errors arrive parsed (a 422 as a `ValidationProblem` with its field list, a 404 as a
+`Problem`) with `type` URIs that the service serves. Exits non-zero on the first failed
+check.
 """
 
 import io
 import sys
 import time
+from urllib.parse import urljoin
 
 from ivnn_client import Client
 from ivnn_client.api.datasets import get_dataset, upload_dataset
 from ivnn_client.api.jobs import get_job, get_job_result, stream_job_events, submit_job
 from ivnn_client.api.models import evaluate_model
-from ivnn_client.api.operations import openapi
+from ivnn_client.api.operations import get_problem_type, openapi
 from ivnn_client.api.simulations import simulate
 from ivnn_client.models import (
     Dataset,
     DatasetDetail,
     EvaluateRequest,
     EvaluateResponse,
+    GetProblemTypeSlug,
     Job,
     JobRequest,
     JobRequestCriterion,
@@ -134,6 +137,7 @@ def main(url: str) -> None:
         evaluate_model.sync_detailed(client=client, body=EvaluateRequest(r=r, job_id=job.id)),
         200,
         EvaluateResponse,
+    GetProblemTypeSlug,
         "evaluate the model by job",
     )
     check(len(by_job.f) == len(r), "one feedforward value per reference sample")
@@ -142,6 +146,7 @@ def main(url: str) -> None:
         evaluate_model.sync_detailed(client=client, body=EvaluateRequest(r=r, model=inline)),
         200,
         EvaluateResponse,
+    GetProblemTypeSlug,
         "evaluate the same model inline",
     )
     check(by_model.f == by_job.f, "the inline model gives the same feedforward")
@@ -164,11 +169,21 @@ def main(url: str) -> None:
     )
     fields = [e.field for e in bad.errors]
     check(bad.status == 422 and fields == ["/dataset_id"], f"the 422 names /dataset_id: {fields}")
-    check(bad.type_.endswith("/problems/validation"), f"the 422's type is {bad.type_}")
+    check(bad.type_ == "/problems/validation", f"the 422's type is {bad.type_}")
     missing = answer(
         get_job.sync_detailed("job_does_not_exist", client=client), 404, Problem, "unknown job"
     )
     check(missing.status == 404, f"the 404's type is {missing.type_}")
+
+    # A problem's type is a relative URI this service serves: a page on what to do.
+    for problem in (bad, missing):
+        url_of_type = urljoin(url + "/", problem.type_)
+        slug = problem.type_.rsplit("/", 1)[-1]
+        page = get_text(
+            get_problem_type.sync_detailed(GetProblemTypeSlug(slug), client=client),
+            f"the page of {url_of_type}",
+        )
+        check("What to do" in page, f"{url_of_type} explains the problem and what to do")
     print("client check: all passed")
 
 

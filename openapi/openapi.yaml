@@ -32,8 +32,9 @@ info:
       errors (`400`, `422`) carry a list of `{field, reason}` (`ValidationProblem`) where
       `field` is a JSON pointer into the request body (or `/name` of a query parameter;
       empty for the whole body). A problem's `status` is the response's status code, and
-      its `type` is the one its response names in `x-problem-type`. Bad input changes
-      nothing.
+      its `type` is the one its response names in `x-problem-type`: a relative URI
+      `/problems/{slug}` that this service serves, a page explaining the problem and what
+      to do. Bad input changes nothing.
     - A request that exceeds the request timeout (`--request-timeout`, default 60 s; event
       streams excepted; the body is read within it) is answered `408` problem+json, and then
       nothing of it is stored (a request whose write had begun is answered with its result
@@ -55,7 +56,7 @@ info:
     **Authentication.** When the service is started with `--api-token T` (or
     `IVNN_API_TOKEN`), every `/v1` route requires `Authorization: Bearer T` and answers `401`
     otherwise. Without a token configured, no authentication is required. `/healthz`,
-    `/readyz`, `/metrics` and `/openapi.yaml` never require it.
+    `/readyz`, `/metrics`, `/openapi.yaml` and `/problems/{slug}` never require it.
 servers:
   - url: http://127.0.0.1:8080
     description: Default bind address of `ivnn serve`.
@@ -74,7 +75,7 @@ tags:
       criteria, every run started at the noiseless fit phi0 and judged on the noiseless data,
       run as jobs on the worker pool.
   - name: operations
-    description: Liveness, readiness, metrics and this document.
+    description: Liveness, readiness, metrics, this document and the problem types.
 security:
   - bearerAuth: []
   - {}
@@ -825,6 +826,31 @@ paths:
                     description: The document, parsed.
                   - type: string
                     description: The document as YAML text.
+  /problems/{slug}:
+    parameters:
+      - $ref: '#/components/parameters/ProblemSlug'
+      - $ref: '#/components/parameters/RequestId'
+    get:
+      tags: [operations]
+      operationId: getProblemType
+      summary: Explain a problem type
+      description: |
+        The page a problem's `type` URI points at: what the problem means and what to do
+        about it, with links to every other problem type. Any other slug answers `404`.
+      security: []
+      responses:
+        '200':
+          description: The problem type's page.
+          headers:
+            x-request-id:
+              $ref: '#/components/headers/RequestId'
+          content:
+            text/html:
+              schema:
+                type: string
+                description: An HTML document.
+        '404':
+          $ref: '#/components/responses/NotFound'
 components:
   securitySchemes:
     bearerAuth:
@@ -895,6 +921,14 @@ components:
       schema:
         type: string
         enum: [parameter.svg, test_residual.svg, tracking.svg]
+    ProblemSlug:
+      name: slug
+      in: path
+      required: true
+      description: The problem type, the last segment of a problem's `type`.
+      schema:
+        type: string
+        enum: [malformed, unauthorized, not-found, method-not-allowed, timeout, conflict, too-large, media-type, validation, queue-full, internal]
     UploadTs:
       name: ts
       in: query
@@ -953,7 +987,7 @@ components:
     # `x-problem-type`: the `type` the body has (its `status` is the response's code).
     Malformed:
       description: The body is not valid JSON/CSV syntax, or could not be read.
-      x-problem-type: https://ivnn.dev/problems/malformed
+      x-problem-type: /problems/malformed
       headers:
         x-request-id:
           $ref: '#/components/headers/RequestId'
@@ -963,7 +997,7 @@ components:
             $ref: '#/components/schemas/ValidationProblem'
     Unauthorized:
       description: The service requires a bearer token (`--api-token`) and the request has none or a wrong one.
-      x-problem-type: https://ivnn.dev/problems/unauthorized
+      x-problem-type: /problems/unauthorized
       headers:
         WWW-Authenticate:
           $ref: '#/components/headers/WwwAuthenticate'
@@ -975,7 +1009,7 @@ components:
             $ref: '#/components/schemas/Problem'
     NotFound:
       description: No resource with this id (or no route with this path).
-      x-problem-type: https://ivnn.dev/problems/not-found
+      x-problem-type: /problems/not-found
       headers:
         x-request-id:
           $ref: '#/components/headers/RequestId'
@@ -985,7 +1019,7 @@ components:
             $ref: '#/components/schemas/Problem'
     RequestTimeout:
       description: The request took longer than `--request-timeout` seconds (default 60); nothing it would have created or changed was stored.
-      x-problem-type: https://ivnn.dev/problems/timeout
+      x-problem-type: /problems/timeout
       headers:
         x-request-id:
           $ref: '#/components/headers/RequestId'
@@ -995,7 +1029,7 @@ components:
             $ref: '#/components/schemas/Problem'
     MethodNotAllowed:
       description: The path exists but this method is not one of its operations; `Allow` lists the ones it has.
-      x-problem-type: https://ivnn.dev/problems/method-not-allowed
+      x-problem-type: /problems/method-not-allowed
       headers:
         Allow:
           $ref: '#/components/headers/Allow'
@@ -1007,7 +1041,7 @@ components:
             $ref: '#/components/schemas/Problem'
     Conflict:
       description: The resource is in a state that does not allow this request (see `detail`), or, for a POST with an `Idempotency-Key`, the first request with that key is still being processed (retry later) or was cut off by a server restart before it was answered (it may or may not have taken effect, so check, then use a new key).
-      x-problem-type: https://ivnn.dev/problems/conflict
+      x-problem-type: /problems/conflict
       headers:
         x-request-id:
           $ref: '#/components/headers/RequestId'
@@ -1017,7 +1051,7 @@ components:
             $ref: '#/components/schemas/Problem'
     TooLarge:
       description: The request body exceeds `--max-body-bytes` (default 64 MiB).
-      x-problem-type: https://ivnn.dev/problems/too-large
+      x-problem-type: /problems/too-large
       headers:
         x-request-id:
           $ref: '#/components/headers/RequestId'
@@ -1027,7 +1061,7 @@ components:
             $ref: '#/components/schemas/Problem'
     UnsupportedMediaType:
       description: The request's Content-Type is missing or not one this operation accepts.
-      x-problem-type: https://ivnn.dev/problems/media-type
+      x-problem-type: /problems/media-type
       headers:
         x-request-id:
           $ref: '#/components/headers/RequestId'
@@ -1037,7 +1071,7 @@ components:
             $ref: '#/components/schemas/Problem'
     ValidationFailed:
       description: Fields with wrong types, values or combinations; `errors` names each by JSON pointer.
-      x-problem-type: https://ivnn.dev/problems/validation
+      x-problem-type: /problems/validation
       headers:
         x-request-id:
           $ref: '#/components/headers/RequestId'
@@ -1047,7 +1081,7 @@ components:
             $ref: '#/components/schemas/ValidationProblem'
     QueueFull:
       description: 'The jobs queued already and the ones this request adds would exceed `--max-queue`; nothing was stored; retry after `Retry-After` seconds.'
-      x-problem-type: https://ivnn.dev/problems/queue-full
+      x-problem-type: /problems/queue-full
       headers:
         Retry-After:
           $ref: '#/components/headers/RetryAfter'
@@ -1059,7 +1093,7 @@ components:
             $ref: '#/components/schemas/Problem'
     Internal:
       description: A bug or an infrastructure failure; the cause is in the server's log, not in the response.
-      x-problem-type: https://ivnn.dev/problems/internal
+      x-problem-type: /problems/internal
       headers:
         x-request-id:
           $ref: '#/components/headers/RequestId'
@@ -1078,13 +1112,15 @@ components:
       properties:
         type:
           type: string
-          format: uri
+          format: uri-reference
           description: |
-            The problem type: `https://ivnn.dev/problems/` followed by one of `malformed`
-            (400), `unauthorized` (401), `not-found` (404), `method-not-allowed` (405),
-            `timeout` (408), `conflict` (409), `too-large` (413), `media-type` (415),
-            `validation` (422), `queue-full` (429), `internal` (500).
-          examples: [https://ivnn.dev/problems/validation]
+            The problem type: `/problems/` followed by one of `malformed` (400),
+            `unauthorized` (401), `not-found` (404), `method-not-allowed` (405), `timeout`
+            (408), `conflict` (409), `too-large` (413), `media-type` (415), `validation`
+            (422), `queue-full` (429), `internal` (500). A path of this service, relative
+            (resolve it against the request's URL): `GET /problems/{slug}` explains the
+            problem and what to do.
+          examples: [/problems/validation]
         title:
           type: string
           description: Short summary of the problem type.

@@ -176,7 +176,13 @@ fn every_path_parameter_is_declared_as_required() {
 #[test]
 fn operations_routes_are_open_and_v1_routes_need_the_token() {
     // Open routes say `security: []`; /v1 routes inherit the bearer scheme and can answer 401.
-    let open_routes = ["/healthz", "/readyz", "/metrics", "/openapi.yaml"];
+    let open_routes = [
+        "/healthz",
+        "/readyz",
+        "/metrics",
+        "/openapi.yaml",
+        "/problems/{slug}",
+    ];
     for o in each_operation() {
         let (what, op) = (o.what(), o.op);
         if open_routes.contains(&o.template.as_str()) {
@@ -341,7 +347,7 @@ fn rejects(method: &str, path: &str, status: u16, ct: Option<&str>, body: &[u8])
 /// A validation problem as the server writes it.
 fn sample_problem() -> Value {
     json!({
-        "type": "https://ivnn.dev/problems/validation",
+        "type": "/problems/validation",
         "title": "Invalid request",
         "status": 422,
         "detail": "/u: has 2 samples, u has 3",
@@ -413,7 +419,7 @@ fn check_response_accepts_a_problem_and_names_a_missing_field() {
 #[test]
 fn check_response_rejects_a_wrong_status_media_type_or_body() {
     let body = sample_problem().to_string();
-    let wrong_status = json!({"type": "https://ivnn.dev/problems/validation", "title": "x",
+    let wrong_status = json!({"type": "/problems/validation", "title": "x",
         "status": 400, "detail": "d", "errors": [{"field": "", "reason": "r"}]});
     let wrong_status = wrong_status.to_string();
     assert!(rejects(
@@ -469,12 +475,12 @@ fn check_response_requires_an_empty_body_where_no_content_is_documented() {
 #[test]
 fn timeouts_and_undocumented_methods_must_answer_their_own_problem() {
     // Problem+json, never an empty body, and each with its own type.
-    let timeout = json!({"type": "https://ivnn.dev/problems/timeout", "title": "Request timeout",
+    let timeout = json!({"type": "/problems/timeout", "title": "Request timeout",
         "status": 408, "detail": "the request took longer than 60 s (--request-timeout)"});
     let timeout = timeout.to_string();
     openapi::check_response("GET", "/v1/jobs", 408, PROBLEM, timeout.as_bytes());
     assert!(rejects("GET", "/v1/jobs", 408, None, b""));
-    let not_allowed = json!({"type": "https://ivnn.dev/problems/method-not-allowed",
+    let not_allowed = json!({"type": "/problems/method-not-allowed",
         "title": "Method not allowed", "status": 405, "detail": "PATCH is not allowed on /v1/jobs/x"});
     let na = not_allowed.to_string();
     openapi::check_response("PATCH", "/v1/jobs/x", 405, PROBLEM, na.as_bytes());
@@ -506,7 +512,7 @@ fn timeouts_and_undocumented_methods_must_answer_their_own_problem() {
 
 #[test]
 fn an_unmatched_path_must_answer_a_404_problem() {
-    let nf = json!({"type": "https://ivnn.dev/problems/not-found", "title": "Not found", "status": 404, "detail": "route GET /v2 not found"});
+    let nf = json!({"type": "/problems/not-found", "title": "Not found", "status": 404, "detail": "route GET /v2 not found"});
     openapi::check_response("GET", "/v2", 404, PROBLEM, nf.to_string().as_bytes());
     assert!(rejects("GET", "/v2", 200, JSON, b"{}"));
     assert!(rejects("GET", "/v2", 404, None, b""));
@@ -627,8 +633,70 @@ fn finished_ls_job(s: &Server) -> (String, String) {
 #[test]
 fn operations_routes_answer_200() {
     let s = server();
-    for p in ["/healthz", "/readyz", "/metrics", "/openapi.yaml"] {
+    for p in [
+        "/healthz",
+        "/readyz",
+        "/metrics",
+        "/openapi.yaml",
+        "/problems/validation",
+    ] {
         assert_eq!(s.get(p).status, 200, "{p}");
+    }
+}
+
+#[test]
+fn every_problem_type_is_served_where_its_type_uri_points() {
+    // The `type` of a problem is a relative URI of this service: dereferenced against the
+    // request's URL it is the problem type's page (RFC 9457 section 3.1.1).
+    let s = server();
+    let spec = openapi::spec();
+    let mut types = BTreeSet::new();
+    for r in spec["components"]["responses"]
+        .as_object()
+        .unwrap()
+        .values()
+    {
+        if let Some(t) = openapi::problem_type(r) {
+            types.insert(t.to_string());
+        }
+    }
+    let slugs = spec["components"]["parameters"]["ProblemSlug"]["schema"]["enum"]
+        .as_array()
+        .unwrap();
+    assert_eq!(types.len(), slugs.len(), "{types:?} vs {slugs:?}");
+    for t in &types {
+        assert!(t.starts_with("/problems/"), "{t}");
+        assert!(slugs.contains(&json!(t.trim_start_matches("/problems/"))));
+        let page = s.get(t);
+        assert_eq!(page.status, 200, "{t}");
+        assert_eq!(
+            page.header("content-type"),
+            Some("text/html; charset=utf-8"),
+            "{t}"
+        );
+        assert!(page.text().contains("<h2>What to do</h2>"), "{t}");
+    }
+    // A problem the server sends points at one of them.
+    let nf = s.get("/v1/jobs/job_nope");
+    assert_eq!(nf.status, 404);
+    let t = nf.json()["type"].as_str().unwrap().to_string();
+    assert!(types.contains(&t), "{t}");
+    assert_eq!(s.get("/problems/nope").status, 404);
+}
+
+#[test]
+fn an_id_that_is_not_utf8_is_a_404_problem() {
+    // Percent-encoded bytes that are not UTF-8 name no resource (not a plain-text 400).
+    let s = server();
+    for path in [
+        "/v1/jobs/%FF",
+        "/v1/datasets/%C3%28",
+        "/v1/studies/%FF/figures/parameter.svg",
+        "/problems/%FF",
+    ] {
+        let r = s.get(path);
+        assert_eq!(r.status, 404, "{path}");
+        assert_eq!(r.json()["type"], "/problems/not-found", "{path}");
     }
 }
 
@@ -978,7 +1046,13 @@ fn a_token_guards_the_v1_routes_and_leaves_operations_open() {
             .status,
         405
     );
-    for p in ["/healthz", "/readyz", "/metrics", "/openapi.yaml"] {
+    for p in [
+        "/healthz",
+        "/readyz",
+        "/metrics",
+        "/openapi.yaml",
+        "/problems/unauthorized",
+    ] {
         let r = s.request_with("GET", p, None, None, None);
         assert_eq!(r.status, 200, "{p} must stay open");
     }
@@ -995,5 +1069,5 @@ fn a_request_timeout_answers_408_with_a_problem() {
     // the 1 s timeout fires first. The harness checks the 408 problem+json body.
     let r = s.post("/v1/studies", &json!({"realizations": 100}));
     assert_eq!(r.status, 408);
-    assert_eq!(r.json()["type"], "https://ivnn.dev/problems/timeout");
+    assert_eq!(r.json()["type"], "/problems/timeout");
 }

@@ -1,13 +1,13 @@
 //! `/v1/datasets`: upload (JSON or CSV), list, metadata (arrays on request), delete.
 
 use axum::Json;
-use axum::extract::{Path, Request, State};
+use axum::extract::{Request, State};
 use axum::http::{StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use serde::Deserialize;
 
 use super::error::{ApiError, FieldError};
-use super::extract::{BodyLimit, QueryParams, body_bytes, decode_json, media_type};
+use super::extract::{BodyLimit, PathParams, QueryParams, body_bytes, decode_json, media_type};
 use super::routes::{Routes, get};
 use super::{AppState, Page, PageQuery, WriteGate, blocking};
 use crate::domain::datasets::{MAX_SAMPLES, check_ts, ts_from_t, upload as new_upload};
@@ -217,7 +217,7 @@ struct ShowQuery {
 
 async fn show(
     State(app): State<AppState>,
-    Path(id): Path<String>,
+    PathParams(id): PathParams<String>,
     QueryParams(q): QueryParams<ShowQuery>,
 ) -> Result<Response, ApiError> {
     let with_data = match q.include.as_deref() {
@@ -253,7 +253,7 @@ async fn show(
 async fn remove(
     State(app): State<AppState>,
     gate: WriteGate,
-    Path(id): Path<String>,
+    PathParams(id): PathParams<String>,
 ) -> Result<StatusCode, ApiError> {
     let key = id.clone();
     gate.enter_or_timeout()?;

@@ -102,47 +102,132 @@ impl From<crate::store::StoreError> for ApiError {
     }
 }
 
-/// A problem type: its status, the last segment of its `type` URI, and its title.
+/// A problem type: its status, its slug (the last segment of its `type` URI
+/// `/problems/{slug}`), its title, and the explanation `GET /problems/{slug}` serves.
 #[derive(Debug, Clone, Copy, PartialEq)]
-struct Kind(StatusCode, &'static str, &'static str);
+pub struct Kind {
+    /// The HTTP status of every answer of this type.
+    pub status: StatusCode,
+    /// The last segment of the type URI.
+    pub slug: &'static str,
+    /// The problem's `title`.
+    pub title: &'static str,
+    /// What the problem means.
+    pub about: &'static str,
+    /// What the client can do about it.
+    pub remedy: &'static str,
+}
 
 impl Kind {
-    const MALFORMED: Kind = Kind(StatusCode::BAD_REQUEST, "malformed", "Malformed request");
-    const VALIDATION: Kind = Kind(
-        StatusCode::UNPROCESSABLE_ENTITY,
-        "validation",
-        "Invalid request",
-    );
-    const NOT_FOUND: Kind = Kind(StatusCode::NOT_FOUND, "not-found", "Not found");
-    const CONFLICT: Kind = Kind(StatusCode::CONFLICT, "conflict", "Conflict");
-    const TOO_LARGE: Kind = Kind(
-        StatusCode::PAYLOAD_TOO_LARGE,
-        "too-large",
-        "Request body too large",
-    );
-    const MEDIA_TYPE: Kind = Kind(
-        StatusCode::UNSUPPORTED_MEDIA_TYPE,
-        "media-type",
-        "Unsupported media type",
-    );
-    const QUEUE_FULL: Kind = Kind(
-        StatusCode::TOO_MANY_REQUESTS,
-        "queue-full",
-        "Too many queued jobs",
-    );
-    const UNAUTHORIZED: Kind = Kind(StatusCode::UNAUTHORIZED, "unauthorized", "Unauthorized");
-    const TIMEOUT: Kind = Kind(StatusCode::REQUEST_TIMEOUT, "timeout", "Request timeout");
-    const METHOD: Kind = Kind(
-        StatusCode::METHOD_NOT_ALLOWED,
-        "method-not-allowed",
-        "Method not allowed",
-    );
-    const INTERNAL: Kind = Kind(
-        StatusCode::INTERNAL_SERVER_ERROR,
-        "internal",
-        "Internal server error",
-    );
+    const MALFORMED: Kind = Kind {
+        status: StatusCode::BAD_REQUEST,
+        slug: "malformed",
+        title: "Malformed request",
+        about: "The body is not valid JSON (or CSV) syntax, or could not be read to its end.",
+        remedy: "Send well-formed JSON (a CSV upload: a header row, then one row per sample); `errors` points at where reading stopped.",
+    };
+    const VALIDATION: Kind = Kind {
+        status: StatusCode::UNPROCESSABLE_ENTITY,
+        slug: "validation",
+        title: "Invalid request",
+        about: "The request is well formed, but fields have wrong types, values or combinations, or name things that do not exist (a dataset, a job, a cursor).",
+        remedy: "Fix each field that `errors` lists: `field` is a JSON pointer into the body (or `/name` of a query parameter), `reason` says what is wrong. Nothing was stored.",
+    };
+    const NOT_FOUND: Kind = Kind {
+        status: StatusCode::NOT_FOUND,
+        slug: "not-found",
+        title: "Not found",
+        about: "No resource has this id, or no route has this path.",
+        remedy: "Check the id (ids are opaque: `ds_...`, `job_...`, `study_...`, as a creating request answered them) and the path against the OpenAPI document at `/openapi.yaml`.",
+    };
+    const CONFLICT: Kind = Kind {
+        status: StatusCode::CONFLICT,
+        slug: "conflict",
+        title: "Conflict",
+        about: "The resource is in a state that does not allow this request (a job's result before it succeeded, a dataset an unfinished job uses, cancelling a job that ended), or a request with the same `Idempotency-Key` is still running or was cut off by a restart.",
+        remedy: "Read `detail`: wait for the job to end (poll it or follow its events), cancel it first, or, for an Idempotency-Key, retry later (still running) or check the listing and use a new key (cut off).",
+    };
+    const TOO_LARGE: Kind = Kind {
+        status: StatusCode::PAYLOAD_TOO_LARGE,
+        slug: "too-large",
+        title: "Request body too large",
+        about: "The request body exceeds the server's `--max-body-bytes`.",
+        remedy: "Send less (split a long log into several datasets), or ask the operator for a larger limit.",
+    };
+    const MEDIA_TYPE: Kind = Kind {
+        status: StatusCode::UNSUPPORTED_MEDIA_TYPE,
+        slug: "media-type",
+        title: "Unsupported media type",
+        about: "The request's Content-Type is missing or not one this operation reads.",
+        remedy: "Send `Content-Type: application/json` (a dataset upload may also be `text/csv`).",
+    };
+    const QUEUE_FULL: Kind = Kind {
+        status: StatusCode::TOO_MANY_REQUESTS,
+        slug: "queue-full",
+        title: "Too many queued jobs",
+        about: "The jobs already waiting and the ones this request adds would exceed the server's `--max-queue`. Nothing was stored.",
+        remedy: "Retry after the `Retry-After` seconds, when jobs have started; a study that could never fit is refused with 422 instead.",
+    };
+    const UNAUTHORIZED: Kind = Kind {
+        status: StatusCode::UNAUTHORIZED,
+        slug: "unauthorized",
+        title: "Unauthorized",
+        about: "The server was started with an API token, and the request has none or a wrong one.",
+        remedy: "Send `Authorization: Bearer <token>` with the server's token.",
+    };
+    const TIMEOUT: Kind = Kind {
+        status: StatusCode::REQUEST_TIMEOUT,
+        slug: "timeout",
+        title: "Request timeout",
+        about: "The request took longer than the server's `--request-timeout`; nothing it would have created or changed was stored.",
+        remedy: "Retry (safe, with the same Idempotency-Key or without), with a smaller request if it was a long inline simulation or a large study.",
+    };
+    const METHOD: Kind = Kind {
+        status: StatusCode::METHOD_NOT_ALLOWED,
+        slug: "method-not-allowed",
+        title: "Method not allowed",
+        about: "The path exists, but not with this method.",
+        remedy: "Use one of the methods the `Allow` header lists.",
+    };
+    const INTERNAL: Kind = Kind {
+        status: StatusCode::INTERNAL_SERVER_ERROR,
+        slug: "internal",
+        title: "Internal server error",
+        about: "A bug or an infrastructure failure (the store, the disk). The cause is in the server's log, not in the answer.",
+        remedy: "Retry later; if it persists, report it with the answer's `x-request-id`, which the server's log names.",
+    };
+
+    /// Every problem type the service answers with.
+    pub const ALL: [Kind; 11] = [
+        Kind::MALFORMED,
+        Kind::UNAUTHORIZED,
+        Kind::NOT_FOUND,
+        Kind::METHOD,
+        Kind::TIMEOUT,
+        Kind::CONFLICT,
+        Kind::TOO_LARGE,
+        Kind::MEDIA_TYPE,
+        Kind::VALIDATION,
+        Kind::QUEUE_FULL,
+        Kind::INTERNAL,
+    ];
+
+    /// The problem type with this slug.
+    pub fn by_slug(slug: &str) -> Option<Kind> {
+        Kind::ALL.into_iter().find(|k| k.slug == slug)
+    }
+
+    /// Its `type` URI: `/problems/{slug}`, a path of this service, which serves the
+    /// explanation there. Relative (resolved against the request's URI, RFC 9457 3.1.1), so
+    /// it stays the same identifier whatever host name or proxy the client reached the
+    /// service through, and in a replayed Idempotency-Key answer.
+    pub fn uri(&self) -> String {
+        format!("{PROBLEMS_PATH}/{}", self.slug)
+    }
 }
+
+/// Where the problem types are documented: `GET /problems/{slug}`.
+pub const PROBLEMS_PATH: &str = "/problems";
 
 /// The problem document as sent.
 #[derive(Serialize)]
@@ -213,15 +298,15 @@ impl IntoResponse for ApiError {
         if let ApiError::Internal(cause) = &self {
             tracing::error!(cause = %chain(cause.as_ref()), "internal error");
         }
-        let (Kind(status, kind, title), detail, errors) = self.problem();
+        let (kind, detail, errors) = self.problem();
         let body = Problem {
-            kind: format!("https://ivnn.dev/problems/{kind}"),
-            title,
-            status: status.as_u16(),
+            kind: kind.uri(),
+            title: kind.title,
+            status: kind.status.as_u16(),
             detail,
             errors,
         };
-        let mut resp = (status, axum::Json(body)).into_response();
+        let mut resp = (kind.status, axum::Json(body)).into_response();
         let headers = resp.headers_mut();
         headers.insert(
             header::CONTENT_TYPE,
@@ -274,6 +359,38 @@ mod tests {
         let (kind, detail, _) = e.problem();
         assert_eq!(kind, Kind::INTERNAL);
         assert!(!detail.contains("disk"), "{detail}");
+    }
+
+    #[test]
+    fn every_error_has_one_of_the_documented_problem_types() {
+        let slugs: std::collections::BTreeSet<_> = Kind::ALL.iter().map(|k| k.slug).collect();
+        assert_eq!(slugs.len(), Kind::ALL.len(), "slugs must be unique");
+        for e in [
+            ApiError::Malformed(FieldError::new("", "x")),
+            ApiError::Validation(vec![FieldError::new("/a", "x")]),
+            ApiError::NotFound("x".into()),
+            ApiError::Conflict("x".into()),
+            ApiError::TooLarge(1),
+            ApiError::MediaType("x".into()),
+            ApiError::queue_full(1, 1, 1),
+            ApiError::Timeout(1),
+            ApiError::MethodNotAllowed("x".into()),
+            ApiError::Unauthorized,
+            ApiError::internal("x"),
+        ] {
+            let (kind, _, _) = e.problem();
+            assert_eq!(Kind::by_slug(kind.slug), Some(kind), "{e:?}");
+            assert_eq!(kind.uri(), format!("/problems/{}", kind.slug));
+        }
+        for k in Kind::ALL {
+            for text in [k.about, k.remedy] {
+                assert_eq!(
+                    text.matches('`').count() % 2,
+                    0,
+                    "unbalanced code span: {text}"
+                );
+            }
+        }
     }
 
     #[test]

@@ -240,6 +240,35 @@ where
 #[derive(Debug, Clone, Copy)]
 pub struct BodyLimit(pub usize);
 
+/// Path parameters decoded into `T`. A path whose parameters do not decode (a
+/// percent-encoded segment that is not UTF-8) can name no resource: it is answered 404
+/// problem+json like any unknown id, instead of axum's plain-text 400.
+pub struct PathParams<T>(pub T);
+
+impl<S, T> axum::extract::FromRequestParts<S> for PathParams<T>
+where
+    S: Send + Sync,
+    T: DeserializeOwned + Send,
+{
+    type Rejection = ApiError;
+
+    async fn from_request_parts(
+        parts: &mut axum::http::request::Parts,
+        state: &S,
+    ) -> Result<Self, Self::Rejection> {
+        use axum::extract::Path;
+        use axum::extract::rejection::PathRejection;
+        match Path::<T>::from_request_parts(parts, state).await {
+            Ok(Path(v)) => Ok(PathParams(v)),
+            Err(PathRejection::FailedToDeserializePathParams(_)) => {
+                Err(ApiError::NotFound(format!("resource {}", parts.uri.path())))
+            }
+            // Parameters the route does not have: a bug of the route table.
+            Err(e) => Err(ApiError::internal(e)),
+        }
+    }
+}
+
 /// Query-string parameters decoded into `T`, with problem+json errors naming the parameter.
 pub struct QueryParams<T>(pub T);
 

@@ -5,7 +5,7 @@ use std::convert::Infallible;
 use std::time::Duration;
 
 use axum::Json;
-use axum::extract::{Path, State};
+use axum::extract::State;
 use axum::http::{StatusCode, header};
 use axum::response::sse::{Event, KeepAlive, Sse};
 use axum::response::{IntoResponse, Response};
@@ -13,7 +13,7 @@ use futures_util::stream::Stream;
 use serde::Serialize;
 
 use super::error::ApiError;
-use super::extract::{JsonBody, QueryParams};
+use super::extract::{JsonBody, PathParams, QueryParams};
 use super::routes::{Routes, get};
 use super::{AppState, Page, PageQuery, WriteGate, blocking};
 use crate::domain::jobs::{JobRequest, plan_job};
@@ -133,7 +133,7 @@ fn get_job(store: &dyn Store, id: &str) -> Result<JobRecord, ApiError> {
 
 async fn show(
     State(app): State<AppState>,
-    Path(id): Path<String>,
+    PathParams(id): PathParams<String>,
 ) -> Result<Json<JobView>, ApiError> {
     Ok(Json(
         blocking(move || get_job(app.store.as_ref(), &id))
@@ -142,7 +142,10 @@ async fn show(
     ))
 }
 
-async fn result(State(app): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
+async fn result(
+    State(app): State<AppState>,
+    PathParams(id): PathParams<String>,
+) -> Result<Response, ApiError> {
     let store = app.store.clone();
     let key = id.clone();
     let job = blocking(move || get_job(store.as_ref(), &key)).await?;
@@ -166,7 +169,7 @@ async fn result(State(app): State<AppState>, Path(id): Path<String>) -> Result<R
 async fn cancel(
     State(app): State<AppState>,
     gate: WriteGate,
-    Path(id): Path<String>,
+    PathParams(id): PathParams<String>,
 ) -> Result<Response, ApiError> {
     let store = app.store.clone();
     let key = id.clone();
@@ -189,7 +192,7 @@ const POLL: Duration = Duration::from_millis(200);
 
 async fn events(
     State(app): State<AppState>,
-    Path(id): Path<String>,
+    PathParams(id): PathParams<String>,
 ) -> Result<Sse<impl Stream<Item = Result<Event, Infallible>>>, ApiError> {
     let store = app.store.clone();
     let key = id.clone();

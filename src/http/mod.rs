@@ -9,6 +9,7 @@ pub mod extract;
 pub mod idempotency;
 pub mod jobs;
 pub mod models;
+pub mod problems;
 pub mod routes;
 pub mod server;
 pub mod simulations;
@@ -291,6 +292,7 @@ fn open_routes() -> Routes {
         .route("/readyz", get(readyz))
         .route("/metrics", get(metrics))
         .route("/openapi.yaml", get(openapi))
+        .merge(problems::routes())
 }
 
 /// Every (method, path) [`app`] mounts, from the same route table (for the OpenAPI suite,

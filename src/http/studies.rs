@@ -2,13 +2,13 @@
 //! (planned and read back by [`crate::domain::studies`]).
 
 use axum::Json;
-use axum::extract::{Path, State};
+use axum::extract::State;
 use axum::http::{StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use serde::Serialize;
 
 use super::error::ApiError;
-use super::extract::JsonBody;
+use super::extract::{JsonBody, PathParams};
 use super::routes::{Routes, get, post};
 use super::{AppState, WriteGate, blocking};
 use crate::domain::studies::{
@@ -112,7 +112,7 @@ fn view(store: &dyn Store, id: &str) -> Result<StudyView, ApiError> {
 
 async fn show(
     State(app): State<AppState>,
-    Path(id): Path<String>,
+    PathParams(id): PathParams<String>,
 ) -> Result<Json<StudyView>, ApiError> {
     Ok(Json(blocking(move || view(app.store.as_ref(), &id)).await?))
 }
@@ -120,7 +120,7 @@ async fn show(
 async fn cancel(
     State(app): State<AppState>,
     gate: WriteGate,
-    Path(id): Path<String>,
+    PathParams(id): PathParams<String>,
 ) -> Result<Response, ApiError> {
     gate.enter_or_timeout()?;
     let v = blocking(move || -> Result<StudyView, ApiError> {
@@ -137,7 +137,7 @@ async fn cancel(
 
 async fn figure(
     State(app): State<AppState>,
-    Path((id, name)): Path<(String, String)>,
+    PathParams((id, name)): PathParams<(String, String)>,
 ) -> Result<Response, ApiError> {
     let fig = name
         .strip_suffix(".svg")
