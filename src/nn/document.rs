@@ -5,9 +5,14 @@
 use serde::{Deserialize, Serialize};
 
 use super::network::{Activation, ModelError, Network};
+use super::physics::PhysicsDocument;
 
-/// The `format` tag of version 1 documents.
+/// The `format` tag of version 1 documents (a network only).
 pub const FORMAT_V1: &str = "ivnn.feedforward.v1";
+
+/// The `format` tag of version 2 documents: version 1 plus an optional `physics` part.
+/// Written only for models that have one, so plain networks stay version 1.
+pub const FORMAT_V2: &str = "ivnn.feedforward.v2";
 
 /// One dense layer as written in the document.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -25,7 +30,7 @@ pub struct LayerDocument {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ModelDocument {
-    /// Always `ivnn.feedforward.v1`.
+    /// `ivnn.feedforward.v1`, or `ivnn.feedforward.v2` with a physical part.
     pub format: String,
     /// Sample time, s.
     pub ts: f64,
@@ -35,6 +40,9 @@ pub struct ModelDocument {
     pub input_transform: Vec<Vec<f64>>,
     /// Layers from input to output.
     pub layers: Vec<LayerDocument>,
+    /// The physical part `theta^T b(x)` added to the network's output (v2 only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub physics: Option<PhysicsDocument>,
 }
 
 impl Network {
@@ -55,22 +63,37 @@ impl Network {
                 }
             })
             .collect();
+        let format = if self.physics.is_some() {
+            FORMAT_V2
+        } else {
+            FORMAT_V1
+        };
         ModelDocument {
-            format: FORMAT_V1.to_string(),
+            format: format.to_string(),
             ts: self.ts,
             lags: self.lags,
             input_transform,
             layers,
+            physics: self.physics.as_ref().map(PhysicsDocument::from),
         }
     }
 
     /// Builds the network a document describes, checking every shape and value; errors
     /// carry the JSON pointer of the first offending entry.
     pub fn from_document(doc: &ModelDocument) -> Result<Self, ModelError> {
-        if doc.format != FORMAT_V1 {
+        if doc.format != FORMAT_V1 && doc.format != FORMAT_V2 {
             return Err(ModelError::new(
                 "/format",
-                format!("must be \"{FORMAT_V1}\", got \"{}\"", doc.format),
+                format!(
+                    "must be \"{FORMAT_V1}\" or \"{FORMAT_V2}\", got \"{}\"",
+                    doc.format
+                ),
+            ));
+        }
+        if doc.format == FORMAT_V1 && doc.physics.is_some() {
+            return Err(ModelError::new(
+                "/physics",
+                format!("needs format \"{FORMAT_V2}\""),
             ));
         }
         if doc.layers.is_empty() {
@@ -99,6 +122,10 @@ impl Network {
             params.extend_from_slice(&layer.bias);
         }
         net.params = params;
+        net.physics = match &doc.physics {
+            Some(p) => Some(p.to_physics(doc.lags)?),
+            None => None,
+        };
         Ok(net)
     }
 }
@@ -232,5 +259,105 @@ mod tests {
         let text = serde_json::to_string(&net.to_document()).unwrap();
         let with_extra = text.replacen('{', "{\"extra\":1,", 1);
         assert!(serde_json::from_str::<ModelDocument>(&with_extra).is_err());
+    }
+
+    fn physics_net() -> Network {
+        use crate::nn::{BasisFn, Physics};
+        let mut net = Network::new(1e-3, 2, &InputTransform::Derivative, &[4]).unwrap();
+        net.randomize(5);
+        let basis = vec![BasisFn::D2x, BasisFn::Dx, BasisFn::SignDx, BasisFn::One];
+        let mut ph = Physics::new(basis, Some(0.4), 2).unwrap();
+        ph.weights = vec![
+            5.000_000_000_000_1,
+            -7.56,
+            1.0 / 3.0,
+            -1.234_567_890_123_456_7e-300,
+        ];
+        net.physics = Some(ph);
+        net
+    }
+
+    #[test]
+    fn v1_documents_read_as_before_and_stay_v1() {
+        let net = Network::new(1e-3, 2, &InputTransform::Derivative, &[4]).unwrap();
+        let v = serde_json::to_value(net.to_document()).unwrap();
+        assert_eq!(v["format"], FORMAT_V1);
+        assert!(v.get("physics").is_none());
+        let back = Network::from_document(&serde_json::from_value(v.clone()).unwrap()).unwrap();
+        assert_eq!(back, net);
+        // A v2 document without physics means the same network.
+        let mut v2 = v;
+        v2["format"] = FORMAT_V2.into();
+        let back = Network::from_document(&serde_json::from_value(v2).unwrap()).unwrap();
+        assert_eq!(back, net);
+    }
+
+    #[test]
+    fn v2_round_trip_is_bit_exact() {
+        let net = physics_net();
+        let text = serde_json::to_string(&net.to_document()).unwrap();
+        let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        assert_eq!(v["format"], FORMAT_V2);
+        assert_eq!(v["physics"]["basis"][2], "sign_dx");
+        assert_eq!(v["physics"]["eps"], 0.4);
+        let back = Network::from_document(&serde_json::from_str(&text).unwrap()).unwrap();
+        let (a, b) = (
+            back.physics.as_ref().unwrap(),
+            net.physics.as_ref().unwrap(),
+        );
+        for (x, y) in a.weights.iter().zip(&b.weights) {
+            assert_eq!(x.to_bits(), y.to_bits());
+        }
+        assert_eq!(back, net);
+        // The physical part is evaluated: F = NN + theta^T b.
+        let sig: Vec<f64> = (0..50).map(|k| (k as f64 * 0.01).sin() * 0.1).collect();
+        let mut plain = net.clone();
+        plain.physics = None;
+        let (f, g) = (net.evaluate(&sig), plain.evaluate(&sig));
+        let k = 20;
+        let window = [sig[k], sig[k - 1], sig[k - 2]];
+        let extra = b.apply(&window, 1e-3);
+        assert!((f[k] - g[k] - extra).abs() <= 1e-12 * extra.abs().max(1.0));
+    }
+
+    #[test]
+    fn bad_physics_names_the_entry() {
+        let net = physics_net();
+        let path = |f: &dyn Fn(&mut serde_json::Value)| {
+            let mut v = serde_json::to_value(net.to_document()).unwrap();
+            f(&mut v);
+            let doc: ModelDocument = serde_json::from_value(v).unwrap();
+            Network::from_document(&doc).unwrap_err().path
+        };
+        let mut doc = net.to_document();
+        doc.physics.as_mut().unwrap().weights[1] = f64::NAN;
+        assert_eq!(
+            Network::from_document(&doc).unwrap_err().path,
+            "/physics/weights/1"
+        );
+        assert_eq!(
+            path(&|v| v["physics"]["weights"] = serde_json::json!([1, 2])),
+            "/physics/weights"
+        );
+        assert_eq!(
+            path(&|v| v["physics"]["basis"][3] = "d2x".into()),
+            "/physics/basis/3"
+        );
+        assert_eq!(
+            path(&|v| v["physics"]["eps"] = (-1.0).into()),
+            "/physics/eps"
+        );
+        assert_eq!(
+            path(&|v| {
+                v["lags"] = 1.into();
+                v["input_transform"] = serde_json::json!([[1, 0], [1000, -1000]]);
+                v["layers"][0]["weights"] = serde_json::json!([[0, 0], [0, 0], [0, 0], [0, 0]]);
+            }),
+            "/physics/basis/0"
+        );
+        assert_eq!(path(&|v| v["format"] = FORMAT_V1.into()), "/physics");
+        let mut v = serde_json::to_value(net.to_document()).unwrap();
+        v["physics"]["basis"][0] = "jerk".into();
+        assert!(serde_json::from_value::<ModelDocument>(v).is_err());
     }
 }

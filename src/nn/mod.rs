@@ -3,7 +3,9 @@
 mod batch;
 pub mod document;
 pub mod network;
+pub mod physics;
 
 pub use batch::BatchWorkspace;
-pub use document::{FORMAT_V1, LayerDocument, ModelDocument};
+pub use document::{FORMAT_V1, FORMAT_V2, LayerDocument, ModelDocument};
 pub use network::{Activation, InputTransform, LayerShape, ModelError, Network, Workspace};
+pub use physics::{BasisFn, Physics, PhysicsDocument};

@@ -193,6 +193,9 @@ pub struct Network {
     pub layers: Vec<LayerShape>,
     /// Parameter vector phi: layer by layer, weights row-major, then the bias.
     pub params: Vec<f64>,
+    /// The physical part `theta^T b(x)` added to the network's output, when the model is
+    /// physics-guided (docs/mathematics.md); `None` keeps the plain network.
+    pub physics: Option<super::physics::Physics>,
 }
 
 /// Scratch space for one forward/backward pass, reused across samples.
@@ -247,6 +250,7 @@ impl Network {
             transform,
             layers,
             params: vec![0.0; n_params],
+            physics: None,
         })
     }
 
@@ -370,6 +374,22 @@ impl Network {
         }
     }
 
+    /// The whole feedforward at one delay line: the network with its own parameters plus
+    /// the physical part when there is one, N.
+    #[inline]
+    pub fn output_at(&self, window: &[f64], ws: &mut Workspace) -> f64 {
+        let nn = self.forward_with(&self.params, window, ws);
+        match &self.physics {
+            Some(ph) => nn + ph.apply(window, self.ts),
+            None => nn,
+        }
+    }
+
+    /// Number of trained parameters: the network's plus the physical part's weights.
+    pub fn n_trainable(&self) -> usize {
+        self.params.len() + self.physics.as_ref().map_or(0, |p| p.len())
+    }
+
     /// F(x(k)) for each k in `range` (0-based sample indices, each `>= lags`) of `signal`,
     /// written to `out` in order.
     pub fn outputs_into(
@@ -399,6 +419,13 @@ impl Network {
         let mut out = vec![0.0; signal.len()];
         let mut ws = self.workspace();
         self.outputs_into(&self.params, &padded, p..padded.len(), &mut ws, &mut out);
+        if let Some(ph) = &self.physics {
+            let mut window = vec![0.0; p + 1];
+            for (o, k) in out.iter_mut().zip(p..padded.len()) {
+                fill_window(&padded, k, &mut window);
+                *o += ph.apply(&window, self.ts);
+            }
+        }
         out
     }
 }

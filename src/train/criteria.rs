@@ -279,6 +279,10 @@ pub enum CriterionError {
     /// An instrument set with no columns.
     #[error("instruments need at least one lag")]
     NoInstruments,
+    /// The network has a physical part, which these criteria do not model (the
+    /// physics-guided objective in `train::physics` does).
+    #[error("the LS/IV criteria of the paper do not cover a physics-guided model")]
+    Physics,
 }
 
 /// Checks that a signal is finite, naming the first bad sample.
@@ -426,6 +430,9 @@ impl<'a> Objective<'a> {
         criterion: Criterion,
         threads: usize,
     ) -> Result<Self, CriterionError> {
+        if net.physics.is_some() {
+            return Err(CriterionError::Physics);
+        }
         let n = u.len();
         check_len("y", n, y.len())?;
         if n <= net.lags {

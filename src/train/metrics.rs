@@ -5,7 +5,7 @@ use crate::control::ClosedLoop;
 use crate::nn::Network;
 use crate::nn::network::fill_window;
 
-/// `u - F(y)` over the training samples `k = p+1 .. N` (N).
+/// `u - F(y)` over the training samples `k = p+1 .. N` (N), the physical part included.
 pub fn residuals(net: &Network, u: &[f64], y: &[f64]) -> Vec<f64> {
     let p = net.lags;
     let mut ws = net.workspace();
@@ -13,7 +13,7 @@ pub fn residuals(net: &Network, u: &[f64], y: &[f64]) -> Vec<f64> {
     (p..u.len().min(y.len()))
         .map(|k| {
             fill_window(y, k, &mut window);
-            u[k] - net.forward_with(&net.params, &window, &mut ws)
+            u[k] - net.output_at(&window, &mut ws)
         })
         .collect()
 }
