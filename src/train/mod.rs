@@ -4,6 +4,7 @@
 pub mod criteria;
 pub mod lm;
 pub mod metrics;
+pub mod physics;
 
 use serde::{Deserialize, Serialize};
 
