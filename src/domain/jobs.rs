@@ -7,8 +7,9 @@ use serde::Deserialize;
 use super::models::{ModelRef, network_from, succeeded_model};
 use super::simulations::{SimulationRequest, simulate};
 use super::{DomainError, FieldErrors, queued_jobs};
+use crate::nn::{BasisFn, Physics};
 use crate::nn::{InputTransform, ModelDocument, Network};
-use crate::pipeline::spec::{InitSpec, InstrumentSpec, JobSpec};
+use crate::pipeline::spec::{InitSpec, InstrumentSpec, JobSpec, PhysicsSpec, Regularization};
 use crate::store::{NewBatch, NewDataset, NewJob, Store, new_id};
 use crate::train::{CriterionKind, InstrumentKind, LmOptions};
 
@@ -25,6 +26,10 @@ pub struct ModelRequest {
     /// `"derivative"` (the default) or a (lags+1) x (lags+1) matrix, row-major.
     #[serde(default)]
     pub input_transform: Option<TransformRequest>,
+    /// A physical part `theta^T b(x)` beside the network (docs/mathematics.md); trained
+    /// from a physics start.
+    #[serde(default)]
+    pub physics: Option<PhysicsSpec>,
 }
 
 fn default_lags() -> usize {
@@ -40,6 +45,7 @@ impl Default for ModelRequest {
             lags: default_lags(),
             hidden: default_hidden(),
             input_transform: None,
+            physics: None,
         }
     }
 }
@@ -60,6 +66,13 @@ pub enum TransformRequest {
 pub enum InitRequest {
     /// Glorot-uniform from a seed.
     Random {
+        /// Seed of the stream.
+        #[serde(default)]
+        seed: u64,
+    },
+    /// A physics-guided start: Glorot network from the seed, output layer scaled down,
+    /// theta in closed form (docs/estimators.md, section 5).
+    Physics {
         /// Seed of the stream.
         #[serde(default)]
         seed: u64,
@@ -106,6 +119,9 @@ pub struct JobRequest {
     /// Model for `parameter_distance`.
     #[serde(default)]
     pub reference_model: Option<ModelRef>,
+    /// Penalties of a physics-guided model's objective (auto: orthogonal 1, ridge 1e-4).
+    #[serde(default)]
+    pub regularization: Option<Regularization>,
 }
 
 /// A checked job request: the spec, and the dataset of an inline simulation that must be
@@ -227,6 +243,7 @@ pub fn resolve_job(store: &dyn Store, req: JobRequest) -> Result<ResolvedJob, Do
         check_test_dataset(store, id, &net, &mut errors)?;
     }
     let reference_model = reference_model(store, req.reference_model.as_ref(), &net, &mut errors)?;
+    let init = physics_init(&req, &model, start.init, &net, &mut errors);
     errors.finish()?;
     let spec = JobSpec {
         criterion: req.criterion,
@@ -235,15 +252,76 @@ pub fn resolve_job(store: &dyn Store, req: JobRequest) -> Result<ResolvedJob, Do
         lags: net.lags,
         hidden: hidden_sizes(&net),
         input_transform,
-        init: start.init,
+        init,
         optimizer,
         test_dataset_id: req.test_dataset_id,
         reference_model,
         reference_job_id: None,
         study_run: None,
         init_job_id: start.job_id,
+        physics: model.physics,
+        regularization: req.regularization,
     };
     Ok(ResolvedJob { spec, simulated })
+}
+
+/// The start of a physics-guided job (`auto` and `model.physics` turn a random init into a
+/// physics one), with the checks of the physics fields: the basis against the lags, the
+/// regularization's values, and the criteria that do not train such a model.
+fn physics_init(
+    req: &JobRequest,
+    model: &ModelRequest,
+    init: InitSpec,
+    net: &Network,
+    errors: &mut FieldErrors,
+) -> InitSpec {
+    let auto = req.criterion == CriterionKind::Auto;
+    let init = match init {
+        InitSpec::Random { seed } if auto || model.physics.is_some() => InitSpec::Physics { seed },
+        other => other,
+    };
+    let physics_start = matches!(init, InitSpec::Physics { .. });
+    let guided = physics_start || net.physics.is_some();
+    if let Some(p) = &model.physics {
+        if !physics_start {
+            errors.push(
+                "/model/physics",
+                "a given init model brings its own physical part; omit it",
+            );
+        }
+        // eps absent means "choose by scan": check the rest with a placeholder.
+        let eps = p.eps.or(p.basis.contains(&BasisFn::SignDx).then_some(1.0));
+        if let Err(e) = Physics::new(p.basis.clone(), eps, net.lags) {
+            errors.push(format!("/model{}", e.path), e.reason);
+        }
+    }
+    if auto && !guided {
+        errors.push(
+            "/init",
+            "criterion auto builds a physics-guided model: start from init random or physics, or from a physics-guided model",
+        );
+    }
+    if guided && req.criterion == CriterionKind::Iv {
+        errors.push(
+            "/criterion",
+            "iv does not train physics-guided models; use ls or auto",
+        );
+    }
+    match &req.regularization {
+        Some(_) if !guided => errors.push(
+            "/regularization",
+            "applies to physics-guided models only (auto, init physics, model.physics)",
+        ),
+        Some(r) => {
+            for (name, v) in [("orthogonal", r.orthogonal), ("ridge", r.ridge)] {
+                if !(v.is_finite() && v >= 0.0) {
+                    errors.push(format!("/regularization/{name}"), "must be finite and >= 0");
+                }
+            }
+        }
+        None => {}
+    }
+    init
 }
 
 /// The training data must be longer than the delay line (`simulated`: it comes from the
@@ -321,6 +399,11 @@ fn start(store: &dyn Store, init: Option<&InitRequest>) -> Result<Start, DomainE
     match init {
         None => Ok(random(0)),
         Some(InitRequest::Random { seed }) => Ok(random(*seed)),
+        Some(InitRequest::Physics { seed }) => Ok(Start {
+            init: InitSpec::Physics { seed: *seed },
+            job_id: None,
+            network: None,
+        }),
         Some(InitRequest::Job { job_id }) => {
             let doc = succeeded_model(store, job_id).map_err(|e| e.under("/init/job_id"))?;
             given(Box::new(doc), Some(job_id.clone()))
@@ -411,7 +494,7 @@ fn instruments(
     data: &DatasetFacts,
     errors: &mut FieldErrors,
 ) -> Result<Option<InstrumentSpec>, DomainError> {
-    if req.criterion == CriterionKind::Ls {
+    if req.criterion != CriterionKind::Iv {
         if req.instruments.is_some() {
             errors.push("/instruments", "instruments apply to criterion \"iv\" only");
         }

@@ -155,6 +155,8 @@ fn phi0(spec: &StudySpec, clean_id: &str) -> JobSpec {
         reference_job_id: None,
         study_run: None,
         init_job_id: None,
+        physics: None,
+        regularization: None,
     }
 }
 

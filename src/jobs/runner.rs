@@ -10,7 +10,7 @@ use crate::control::ClosedLoop;
 use crate::control::simulation::{SimulationError, SimulationSpec};
 use crate::nn::{ModelError, Network};
 use crate::pipeline::spec::{InitSpec, JobMetrics, JobResult, JobSpec};
-use crate::pipeline::{Judges, PipelineError, TrainingData, metrics, train_from};
+use crate::pipeline::{Judges, PipelineError, TrainingData, metrics, physics, train_from};
 use crate::store::{Columns, DatasetMeta, JobProgress, Store, StoreError};
 use crate::train::{LmReport, LmState, Progress, Termination};
 use serde::{Deserialize, Serialize};
@@ -114,7 +114,7 @@ pub fn run(
 /// Builds the initial network of a job (`Job` inits read the earlier job's stored model).
 pub fn initial_network(store: &dyn Store, spec: &JobSpec, ts: f64) -> Result<Network, RunError> {
     match &spec.init {
-        InitSpec::Random { seed } => {
+        InitSpec::Random { seed } | InitSpec::Physics { seed } => {
             let mut net = Network::from_architecture(
                 ts,
                 spec.lags,
@@ -163,17 +163,34 @@ fn run_inner(
         r: cols.get("r"),
         instrument_y: other.as_ref().and_then(|c| c.get("y")),
     };
-    let net = initial_network(store, spec, meta.ts)?;
+    let mut net = initial_network(store, spec, meta.ts)?;
+    let mut steps = Vec::new();
+    if matches!(spec.init, InitSpec::Physics { .. }) {
+        (net, steps) = physics::physics_start(&net, spec.physics.as_ref(), &data)?;
+    }
     let resume = supervisor.start(&net, spec.optimizer.max_iterations);
-    let (trained, rep) = train_from(
-        &net,
-        resume,
-        spec.criterion,
-        spec.instruments.as_ref(),
-        &data,
-        &spec.optimizer,
-        |p, st| supervisor.after_iteration(p, st),
-    )?;
+    let hook = |p: &Progress, st: &LmState| supervisor.after_iteration(p, st);
+    let (trained, rep) = if net.physics.is_some() {
+        physics::train_joint(
+            &net,
+            resume,
+            spec.criterion,
+            spec.regularization,
+            &data,
+            &spec.optimizer,
+            hook,
+        )?
+    } else {
+        train_from(
+            &net,
+            resume,
+            spec.criterion,
+            spec.instruments.as_ref(),
+            &data,
+            &spec.optimizer,
+            hook,
+        )?
+    };
     let seconds = supervisor.finish(&rep, spec.optimizer.max_iterations);
     if let Some(stopped) = supervisor.stopped(&rep) {
         return Ok(stopped);
@@ -182,7 +199,18 @@ fn run_inner(
         return Err(RunError::Diverged);
     }
     let judging = Judging::load(store, spec, &meta, data.r)?;
-    let metrics = judging.metrics(spec, &net, &trained, &rep, &data, seconds)?;
+    let mut metrics = judging.metrics(spec, &net, &trained, &rep, &data, seconds)?;
+    if net.physics.is_some() {
+        let has_r = data.r.is_some();
+        let kind = spec.criterion;
+        metrics.method = Some(physics::method(
+            steps,
+            kind,
+            spec.regularization,
+            &rep,
+            has_r,
+        ));
+    }
     Ok(RunOutcome::Succeeded(Box::new(JobResult {
         model: trained.to_document(),
         metrics,
@@ -333,7 +361,7 @@ impl<'a> Supervisor<'a> {
 /// The checkpoint to resume from, when it parses and fits `net`.
 fn fitting_checkpoint(bytes: &[u8], net: &Network) -> Option<Checkpoint> {
     match serde_json::from_slice::<Checkpoint>(bytes) {
-        Ok(c) if c.lm.params.len() == net.n_params() && c.lm.diag.len() == net.n_params() => {
+        Ok(c) if c.lm.params.len() == net.n_trainable() && c.lm.diag.len() == net.n_trainable() => {
             tracing::info!(iteration = c.lm.iterations, "resuming from a checkpoint");
             Some(c)
         }

@@ -2,6 +2,7 @@
 //! the job workers and the in-process study (`ivnn reproduce`), and the specification of a
 //! training job it runs from.
 
+pub mod physics;
 pub mod spec;
 
 use std::ops::ControlFlow;
@@ -27,6 +28,12 @@ pub enum PipelineError {
     /// The criterion does not fit the signals.
     #[error(transparent)]
     Criterion(#[from] CriterionError),
+    /// IV on a physics-guided model (not provided; docs/estimators.md).
+    #[error("criterion iv does not train physics-guided models; use ls or auto")]
+    PhysicsIv,
+    /// The requested physical part does not fit the network.
+    #[error("physics: {0}")]
+    Physics(#[from] crate::nn::ModelError),
 }
 
 /// The signals one training needs, already loaded.
@@ -60,7 +67,7 @@ pub fn criterion_for(
     data: &TrainingData,
 ) -> Result<Criterion, PipelineError> {
     Ok(match kind {
-        CriterionKind::Ls => Criterion::Ls,
+        CriterionKind::Ls | CriterionKind::Auto => Criterion::Ls,
         CriterionKind::Iv => {
             let ins = instruments.cloned().unwrap_or_default();
             let count = ins.lags.unwrap_or(net.n_params());
@@ -114,6 +121,9 @@ pub fn train_from(
     opts: &LmOptions,
     hook: impl FnMut(&Progress, &LmState) -> ControlFlow<()>,
 ) -> Result<(Network, LmReport), PipelineError> {
+    if net.physics.is_some() {
+        return physics::train_joint(net, resume, kind, None, data, opts, hook);
+    }
     let criterion = criterion_for(kind, instruments, net, data)?;
     let obj = Objective::new(net, data.u, data.y, criterion, 1)?;
     let rep = minimize(&obj, resume, net.params.clone(), opts, hook);
@@ -138,6 +148,8 @@ pub fn metrics(
     let res = residuals(trained, data.u, data.y);
     let j_ls = norm(&res).powi(2);
     let j_iv = match (kind, data.r) {
+        // The paper's J_IV is not defined for a physics-guided model.
+        _ if trained.physics.is_some() || start.physics.is_some() => None,
         (CriterionKind::Iv, _) => Some(iv_cost(start, trained, instruments, data)?),
         // An LS job is judged with the default (reference-lag) instruments when it can be.
         (CriterionKind::Ls, Some(_)) => Some(iv_cost(start, trained, None, data)?),
@@ -172,6 +184,7 @@ pub fn metrics(
         w0_31: trained.w0_31(),
         cost_history: rep.cost_history.clone(),
         training_seconds: seconds,
+        method: None,
     })
 }
 

@@ -54,6 +54,13 @@ pub enum InitSpec {
         /// The model document.
         model: Box<ModelDocument>,
     },
+    /// Glorot-uniform network from a seed with its output layer scaled down, plus a
+    /// physical part with theta in closed form (docs/estimators.md, section 5).
+    Physics {
+        /// Seed of the ChaCha20 stream.
+        #[serde(default)]
+        seed: u64,
+    },
     /// The model of an earlier job, read when this job starts (study runs wait for their
     /// phi0 job this way).
     Job {
@@ -94,6 +101,12 @@ pub struct JobSpec {
     /// The earlier job the init came from, for the record.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub init_job_id: Option<String>,
+    /// The physical part of a `physics` init (the default basis when absent).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub physics: Option<PhysicsSpec>,
+    /// Penalties for a physics-guided model (auto's defaults when absent).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub regularization: Option<Regularization>,
 }
 
 impl JobSpec {
@@ -159,6 +172,56 @@ pub struct JobMetrics {
     pub cost_history: Vec<f64>,
     /// Wall-clock training time, s.
     pub training_seconds: f64,
+    /// What a physics-guided or `auto` job did, step by step, and what it could not
+    /// correct (absent for the paper's LS and IV jobs).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub method: Option<Method>,
+}
+
+/// The steps a physics-guided or `auto` job took (docs/estimators.md, section 5).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Method {
+    /// In order.
+    pub steps: Vec<MethodStep>,
+    /// What the data did not allow to correct, in words.
+    pub limitations: Vec<String>,
+}
+
+/// One step of a [`Method`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MethodStep {
+    /// `eps_scan`, `physics_closed_form` or `joint_lm`.
+    pub step: String,
+    /// The criterion of the step (`ls`, `iv`, `ls+orthogonal+ridge`).
+    pub criterion: String,
+    /// Iterations (eps candidates for the scan, 0 for a closed form).
+    pub iterations: usize,
+    /// The step's final cost, N^2.
+    pub cost: f64,
+}
+
+/// The physical part a job asks for (docs/mathematics.md): basis names and, for
+/// `sign_dx`, the smoothing eps (m/s; chosen by a scan when absent).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PhysicsSpec {
+    /// Basis functions, in the order of theta.
+    pub basis: Vec<crate::nn::BasisFn>,
+    /// Smoothing of `sign_dx`, m/s.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub eps: Option<f64>,
+}
+
+/// Penalties of the physics-guided objective (docs/mathematics.md).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Regularization {
+    /// lambda of `lambda |P_B NN(y)|^2`, dimensionless.
+    #[serde(default)]
+    pub orthogonal: f64,
+    /// mu of `mu |phi - phi_init|^2`, N^2 per unit parameter^2.
+    #[serde(default)]
+    pub ridge: f64,
 }
 
 /// What a succeeded job stores and `GET /v1/jobs/{id}/result` returns: the trained model

@@ -63,7 +63,7 @@ impl StoredName for JobStatus {
 
 impl StoredName for CriterionKind {
     const WHAT: &'static str = "criterion";
-    const ALL: &'static [Self] = &[CriterionKind::Ls, CriterionKind::Iv];
+    const ALL: &'static [Self] = &[CriterionKind::Ls, CriterionKind::Iv, CriterionKind::Auto];
 
     fn name(self) -> &'static str {
         self.as_str()

@@ -72,6 +72,7 @@ fn style(c: CriterionKind) -> (RGBColor, &'static str) {
     match c {
         CriterionKind::Ls => (RGBColor(214, 39, 40), "LS"),
         CriterionKind::Iv => (RGBColor(31, 119, 180), "IV"),
+        CriterionKind::Auto => (RGBColor(44, 160, 44), "auto"),
     }
 }
 
@@ -83,7 +84,7 @@ fn marker<DB: DrawingBackend, C: Clone + 'static>(
     let stroke = style(c).0.stroke_width(1);
     match c {
         CriterionKind::Ls => TriangleMarker::new(at, 5, stroke).into_dyn(),
-        CriterionKind::Iv => Circle::new(at, 4, stroke).into_dyn(),
+        CriterionKind::Iv | CriterionKind::Auto => Circle::new(at, 4, stroke).into_dyn(),
     }
 }
 

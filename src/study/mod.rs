@@ -137,6 +137,16 @@ impl StudySpec {
         if self.criteria.is_empty() {
             return bad("/criteria", "needs at least one criterion".into());
         }
+        if let Some(i) = self
+            .criteria
+            .iter()
+            .position(|c| *c == crate::train::CriterionKind::Auto)
+        {
+            return bad(
+                &format!("/criteria/{i}"),
+                "studies compare \"ls\" and \"iv\" from phi0; \"auto\" is a job criterion".into(),
+            );
+        }
         let runs = self.sigmas.len() * self.realizations * self.criteria.len();
         if runs > MAX_RUNS {
             return bad(

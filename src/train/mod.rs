@@ -16,7 +16,7 @@ pub use lm::{
     levenberg_marquardt, minimize,
 };
 
-/// LS or IV.
+/// LS, IV, or the automatic recipe.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum CriterionKind {
@@ -24,20 +24,25 @@ pub enum CriterionKind {
     Ls,
     /// Instrumental variables (paper's eq. 20).
     Iv,
+    /// The recommended recipe for the data given (docs/estimators.md, section 5): a
+    /// physics-guided model, theta in closed form, then LS with the orthogonal penalty
+    /// and a ridge.
+    Auto,
 }
 
 impl CriterionKind {
-    /// `"ls"` or `"iv"`.
+    /// `"ls"`, `"iv"` or `"auto"`.
     pub fn as_str(self) -> &'static str {
         match self {
             CriterionKind::Ls => "ls",
             CriterionKind::Iv => "iv",
+            CriterionKind::Auto => "auto",
         }
     }
 
-    /// Parses `"ls"` or `"iv"`.
+    /// Parses `"ls"`, `"iv"` or `"auto"`.
     pub fn parse(s: &str) -> Option<Self> {
-        [CriterionKind::Ls, CriterionKind::Iv]
+        [CriterionKind::Ls, CriterionKind::Iv, CriterionKind::Auto]
             .into_iter()
             .find(|c| c.as_str() == s)
     }

@@ -49,11 +49,12 @@ pub fn fit_theta(
     let mut a = vec![0.0; nb * nb];
     let mut rhs = vec![0.0; nb];
     let (mut by, mut bz) = (vec![0.0; nb], vec![0.0; nb]);
-    for k in lags..u.len().min(y.len()).min(z.len()) {
+    let n = u.len().min(y.len()).min(z.len());
+    for (k, &uk) in u.iter().enumerate().take(n).skip(lags) {
         physics.eval(&window(y, k, lags), ts, &mut by);
         physics.eval(&window(z, k, lags), ts, &mut bz);
         for i in 0..nb {
-            rhs[i] += bz[i] * u[k];
+            rhs[i] += bz[i] * uk;
             for j in 0..nb {
                 a[i * nb + j] += bz[i] * by[j];
             }
@@ -280,12 +281,12 @@ impl<'a> Joint<'a> {
                     }
                 }
                 if self.ortho.is_some() {
-                    for a in 0..nb {
-                        sums.bnn[a] += bv[a] * nn[s];
+                    for (a, &ba) in bv.iter().enumerate() {
+                        sums.bnn[a] += ba * nn[s];
                         if jac {
                             let row = &mut sums.bj[a * p..a * p + pn];
                             for (m, r) in row.iter_mut().enumerate() {
-                                *r += bv[a] * jt[m * STRIDE + s];
+                                *r += ba * jt[m * STRIDE + s];
                             }
                         }
                     }

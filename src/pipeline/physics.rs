@@ -1,0 +1,220 @@
+//! Physics-guided training on one experiment (docs/estimators.md, section 5): the start
+//! (eps by scan, theta in closed form, the network small around it) and the joint LM
+//! (LS + orthogonal-projection penalty + ridge) that `auto` and physics-guided jobs run.
+
+use std::ops::ControlFlow;
+
+use super::spec::{Method, MethodStep, PhysicsSpec, Regularization};
+use super::{PipelineError, TrainingData};
+use crate::nn::{BasisFn, Network, Physics};
+use crate::train::physics::{Joint, eps_candidates, fit_theta, physics_sse};
+use crate::train::{CriterionKind, LmOptions, LmReport, LmState, Progress, minimize};
+
+/// Basis of `auto` and of a physics init without one: mass, viscous and smoothed Coulomb
+/// friction (docs/estimators.md, section 2: `x` and `one` add nothing on the default plant).
+pub const DEFAULT_BASIS: [BasisFn; 3] = [BasisFn::D2x, BasisFn::Dx, BasisFn::SignDx];
+
+/// Scale of the network's output layer at a physics start: NN ~ 0, the physics carries
+/// the fit at first.
+pub const OUTPUT_SCALE: f64 = 0.01;
+
+/// LM iterations of `auto`'s joint step (capped by `optimizer.max_iterations`); 300-600
+/// were measured to suffice (docs/estimators.md, section 5).
+pub const AUTO_ITERATIONS: usize = 400;
+
+/// `auto`'s penalties: lambda = 1, mu = 1e-4 (docs/estimators.md, section 3).
+pub const AUTO_REGULARIZATION: Regularization = Regularization {
+    orthogonal: 1.0,
+    ridge: 1e-4,
+};
+
+/// The penalties of a physics-guided job: the request's, else auto's defaults for `auto`,
+/// else none (plain LS on the physics-guided model).
+pub fn regularization(kind: CriterionKind, given: Option<Regularization>) -> Regularization {
+    given.unwrap_or(match kind {
+        CriterionKind::Auto => AUTO_REGULARIZATION,
+        _ => Regularization {
+            orthogonal: 0.0,
+            ridge: 0.0,
+        },
+    })
+}
+
+/// The physics start from a randomized network `net`: eps by the scan when the basis has
+/// `sign_dx` and none is given, theta in closed form (IV with instruments b(r) when the
+/// data have r, LS otherwise), the network's output layer scaled by [`OUTPUT_SCALE`].
+/// Returns the network with its physical part and the steps taken.
+pub fn physics_start(
+    net: &Network,
+    spec: Option<&PhysicsSpec>,
+    data: &TrainingData,
+) -> Result<(Network, Vec<MethodStep>), PipelineError> {
+    let basis = spec.map_or_else(|| DEFAULT_BASIS.to_vec(), |s| s.basis.clone());
+    let given_eps = spec.and_then(|s| s.eps);
+    let (ts, lags) = (net.ts, net.lags);
+    let mut steps = Vec::new();
+    let eps = match (basis.contains(&BasisFn::SignDx), given_eps) {
+        (true, None) => {
+            let mut best: Option<(f64, f64)> = None;
+            let candidates = eps_candidates(data.y, ts);
+            for &eps in &candidates {
+                let mut ph = Physics::new(basis.clone(), Some(eps), lags)?;
+                ph.weights = fit_theta(&ph, ts, lags, data.u, data.y, data.y);
+                let sse = physics_sse(&ph, ts, lags, data.u, data.y);
+                if sse.is_finite() && best.is_none_or(|(_, b)| sse < b) {
+                    best = Some((eps, sse));
+                }
+            }
+            let (eps, sse) = best.unwrap_or((candidates[0], f64::NAN));
+            steps.push(MethodStep {
+                step: "eps_scan".into(),
+                criterion: "ls".into(),
+                iterations: candidates.len(),
+                cost: sse,
+            });
+            Some(eps)
+        }
+        (_, e) => e,
+    };
+    let mut physics = Physics::new(basis, eps, lags)?;
+    let z = data.r.unwrap_or(data.y);
+    physics.weights = fit_theta(&physics, ts, lags, data.u, data.y, z);
+    steps.push(MethodStep {
+        step: "physics_closed_form".into(),
+        criterion: if data.r.is_some() { "iv" } else { "ls" }.into(),
+        iterations: 0,
+        cost: physics_sse(&physics, ts, lags, data.u, data.y),
+    });
+    let mut start = net.clone();
+    if let Some(last) = start.layers.last().copied() {
+        for w in &mut start.params[last.offset..last.offset + last.n_params()] {
+            *w *= OUTPUT_SCALE;
+        }
+    }
+    start.physics = Some(physics);
+    Ok((start, steps))
+}
+
+/// LM on the joint objective of a physics-guided `net` (LS data rows, `lambda` orthogonal
+/// penalty, `mu` ridge toward the start), resuming from a saved state when given.
+pub fn train_joint(
+    net: &Network,
+    resume: Option<LmState>,
+    kind: CriterionKind,
+    given: Option<Regularization>,
+    data: &TrainingData,
+    opts: &LmOptions,
+    hook: impl FnMut(&Progress, &LmState) -> ControlFlow<()>,
+) -> Result<(Network, LmReport), PipelineError> {
+    if kind == CriterionKind::Iv {
+        return Err(PipelineError::PhysicsIv);
+    }
+    let reg = regularization(kind, given);
+    let mut phi0 = net.params.clone();
+    if let Some(ph) = &net.physics {
+        phi0.extend_from_slice(&ph.weights);
+    }
+    let ridge = (reg.ridge > 0.0).then(|| (reg.ridge, phi0.clone()));
+    let obj =
+        Joint::new(net, data.u, data.y, reg.orthogonal, ridge).ok_or(PipelineError::Physics(
+            crate::nn::ModelError::new("/physics", "the model has no physical part"),
+        ))?;
+    let mut opts = *opts;
+    if kind == CriterionKind::Auto {
+        opts.max_iterations = opts.max_iterations.min(AUTO_ITERATIONS);
+    }
+    let rep = minimize(&obj, resume, phi0, &opts, hook);
+    let mut trained = net.clone();
+    let pn = trained.n_params();
+    trained.params = rep.params[..pn].to_vec();
+    if let Some(ph) = trained.physics.as_mut() {
+        ph.weights = rep.params[pn..].to_vec();
+    }
+    Ok((trained, rep))
+}
+
+/// The joint step as a [`MethodStep`].
+pub fn joint_step(reg: Regularization, rep: &LmReport) -> MethodStep {
+    let mut criterion = String::from("ls");
+    if reg.orthogonal > 0.0 {
+        criterion.push_str("+orthogonal");
+    }
+    if reg.ridge > 0.0 {
+        criterion.push_str("+ridge");
+    }
+    MethodStep {
+        step: "joint_lm".into(),
+        criterion,
+        iterations: rep.iterations,
+        cost: rep.cost_final,
+    }
+}
+
+/// What one experiment cannot correct, in words (docs/estimators.md, sections 1 and 5).
+pub fn limitations(reg: Regularization, has_r: bool) -> Vec<String> {
+    let mut v = vec![
+        "one experiment: the noise in y enters the regressors (errors in variables), so the \
+         LS data term is biased and the bias cannot be averaged away without repeated \
+         experiments"
+            .to_string(),
+        format!(
+            "the network's variance is limited instead by the physics prior and the ridge \
+             mu = {} toward the physics start (orthogonal penalty lambda = {})",
+            reg.ridge, reg.orthogonal
+        ),
+    ];
+    if !has_r {
+        v.push(
+            "no reference r: theta is the LS estimate, not the closed-loop-consistent IV one"
+                .to_string(),
+        );
+    }
+    v
+}
+
+/// The record of a physics-guided job: the start's steps, the joint step, the limits.
+pub fn method(
+    mut steps: Vec<MethodStep>,
+    kind: CriterionKind,
+    given: Option<Regularization>,
+    rep: &LmReport,
+    has_r: bool,
+) -> Method {
+    let reg = regularization(kind, given);
+    steps.push(joint_step(reg, rep));
+    Method {
+        steps,
+        limitations: limitations(reg, has_r),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::control::simulation::SimulationSpec;
+    use crate::nn::InputTransform;
+
+    /// On noiseless data of the default plant (`m d2y + friction(dy) = u + d`, m = 5 kg)
+    /// the closed-form theta recovers the mass, with IV (b(r)) and with LS instruments.
+    #[test]
+    fn closed_form_theta_recovers_the_mass() {
+        let mut sim = SimulationSpec::default();
+        sim.disturbance.sigma = 0.0;
+        let sig = sim.run(None).unwrap();
+        let mut net = Network::new(sim.ts, 2, &InputTransform::Derivative, &[4]).unwrap();
+        net.randomize(1);
+        for r in [Some(sig.r.as_slice()), None] {
+            let data = TrainingData {
+                u: &sig.u,
+                y: &sig.y,
+                r,
+                instrument_y: None,
+            };
+            let (start, steps) = physics_start(&net, None, &data).unwrap();
+            let theta = &start.physics.as_ref().unwrap().weights;
+            assert!((theta[0] - 5.0).abs() <= 1e-3 * 5.0, "{theta:?}");
+            assert_eq!(steps.len(), 2);
+            assert_eq!(steps[1].criterion, if r.is_some() { "iv" } else { "ls" });
+        }
+    }
+}
