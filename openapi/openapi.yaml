@@ -1670,12 +1670,15 @@ components:
         The feedforward model `ivnn.feedforward.v1`, self-describing: the input is the delay
         line `[x(k), x(k-1), ..., x(k-lags)]` of the signal x (m), multiplied by
         `input_transform`, then the layers `h = act(W h + b)` in order; the last layer's
-        single output is the feedforward, N.
+        single output is the feedforward, N. `ivnn.feedforward.v2` (written only for
+        physics-guided models) adds `physics`, whose theta^T b(x) is added to the output.
       required: [format, ts, lags, input_transform, layers]
       properties:
         format:
           type: string
-          const: ivnn.feedforward.v1
+          enum: [ivnn.feedforward.v1, ivnn.feedforward.v2]
+        physics:
+          $ref: '#/components/schemas/Physics'
         ts:
           type: number
           description: Sample time the model was trained at, s.
@@ -1726,7 +1729,10 @@ components:
       properties:
         format:
           type: string
-          const: ivnn.feedforward.v1
+          enum: [ivnn.feedforward.v1, ivnn.feedforward.v2]
+        physics:
+          $ref: '#/components/schemas/Physics'
+          description: v2 only.
         ts:
           type: number
           exclusiveMinimum: 0
@@ -1810,8 +1816,8 @@ components:
           description: An inline simulation, run and stored as a dataset first; the job's `dataset_id` is then the new dataset.
         criterion:
           type: string
-          enum: [ls, iv]
-          description: '`ls`: sum_k (u(k) - F(y(k)))^2. `iv`: || Z^T (u - F(y)) ||^2 with instruments Z.'
+          enum: [ls, iv, auto]
+          description: '`ls`: sum_k (u(k) - F(y(k)))^2. `iv`: || Z^T (u - F(y)) ||^2 with instruments Z. `auto` (recommended): a physics-guided model, eps by scan and theta in closed form (IV with b(r) when r is recorded, LS otherwise), the network started small, then LM on LS + orthogonal penalty (lambda 1) + ridge (mu 1e-4), at most 400 iterations; `metrics.method` records the steps.'
         instruments:
           $ref: '#/components/schemas/InstrumentsInput'
         model:
@@ -1826,6 +1832,21 @@ components:
         reference_model:
           $ref: '#/components/schemas/ModelRefInput'
           description: A model with as many parameters as the trained one, for the metric `parameter_distance` = || phi - phi_ref ||_2.
+        regularization:
+          type: object
+          description: Penalties of a physics-guided model's objective (auto, init physics, model.physics, or a physics-guided init model only). Default for `auto` orthogonal 1, ridge 1e-4; otherwise 0.
+          additionalProperties: false
+          properties:
+            orthogonal:
+              type: number
+              minimum: 0
+              default: 0
+              description: lambda of lambda || P_B NN(y) ||^2 (the network's output projected on the physical basis).
+            ridge:
+              type: number
+              minimum: 0
+              default: 0
+              description: mu of mu || phi - phi_start ||^2.
       oneOf:
         - required: [dataset_id]
         - required: [simulation]
@@ -1883,16 +1904,54 @@ components:
                 type: array
                 items:
                   type: number
+        physics:
+          type: object
+          description: A physical part theta^T b(x) beside the network; the job starts from the physics start (init physics).
+          additionalProperties: false
+          required: [basis]
+          properties:
+            basis:
+              $ref: '#/components/schemas/PhysicsBasis'
+            eps:
+              type: number
+              exclusiveMinimum: 0
+              description: Smoothing of sign_dx = tanh(dx/eps), m/s; chosen by a scan of the closed-form residual when absent. Only with sign_dx.
+    PhysicsBasis:
+      type: array
+      minItems: 1
+      description: 'Basis functions of the delay line: `x` (m), `dx` = (x(k)-x(k-1))/ts, `d2x` = (x(k)-2x(k-1)+x(k-2))/ts^2, `sign_dx` = tanh(dx/eps), `one`; each at most once, within the lags.'
+      items:
+        type: string
+        enum: [x, dx, d2x, sign_dx, one]
+    Physics:
+      type: object
+      description: The physical part of an `ivnn.feedforward.v2` document; the feedforward is theta^T b(x) plus the network's output.
+      additionalProperties: false
+      required: [basis, weights]
+      properties:
+        basis:
+          $ref: '#/components/schemas/PhysicsBasis'
+        eps:
+          type: number
+          exclusiveMinimum: 0
+          description: Smoothing of sign_dx, m/s (present exactly when the basis has sign_dx).
+        weights:
+          type: array
+          description: theta, one per basis function.
+          items:
+            type: number
     InitInput:
       description: 'Where training starts. Default: `{"kind": "random", "seed": 0}`.'
       oneOf:
         - $ref: '#/components/schemas/InitRandom'
+        - $ref: '#/components/schemas/InitPhysics'
         - $ref: '#/components/schemas/InitJob'
         - $ref: '#/components/schemas/InitWeights'
       discriminator:
         propertyName: kind
         mapping:
           random: '#/components/schemas/InitRandom'
+          physics: '#/components/schemas/InitPhysics'
           job: '#/components/schemas/InitJob'
           weights: '#/components/schemas/InitWeights'
     InitRandom:
@@ -1904,6 +1963,20 @@ components:
         kind:
           type: string
           const: random
+        seed:
+          type: integer
+          minimum: 0
+          maximum: 18446744073709551615
+          default: 0
+    InitPhysics:
+      type: object
+      description: Physics-guided start (the basis of model.physics, default [d2x, dx, sign_dx]); Glorot network from the seed with its output layer scaled by 0.01, theta in closed form. `auto` turns a random init into this.
+      additionalProperties: false
+      required: [kind]
+      properties:
+        kind:
+          type: string
+          const: physics
         seed:
           type: integer
           minimum: 0
@@ -1970,7 +2043,7 @@ components:
           enum: [queued, running, succeeded, failed, cancelled]
         criterion:
           type: string
-          enum: [ls, iv]
+          enum: [ls, iv, auto]
         dataset_id:
           type: string
           description: The training dataset (the stored inline simulation, when the job was submitted with one).
@@ -2068,7 +2141,7 @@ components:
       properties:
         criterion:
           type: string
-          enum: [ls, iv]
+          enum: [ls, iv, auto]
         iterations:
           type: integer
           minimum: 0
@@ -2116,6 +2189,34 @@ components:
           type: number
           minimum: 0
           description: Wall-clock training time, s (over all attempts, up to the last checkpoint of each interrupted one).
+        method:
+          type: object
+          description: Physics-guided and `auto` jobs only. What the job did, step by step, and what the data did not allow it to correct.
+          required: [steps, limitations]
+          properties:
+            steps:
+              type: array
+              items:
+                type: object
+                required: [step, criterion, iterations, cost]
+                properties:
+                  step:
+                    type: string
+                    enum: [eps_scan, physics_closed_form, joint_lm]
+                  criterion:
+                    type: string
+                    description: '`ls`, `iv`, or the joint objective `ls+orthogonal+ridge` (the terms used).'
+                  iterations:
+                    type: integer
+                    minimum: 0
+                    description: LM iterations; eps candidates for the scan; 0 for a closed form.
+                  cost:
+                    type: [number, 'null']
+                    description: The step's final cost, N^2.
+            limitations:
+              type: array
+              items:
+                type: string
     # ---------------------------------------------------------------- studies
     StudyRequest:
       type: object
