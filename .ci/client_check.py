@@ -55,8 +55,12 @@ def check(cond: bool, what: str) -> None:
 def answer(resp, status: int, kind: type, what: str):
     """The parsed body of a response that must have this status and type."""
     ok = resp.status_code == status and isinstance(resp.parsed, kind)
-    got = "" if ok else (
-        f" (got {int(resp.status_code)} {type(resp.parsed).__name__}: {resp.content[:500]!r})"
+    got = (
+        ""
+        if ok
+        else (
+            f" (got {int(resp.status_code)} {type(resp.parsed).__name__}: {resp.content[:500]!r})"
+        )
     )
     check(ok, f"{what}: {status} {kind.__name__}{got}")
     return resp.parsed
@@ -86,9 +90,7 @@ def main(url: str) -> None:
     # A CSV upload goes through the same generated call as bytes.
     csv = b"t,u,y\n0,0,0\n0.001,0.1,0.0\n0.002,0.2,0.001\n0.003,0.3,0.002\n"
     up = answer(
-        upload_dataset.sync_detailed(
-            client=client, body=File(payload=io.BytesIO(csv)), name="csv"
-        ),
+        upload_dataset.sync_detailed(client=client, body=File(payload=io.BytesIO(csv)), name="csv"),
         201,
         Dataset,
         "upload a CSV dataset",
@@ -137,7 +139,6 @@ def main(url: str) -> None:
         evaluate_model.sync_detailed(client=client, body=EvaluateRequest(r=r, job_id=job.id)),
         200,
         EvaluateResponse,
-    GetProblemTypeSlug,
         "evaluate the model by job",
     )
     check(len(by_job.f) == len(r), "one feedforward value per reference sample")
@@ -146,7 +147,6 @@ def main(url: str) -> None:
         evaluate_model.sync_detailed(client=client, body=EvaluateRequest(r=r, model=inline)),
         200,
         EvaluateResponse,
-    GetProblemTypeSlug,
         "evaluate the same model inline",
     )
     check(by_model.f == by_job.f, "the inline model gives the same feedforward")

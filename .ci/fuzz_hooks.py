@@ -13,7 +13,7 @@ import schemathesis
 def problem_matches_its_response(ctx, response, case):
     """A problem+json body repeats the status code and carries its response's problem type."""
     content_type = (response.headers.get("content-type") or [""])[0]
-    if not content_type.split(";")[0].strip().lower() == "application/problem+json":
+    if content_type.split(";")[0].strip().lower() != "application/problem+json":
         return None
     try:
         body = response.json()
