@@ -338,18 +338,7 @@ impl Partial {
     fn add_ls(&mut self, e: &[f64], jt: Option<MatRef<'_, f64>>) {
         self.sse += e.iter().map(|v| v * v).sum::<f64>();
         if let Some(j) = jt {
-            tri_matmul(
-                self.mat.as_mut(),
-                BlockStructure::TriangularLower,
-                Accum::Add,
-                j,
-                BlockStructure::Rectangular,
-                j.transpose(),
-                BlockStructure::Rectangular,
-                1.0,
-                Par::Seq,
-            );
-            matmul(col_mut(&mut self.vec), Accum::Add, j, col(e), 1.0, Par::Seq);
+            add_normal_equations(self.mat.as_mut(), &mut self.vec, j, e);
         }
     }
 
@@ -614,6 +603,29 @@ impl Objective<'_> {
         }
         part
     }
+}
+
+/// Adds one chunk's Gauss–Newton terms: the lower triangle of `J^T J` to `mat` and `J^T e`
+/// to `vec`, with `jt` the chunk's Jacobian (N_phi x b) and `e` its residuals (b). Shared by
+/// the LS criterion and the physics-guided objective so both fold chunks the same way.
+pub(crate) fn add_normal_equations(
+    mat: MatMut<'_, f64>,
+    vec: &mut [f64],
+    jt: MatRef<'_, f64>,
+    e: &[f64],
+) {
+    tri_matmul(
+        mat,
+        BlockStructure::TriangularLower,
+        Accum::Add,
+        jt,
+        BlockStructure::Rectangular,
+        jt.transpose(),
+        BlockStructure::Rectangular,
+        1.0,
+        Par::Seq,
+    );
+    matmul(col_mut(vec), Accum::Add, jt, col(e), 1.0, Par::Seq);
 }
 
 fn col(v: &[f64]) -> MatRef<'_, f64> {

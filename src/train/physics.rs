@@ -11,11 +11,9 @@
 
 use std::sync::Mutex;
 
-use faer::linalg::matmul::matmul;
-use faer::linalg::matmul::triangular::{BlockStructure, matmul as tri_matmul};
-use faer::{Accum, Mat, MatMut, MatRef, Par};
+use faer::{Mat, MatRef};
 
-use super::criteria::CHUNK;
+use super::criteria::{CHUNK, add_normal_equations};
 use super::lm::{LeastSquares, Linearization};
 use crate::nn::{BatchWorkspace, Network, Physics};
 
@@ -300,27 +298,7 @@ impl<'a> Joint<'a> {
                     b,
                     STRIDE,
                 );
-                let ev = MatRef::from_column_major_slice(&e[..b], b, 1);
-                tri_matmul(
-                    sums.m.as_mut(),
-                    BlockStructure::TriangularLower,
-                    Accum::Add,
-                    j,
-                    BlockStructure::Rectangular,
-                    j.transpose(),
-                    BlockStructure::Rectangular,
-                    1.0,
-                    Par::Seq,
-                );
-                let vlen = sums.v.len();
-                matmul(
-                    MatMut::from_column_major_slice_mut(&mut sums.v, vlen, 1),
-                    Accum::Add,
-                    j,
-                    ev,
-                    1.0,
-                    Par::Seq,
-                );
+                add_normal_equations(sums.m.as_mut(), &mut sums.v, j, &e[..b]);
             }
             start = end;
         }
