@@ -1227,7 +1227,7 @@ components:
     Dataset:
       type: object
       description: Dataset metadata.
-      required: [id, name, n, ts, columns, source, created_at]
+      required: [id, name, n, experiments, experiment_samples, ts, columns, source, created_at]
       properties:
         id:
           type: string
@@ -1239,7 +1239,19 @@ components:
         n:
           type: integer
           minimum: 3
-          description: Samples per column.
+          description: Samples per column, all experiments together.
+        experiments:
+          type: integer
+          minimum: 1
+          description: |
+            Experiments (repetitions of a move, each from rest) the columns hold one after
+            the other; 1 for a single log.
+        experiment_samples:
+          type: array
+          description: Samples of each experiment in order; they sum to `n`.
+          items:
+            type: integer
+            minimum: 1
         ts:
           type: number
           exclusiveMinimum: 0

@@ -16,6 +16,7 @@ pub fn upload(ts: f64, name: Option<String>, columns: Columns) -> Result<NewData
         source: DatasetSource::Upload,
         simulation: None,
         columns,
+        experiment_samples: vec![],
     })
 }
 

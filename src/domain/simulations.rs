@@ -165,5 +165,6 @@ pub fn recorded(
         source: DatasetSource::Simulation,
         simulation: Some(RecordedSimulation { spec, feedforward }),
         columns: columns.into(),
+        experiment_samples: vec![],
     }
 }

@@ -23,6 +23,7 @@ macro_rules! store_conformance {
             @each $harness;
             a_batch_is_written_whole_or_not_at_all,
             dataset_columns_round_trip_bit_exact_and_delete,
+            experiment_boundaries_round_trip_and_a_bad_split_writes_nothing,
             expired_leases_are_taken_over_and_the_old_worker_is_fenced,
             a_key_left_in_flight_by_an_earlier_process_is_marked_interrupted_when_the_store_opens,
             idempotency_keys_replay_refuse_and_expire,
@@ -82,6 +83,7 @@ fn small_dataset() -> NewDataset {
         source: DatasetSource::Upload,
         simulation: None,
         columns: vec![("u".into(), vec![1.0; 8]), ("y".into(), vec![2.0; 8])].into(),
+        experiment_samples: vec![],
     }
 }
 
@@ -181,6 +183,7 @@ pub(crate) fn dataset_columns_round_trip_bit_exact_and_delete(open: &Open<'_>) {
             source: DatasetSource::Upload,
             simulation: None,
             columns: vec![("u".into(), u.clone()), ("y".into(), vec![0.0; 4])].into(),
+            experiment_samples: vec![],
         })
         .unwrap();
     assert_eq!(meta.n, 4);
@@ -198,6 +201,28 @@ pub(crate) fn dataset_columns_round_trip_bit_exact_and_delete(open: &Open<'_>) {
     assert_eq!(s.delete_dataset(&meta.id).unwrap(), DeleteOutcome::Deleted);
     assert_eq!(s.delete_dataset(&meta.id).unwrap(), DeleteOutcome::NotFound);
     assert!(s.get_columns(&meta.id).unwrap().is_none());
+}
+
+pub(crate) fn experiment_boundaries_round_trip_and_a_bad_split_writes_nothing(open: &Open<'_>) {
+    let s = open_default(open);
+    let split = |lengths: Vec<usize>| NewDataset {
+        experiment_samples: lengths,
+        ..small_dataset()
+    };
+    let meta = s.insert_dataset(split(vec![3, 5])).unwrap();
+    assert_eq!((meta.n, meta.experiments), (8, 2));
+    assert_eq!(meta.experiment_samples, [3, 5]);
+    assert_eq!(s.get_dataset(&meta.id).unwrap().unwrap(), meta);
+    let one = s.insert_dataset(split(vec![])).unwrap();
+    assert_eq!(
+        (one.experiments, one.experiment_samples.clone()),
+        (1, vec![8])
+    );
+    assert_eq!(s.get_dataset(&one.id).unwrap().unwrap(), one);
+    for bad in [vec![3, 4], vec![0, 8], vec![4, 4, 1]] {
+        assert!(s.insert_dataset(split(bad)).is_err());
+    }
+    assert_eq!(s.list_datasets(None, 100).unwrap().len(), 2);
 }
 
 pub(crate) fn expired_leases_are_taken_over_and_the_old_worker_is_fenced(open: &Open<'_>) {

@@ -22,8 +22,14 @@ pub struct DatasetMeta {
     pub id: String,
     /// User's name for it, if any.
     pub name: Option<String>,
-    /// Samples per column.
+    /// Samples per column (all experiments together).
     pub n: usize,
+    /// Number of experiments (repetitions of a move, each from rest) the columns hold one
+    /// after the other: 1 for a single log. Always `experiment_samples.len()`.
+    pub experiments: usize,
+    /// Samples of each experiment, in order; they sum to `n`. No delay line or instrument
+    /// lag crosses from one experiment into the next.
+    pub experiment_samples: Vec<usize>,
     /// Sample time, s.
     pub ts: f64,
     /// Column names, e.g. `["u", "y", "r"]`.
@@ -50,6 +56,20 @@ pub struct NewDataset {
     pub simulation: Option<RecordedSimulation>,
     /// Named columns, all of the same length.
     pub columns: Columns,
+    /// Samples of each experiment in the columns, in order (summing to their length);
+    /// empty means one experiment of all samples.
+    pub experiment_samples: Vec<usize>,
+}
+
+impl NewDataset {
+    /// The experiment lengths to record: the given ones, or one experiment of all samples.
+    pub fn experiment_lengths(&self) -> Vec<usize> {
+        if self.experiment_samples.is_empty() {
+            vec![self.columns.samples()]
+        } else {
+            self.experiment_samples.clone()
+        }
+    }
 }
 
 /// The settings a simulated dataset was recorded with: the experiment (its closed loop is

@@ -5,17 +5,29 @@ use rusqlite::{Connection, Row, params};
 
 use super::{all_rows, first_row, jobs};
 use crate::store::codec::{decode_f64s, encode_f64s};
-use crate::store::{Columns, DatasetMeta, DeleteOutcome, NewDataset, StoreResult};
+use crate::store::{Columns, DatasetMeta, DeleteOutcome, NewDataset, StoreError, StoreResult};
 
 /// The columns [`from_row`] reads, in its order.
-const COLUMNS: &str = "id, name, n, ts, columns, source, simulation, created_at";
+const COLUMNS: &str = "id, name, n, ts, columns, source, simulation, created_at, experiments";
 
 /// Dataset metadata from a row of [`COLUMNS`].
 fn from_row(r: &Row<'_>) -> StoreResult<DatasetMeta> {
+    let n = r.get::<_, i64>(2)? as usize;
+    let experiment_samples: Vec<usize> = match r.get::<_, Option<String>>(8)? {
+        Some(s) => serde_json::from_str(&s)?,
+        None => vec![n],
+    };
+    if experiment_samples.iter().sum::<usize>() != n {
+        return Err(StoreError::Corrupt(format!(
+            "dataset experiments {experiment_samples:?} do not sum to its {n} samples"
+        )));
+    }
     Ok(DatasetMeta {
         id: r.get(0)?,
         name: r.get(1)?,
-        n: r.get::<_, i64>(2)? as usize,
+        n,
+        experiments: experiment_samples.len(),
+        experiment_samples,
         ts: r.get(3)?,
         columns: serde_json::from_str(&r.get::<_, String>(4)?)?,
         source: r.get(5)?,
@@ -34,10 +46,19 @@ pub(super) fn insert(
     ds: NewDataset,
     created_at: &str,
 ) -> StoreResult<DatasetMeta> {
+    let n = ds.columns.samples();
+    let experiment_samples = ds.experiment_lengths();
+    if experiment_samples.iter().sum::<usize>() != n || experiment_samples.contains(&0) {
+        return Err(StoreError::Corrupt(format!(
+            "experiments {experiment_samples:?} do not split the {n} samples"
+        )));
+    }
     let meta = DatasetMeta {
         id,
         name: ds.name,
-        n: ds.columns.samples(),
+        n,
+        experiments: experiment_samples.len(),
+        experiment_samples,
         ts: ds.ts,
         columns: ds.columns.names(),
         source: ds.source,
@@ -45,7 +66,7 @@ pub(super) fn insert(
         created_at: created_at.to_string(),
     };
     conn.execute(
-        "INSERT INTO datasets (id, name, n, ts, columns, source, simulation, created_at) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)",
+        "INSERT INTO datasets (id, name, n, ts, columns, source, simulation, created_at, experiments) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9)",
         params![
             meta.id,
             meta.name,
@@ -54,7 +75,11 @@ pub(super) fn insert(
             serde_json::to_string(&meta.columns)?,
             meta.source,
             meta.simulation.as_ref().map(serde_json::to_string).transpose()?,
-            meta.created_at
+            meta.created_at,
+            // One experiment is stored as NULL, as every dataset before experiments were.
+            (meta.experiments > 1)
+                .then(|| serde_json::to_string(&meta.experiment_samples))
+                .transpose()?
         ],
     )?;
     for (position, (name, data)) in ds.columns.iter().enumerate() {

@@ -30,6 +30,11 @@ const MIGRATIONS: &[Migration] = &[
         name: "job_checkpoint",
         sql: include_str!("migrations/0002_job_checkpoint.sql"),
     },
+    Migration {
+        version: 3,
+        name: "dataset_experiments",
+        sql: include_str!("migrations/0003_dataset_experiments.sql"),
+    },
 ];
 
 /// The record of the steps a store has had.
@@ -266,7 +271,7 @@ CREATE TABLE IF NOT EXISTS studies (
         let dir = TempDir::new();
         old_store(&dir, true);
         let s = SqliteStore::open(dir.path()).unwrap();
-        assert_eq!(recorded(&s), [1, 2]);
+        assert_eq!(recorded(&s), [1, 2, 3]);
         assert_old_rows_read_back(&s);
         // It goes on working: a new job is queued after the old one.
         let job = s
@@ -288,7 +293,7 @@ CREATE TABLE IF NOT EXISTS studies (
         let dir = TempDir::new();
         old_store(&dir, false);
         let s = SqliteStore::open(dir.path()).unwrap();
-        assert_eq!(recorded(&s), [1, 2]);
+        assert_eq!(recorded(&s), [1, 2, 3]);
         assert_old_rows_read_back(&s);
         assert!(column_exists(&s.conn(), "jobs", "checkpoint").unwrap());
     }
@@ -297,7 +302,7 @@ CREATE TABLE IF NOT EXISTS studies (
     fn opening_twice_applies_each_step_once_and_keeps_the_data() {
         let dir = TempDir::new();
         let s = SqliteStore::open(dir.path()).unwrap();
-        assert_eq!(recorded(&s), [1, 2]);
+        assert_eq!(recorded(&s), [1, 2, 3]);
         let before = schema(&s);
         let ds = s
             .insert_dataset(NewDataset {
@@ -306,12 +311,13 @@ CREATE TABLE IF NOT EXISTS studies (
                 source: DatasetSource::Upload,
                 simulation: None,
                 columns: vec![("y".into(), vec![2.0, 3.0])].into(),
+                experiment_samples: vec![],
             })
             .unwrap();
         drop(s);
         let s = SqliteStore::open(dir.path()).unwrap();
-        assert_eq!(recorded(&s), [1, 2]);
-        assert_eq!(rows(&s, "schema_migrations"), 2);
+        assert_eq!(recorded(&s), [1, 2, 3]);
+        assert_eq!(rows(&s, "schema_migrations"), 3);
         assert_eq!(schema(&s), before);
         assert_eq!(s.get_dataset(&ds.id).unwrap().unwrap(), ds);
     }

@@ -316,6 +316,7 @@ mod tests {
                 feedforward: None,
             }),
             columns: vec![("u".into(), vec![0.5; 3])].into(),
+            experiment_samples: vec![],
         };
         let clash = new_id("job");
         let bad = NewBatch {
