@@ -9,6 +9,7 @@
 pub mod config;
 pub mod control;
 pub mod domain;
+pub mod export;
 pub mod http;
 pub mod jobs;
 pub mod nn;

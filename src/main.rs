@@ -1,4 +1,5 @@
-//! The `ivnn` command line: `serve` (the default), `healthcheck`, `simulate`.
+//! The `ivnn` command line: `serve` (the default), `healthcheck`, `simulate`, `reproduce`,
+//! `export`.
 
 use std::process::ExitCode;
 use std::sync::Arc;
@@ -47,6 +48,19 @@ enum Command {
         #[arg(long, default_value_t = 0)]
         seed: u64,
     },
+    /// Write a model as source code to stdout: a C99 file (`--c`) or a Python module
+    /// (`--python`), as `GET /v1/jobs/{id}/model.c` and `model.py` serve it.
+    Export {
+        /// A C99 file with `ivnn_ff_reset` and `ivnn_ff_step` (docs/deploy-c.md).
+        #[arg(long, conflicts_with = "python", required_unless_present = "python")]
+        c: bool,
+        /// A Python module (standard library only) with `Feedforward` and `evaluate`.
+        #[arg(long)]
+        python: bool,
+        /// A model document (docs/model-format.md), or a job's result document
+        /// (`GET /v1/jobs/{id}/result`, whose metrics go into the header comment).
+        model: std::path::PathBuf,
+    },
 }
 
 fn main() -> ExitCode {
@@ -65,6 +79,7 @@ fn main() -> ExitCode {
             reproduce(quick, &out, workers, seed)
         }
         Command::Simulate { sigma, seed } => simulate(sigma, seed),
+        Command::Export { c, model, .. } => export(c, &model),
     }
 }
 
@@ -83,6 +98,56 @@ fn simulate(sigma: f64, seed: u64) -> ExitCode {
         }
         Err(e) => {
             eprintln!("error: {e}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+/// `ivnn export`: the model in `path` (a model document or a job result) as C (`c`) or
+/// Python source on stdout.
+fn export(c: bool, path: &std::path::Path) -> ExitCode {
+    use ivnn::export::{Provenance, c_source, python_source};
+    use ivnn::pipeline::spec::JobResult;
+    let read = std::fs::read(path)
+        .map_err(|e| e.to_string())
+        .and_then(|bytes| {
+            serde_json::from_slice::<serde_json::Value>(&bytes).map_err(|e| e.to_string())
+        });
+    let value = match read {
+        Ok(v) => v,
+        Err(e) => {
+            eprintln!("error: {}: {e}", path.display());
+            return ExitCode::from(2);
+        }
+    };
+    let job_id = value.get("id").and_then(|v| v.as_str()).map(str::to_string);
+    let parsed = if value.get("metrics").is_some() {
+        serde_json::from_value::<JobResult>(value).map(|r| (r.model, Some(r.metrics)))
+    } else {
+        serde_json::from_value(value).map(|m| (m, None))
+    };
+    let (doc, metrics) = match parsed {
+        Ok(p) => p,
+        Err(e) => {
+            eprintln!(
+                "error: {}: not a model document or job result: {e}",
+                path.display()
+            );
+            return ExitCode::from(2);
+        }
+    };
+    let about = Provenance {
+        job_id: job_id.as_deref(),
+        metrics: metrics.as_ref(),
+    };
+    let generate = if c { c_source } else { python_source };
+    match generate(&doc, &about) {
+        Ok(text) => {
+            print!("{text}");
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("error: {}: {e}", path.display());
             ExitCode::from(2)
         }
     }

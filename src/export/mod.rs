@@ -1,0 +1,173 @@
+//! A trained feedforward as source code for where it runs: one self-contained C99 file for a
+//! real-time target ([`c_source`]) and a NumPy-free Python module ([`python_source`]). Both
+//! do exactly the arithmetic of `POST /v1/models/evaluate` (`Network::evaluate`): the delay
+//! line padded with the first sample, the input transform, the layers, the physical part.
+//! Numbers are written in Rust's shortest round-trip form (`{:e}`), which C's and Python's
+//! parsers read back to the same `f64` bit for bit.
+
+mod c;
+mod python;
+
+pub use c::c_source;
+pub use python::python_source;
+
+use crate::nn::{ModelDocument, ModelError, Network};
+use crate::pipeline::spec::JobMetrics;
+
+/// What the generated file says about where the model came from (its header comment).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Provenance<'a> {
+    /// The job that trained it, when known.
+    pub job_id: Option<&'a str>,
+    /// The job's metrics, when known.
+    pub metrics: Option<&'a JobMetrics>,
+}
+
+/// A checked model, ready to be written out: the document and the network it describes
+/// (validated by [`Network::from_document`], so every shape the generators index is right).
+struct Checked<'a> {
+    doc: &'a ModelDocument,
+    net: Network,
+}
+
+impl<'a> Checked<'a> {
+    fn new(doc: &'a ModelDocument) -> Result<Self, ModelError> {
+        Ok(Self {
+            doc,
+            net: Network::from_document(doc)?,
+        })
+    }
+}
+
+/// `v` as a literal both C and Python read back to the same `f64` (shortest round trip,
+/// scientific notation, e.g. `-1.25e-3`, `0e0`). `v` must be finite (checked documents are).
+fn lit(v: f64) -> String {
+    format!("{v:e}")
+}
+
+/// The constants of the service's `tanh` (`crate::nn::network::tanh`: Cephes' rational
+/// form below 0.625, `1 - 2/(e^{2|x|} + 1)` with an inlined `exp` above, 1 past 22), which
+/// the generated code reproduces operation for operation so that its hidden layers give
+/// the service's values bit for bit (libm's `tanh` differs by a few ulp, which near a zero
+/// of the output is more than 1e-12 relative). Checked against it by tests/export.rs.
+#[allow(clippy::excessive_precision)] // Cephes' and fdlibm's coefficients, as published.
+mod tanh_constants {
+    pub const P: [f64; 3] = [
+        -9.643_991_794_250_522_386_28e-1,
+        -9.928_772_310_019_185_865_64e1,
+        -1.614_687_684_417_084_479_52e3,
+    ];
+    pub const Q: [f64; 3] = [
+        1.128_116_784_916_329_314_02e2,
+        2.235_488_390_601_004_485_83e3,
+        4.844_063_053_251_254_860_48e3,
+    ];
+    pub const LN2_HI: f64 = 6.931_471_803_691_238_164_9e-1;
+    pub const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+    /// `1/12!, 1/11!, ..., 1/2!, 1, 1`: Horner's coefficients of the Taylor polynomial.
+    pub const TAYLOR: [f64; 13] = [
+        1.0 / 479_001_600.0,
+        1.0 / 39_916_800.0,
+        1.0 / 3_628_800.0,
+        1.0 / 362_880.0,
+        1.0 / 40_320.0,
+        1.0 / 5_040.0,
+        1.0 / 720.0,
+        1.0 / 120.0,
+        1.0 / 24.0,
+        1.0 / 6.0,
+        0.5,
+        1.0,
+        1.0,
+    ];
+}
+
+/// The header lines both generators write (without comment markers): the model's format,
+/// shape, the job and its training metrics.
+fn provenance_lines(c: &Checked<'_>, about: &Provenance<'_>) -> Vec<String> {
+    let doc = c.doc;
+    let hidden: Vec<String> = doc.layers[..doc.layers.len() - 1]
+        .iter()
+        .map(|l| l.bias.len().to_string())
+        .collect();
+    let mut lines = vec![
+        format!("format: {}", doc.format),
+        format!(
+            "ts = {} s, lags = {}, hidden tanh layers [{}], {} trained parameters",
+            lit(doc.ts),
+            doc.lags,
+            hidden.join(", "),
+            c.net.n_trainable()
+        ),
+    ];
+    if let Some(p) = &doc.physics {
+        let names: Vec<&str> = p.basis.iter().map(|b| b.as_str()).collect();
+        lines.push(format!(
+            "physical part: theta^T b(x), basis [{}]{}",
+            names.join(", "),
+            p.eps
+                .map(|e| format!(", eps = {} m/s", lit(e)))
+                .unwrap_or_default()
+        ));
+    }
+    lines.push(format!("job: {}", about.job_id.unwrap_or("(not given)")));
+    if let Some(m) = about.metrics {
+        lines.extend(metric_lines(m));
+    }
+    lines
+}
+
+fn metric_lines(m: &JobMetrics) -> Vec<String> {
+    let termination = serde_json::to_value(m.termination)
+        .ok()
+        .and_then(|v| v.as_str().map(str::to_string))
+        .unwrap_or_default();
+    let opt = |v: Option<f64>, unit: &str| match v {
+        Some(v) => format!("{v:.6e} {unit}"),
+        None => "n/a".to_string(),
+    };
+    vec![
+        format!(
+            "criterion {}, {} iterations ({termination}), cost {:.6e} -> {:.6e}",
+            m.criterion.as_str(),
+            m.iterations,
+            m.cost_initial,
+            m.cost_final
+        ),
+        format!(
+            "train residual rms {:.6e} N, test residual norm {}",
+            m.train_residual_rms,
+            opt(m.test_residual_norm, "N")
+        ),
+        format!(
+            "tracking error norm {} with, {} without feedforward",
+            opt(m.tracking_error_norm, "m"),
+            opt(m.tracking_error_norm_without_feedforward, "m")
+        ),
+    ]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn literals_round_trip_through_rust_parsing() {
+        for v in [
+            0.0,
+            -0.0,
+            1.0,
+            0.1,
+            1.0 / 3.0,
+            -1.234_567_890_123_456_7e-300,
+            5e-324,
+            f64::MAX,
+            9.999_999_999_999_999e200,
+            -2_000_000.0,
+        ] {
+            let s = lit(v);
+            assert_eq!(s.parse::<f64>().unwrap().to_bits(), v.to_bits(), "{s}");
+            assert!(s.contains('e'), "{s}");
+        }
+    }
+}
