@@ -731,6 +731,212 @@ paths:
           $ref: '#/components/responses/RequestTimeout'
         '500':
           $ref: '#/components/responses/Internal'
+  /v1/jobs/{id}/model.c:
+    parameters:
+      - $ref: '#/components/parameters/Id'
+      - $ref: '#/components/parameters/RequestId'
+    get:
+      tags: [jobs]
+      operationId: getJobModelC
+      summary: Get a succeeded job's feedforward as one C99 file
+      description: |
+        One self-contained C99 file (docs/deploy-c.md): the weights as `static const double`
+        arrays, the delay line in a state type `ivnn_ff_state`, `void ivnn_ff_reset(ivnn_ff_state *s)`
+        and `double ivnn_ff_step(ivnn_ff_state *s, double r)` (the feedforward in N for the next
+        reference sample r in m, the delay line padded with the first sample as
+        `POST /v1/models/evaluate` does), no allocation, no library call other than `tanh`,
+        and a header comment with the job id, the model format and the training metrics.
+        Covers v1 and v2 (physics-guided) models. It agrees with `POST /v1/models/evaluate` to
+        a few ulp (the service's `tanh` against libm's). `ivnn export --c model.json` writes
+        the same file from a model document. `409` while the job is queued or running, and
+        when it failed or was cancelled.
+      responses:
+        '200':
+          description: The C source.
+          headers:
+            x-request-id:
+              $ref: '#/components/headers/RequestId'
+          content:
+            text/x-c; charset=utf-8:
+              schema:
+                type: string
+                description: A C99 translation unit.
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '404':
+          $ref: '#/components/responses/NotFound'
+        '408':
+          $ref: '#/components/responses/RequestTimeout'
+        '409':
+          $ref: '#/components/responses/Conflict'
+        '500':
+          $ref: '#/components/responses/Internal'
+  /v1/jobs/{id}/model.py:
+    parameters:
+      - $ref: '#/components/parameters/Id'
+      - $ref: '#/components/parameters/RequestId'
+    get:
+      tags: [jobs]
+      operationId: getJobModelPython
+      summary: Get a succeeded job's feedforward as a Python module
+      description: |
+        A Python module using the standard library only: the weights as lists, a class
+        `Feedforward` with `reset()` and `step(r)` (N for the next reference sample, m), and
+        `evaluate(rs)` for a whole reference, computing what `POST /v1/models/evaluate` does
+        (run as a script it reads `{"r": [...]}` on stdin and prints `{"f": [...]}`).
+        `ivnn export --python model.json` writes the same module. `409` while the job is
+        queued or running, and when it failed or was cancelled.
+      responses:
+        '200':
+          description: The Python source.
+          headers:
+            x-request-id:
+              $ref: '#/components/headers/RequestId'
+          content:
+            text/x-python; charset=utf-8:
+              schema:
+                type: string
+                description: A Python 3 module.
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '404':
+          $ref: '#/components/responses/NotFound'
+        '408':
+          $ref: '#/components/responses/RequestTimeout'
+        '409':
+          $ref: '#/components/responses/Conflict'
+        '500':
+          $ref: '#/components/responses/Internal'
+  /v1/jobs/{id}/figures/{figure}:
+    parameters:
+      - $ref: '#/components/parameters/Id'
+      - $ref: '#/components/parameters/JobFigure'
+      - $ref: '#/components/parameters/RequestId'
+    get:
+      tags: [jobs]
+      operationId: getJobFigure
+      summary: Get one of a succeeded job's figures as SVG
+      description: |
+        `convergence.svg`: the criterion per iteration on a log axis (iteration 0 is
+        `cost_initial`, then `cost_history`). `fit.svg`: the measured `u` and the model's
+        `F(y)` over time on the training dataset, the residual `u - F(y)` below it.
+        `tracking.svg` (simulated datasets only, else `404`): the noiseless tracking error on
+        the recorded closed loop with the learned feedforward and without it (the signals
+        whose norms are `tracking_error_norm` and `tracking_error_norm_without_feedforward`),
+        `|r - y|` on a log axis when the two differ by more than a factor 30, `r - y` on a
+        linear one otherwise. Signals longer than 4000 samples are drawn as their envelope
+        (minimum and maximum per bucket). The result's `figures` links the ones that exist.
+        `409` while the job is queued or running, when it failed or was cancelled, and for
+        `fit.svg`/`tracking.svg` when its dataset was deleted; any other figure name `404`.
+      responses:
+        '200':
+          description: The figure.
+          headers:
+            x-request-id:
+              $ref: '#/components/headers/RequestId'
+          content:
+            image/svg+xml:
+              schema:
+                type: string
+                description: An SVG document.
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '404':
+          $ref: '#/components/responses/NotFound'
+        '408':
+          $ref: '#/components/responses/RequestTimeout'
+        '409':
+          $ref: '#/components/responses/Conflict'
+        '500':
+          $ref: '#/components/responses/Internal'
+  /:
+    parameters:
+      - $ref: '#/components/parameters/RequestId'
+    get:
+      tags: [operations]
+      operationId: statusPage
+      summary: The status page (HTML)
+      description: |
+        A server-rendered HTML page (no script) for a browser: the newest 200 jobs with their
+        status, a progress bar (`<progress>` of iterations), cost, timestamps and links to
+        the job, its result and model document, its figures and its exported code, and the
+        studies their runs belong to (grouped by their noiseless fit phi0). It reloads
+        itself every 3 s while a job is queued or running. With `--api-token` it needs the
+        token: an `Authorization: Bearer` header, or the session cookie the page's form sets
+        (`POST /`); without either it answers `401` with that form. The token never goes in
+        a URL.
+      responses:
+        '200':
+          description: The page.
+          headers:
+            x-request-id:
+              $ref: '#/components/headers/RequestId'
+          content:
+            text/html; charset=utf-8:
+              schema:
+                type: string
+                description: An HTML document.
+        '401':
+          description: The server has a token and the request carries neither it nor the session cookie; the page with the token form.
+          headers:
+            x-request-id:
+              $ref: '#/components/headers/RequestId'
+          content:
+            text/html; charset=utf-8:
+              schema:
+                type: string
+                description: An HTML document with the token form.
+        '500':
+          $ref: '#/components/responses/Internal'
+    post:
+      tags: [operations]
+      operationId: statusPageLogin
+      summary: Give the status page the API token (the page's form)
+      description: |
+        The form of the status page: `token=<the server's --api-token>` as
+        `application/x-www-form-urlencoded`. The right token answers a page that goes on to
+        `/` at once, with an HttpOnly, SameSite=Strict session cookie holding a SHA-256 of the token (never the
+        token), which opens the page and the `GET` routes under `/v1` it links to (not writes:
+        those still need the bearer header). A wrong token shows the form again (`401`).
+        Without a server token it just goes on to `/`.
+      requestBody:
+        required: true
+        content:
+          application/x-www-form-urlencoded:
+            schema:
+              type: object
+              properties:
+                token:
+                  type: string
+      responses:
+        '200':
+          description: Accepted; a page that goes on to `/` at once (a meta refresh, so the reload is a GET), with the session cookie.
+          headers:
+            Set-Cookie:
+              description: '`ivnn_session=<SHA-256 of the token, hex>; Path=/; HttpOnly; SameSite=Strict` (absent when the server has no token).'
+              schema:
+                type: string
+            x-request-id:
+              $ref: '#/components/headers/RequestId'
+          content:
+            text/html; charset=utf-8:
+              schema:
+                type: string
+                description: An HTML document that refreshes to `/`.
+        '401':
+          description: A wrong token; the page with the token form again.
+          headers:
+            x-request-id:
+              $ref: '#/components/headers/RequestId'
+          content:
+            text/html; charset=utf-8:
+              schema:
+                type: string
+                description: An HTML document with the token form.
+        '422':
+          $ref: '#/components/responses/ValidationFailed'
+        '500':
+          $ref: '#/components/responses/Internal'
   /healthz:
     parameters:
       - $ref: '#/components/parameters/RequestId'
@@ -921,6 +1127,14 @@ components:
       schema:
         type: string
         enum: [parameter.svg, test_residual.svg, tracking.svg]
+    JobFigure:
+      name: figure
+      in: path
+      required: true
+      description: The figure's file name.
+      schema:
+        type: string
+        enum: [convergence.svg, fit.svg, tracking.svg]
     ProblemSlug:
       name: slug
       in: path
@@ -2151,12 +2365,32 @@ components:
           description: Cursor for the next page (`?after=`); null on the last page.
     JobResult:
       type: object
-      required: [model, metrics]
+      required: [model, metrics, figures]
       properties:
         model:
           $ref: '#/components/schemas/ModelDocument'
         metrics:
           $ref: '#/components/schemas/JobMetrics'
+        figures:
+          $ref: '#/components/schemas/JobFigures'
+    JobFigures:
+      type: object
+      description: |
+        URLs of the job's SVG figures (`GET /v1/jobs/{id}/figures/{figure}`): `convergence`
+        always, `fit` while the training dataset exists, `tracking` when it is simulated.
+        The job's code is at `/v1/jobs/{id}/model.c` and `/v1/jobs/{id}/model.py`.
+      required: [convergence]
+      additionalProperties: false
+      properties:
+        convergence:
+          type: string
+          description: '`/v1/jobs/{id}/figures/convergence.svg`: the criterion per iteration.'
+        fit:
+          type: string
+          description: '`/v1/jobs/{id}/figures/fit.svg`: u, F(y) and the residual over time.'
+        tracking:
+          type: string
+          description: '`/v1/jobs/{id}/figures/tracking.svg`: r - y with and without the feedforward.'
     JobMetrics:
       type: object
       description: What a finished job reports. Metrics that do not apply are null.

@@ -151,7 +151,15 @@ async fn result(
     let job = blocking(move || get_job(store.as_ref(), &key)).await?;
     match job.status {
         JobStatus::Succeeded => {
-            let r = blocking(move || app.store.get_result(&id)).await?;
+            let r = blocking(move || -> Result<_, ApiError> {
+                let store = app.store.as_ref();
+                let Some(mut v) = store.get_result(&id)? else {
+                    return Ok(None);
+                };
+                v["figures"] = super::artifacts::figure_links(store, &job)?;
+                Ok(Some(v))
+            })
+            .await?;
             r.map(|v| Json(v).into_response())
                 .ok_or_else(|| ApiError::internal("succeeded job without result"))
         }

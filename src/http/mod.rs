@@ -3,12 +3,14 @@
 //! problem+json errors; the route table; and the middleware stack (tracing, request ids,
 //! body limit, timeouts, auth, request metrics).
 
+pub mod artifacts;
 pub mod datasets;
 pub mod error;
 pub mod extract;
 pub mod idempotency;
 pub mod jobs;
 pub mod models;
+pub mod page;
 pub mod problems;
 pub mod routes;
 pub mod server;
@@ -283,6 +285,7 @@ fn timed_routes() -> Routes {
         .merge(jobs::routes())
         .merge(models::routes())
         .merge(studies::routes())
+        .merge(artifacts::routes())
 }
 
 /// The routes open without a token.
@@ -298,10 +301,15 @@ fn open_routes() -> Routes {
 /// Every (method, path) [`app`] mounts, from the same route table (for the OpenAPI suite,
 /// which checks that the document describes exactly these).
 pub fn mounted_routes() -> Vec<(Method, &'static str)> {
-    [timed_routes(), jobs::stream_routes(), open_routes()]
-        .into_iter()
-        .flat_map(Routes::into_mounted)
-        .collect()
+    [
+        timed_routes(),
+        jobs::stream_routes(),
+        open_routes(),
+        page::routes(),
+    ]
+    .into_iter()
+    .flat_map(Routes::into_mounted)
+    .collect()
 }
 
 /// The whole application: routes and middleware.
@@ -324,6 +332,8 @@ pub fn app(state: AppState) -> Router {
     Router::new()
         .merge(api)
         .merge(open_routes().into_router())
+        // The status page asks for the token itself (an HTML form rather than a problem).
+        .merge(page::routes().into_router())
         .fallback(not_found)
         .method_not_allowed_fallback(method_not_allowed)
         .with_state(state)
@@ -362,7 +372,9 @@ async fn require_token(State(app): State<AppState>, req: Request, next: Next) ->
             .unwrap_or("");
         use subtle::ConstantTimeEq;
         let ok: bool = given.as_bytes().ct_eq(token.as_bytes()).into();
-        if !ok {
+        // The status page's session cookie opens its GET links too (never a write).
+        let safe = matches!(*req.method(), Method::GET | Method::HEAD);
+        if !ok && !(safe && page::cookie_grants(req.headers(), token)) {
             return ApiError::Unauthorized.into_response();
         }
     }

@@ -2,6 +2,7 @@
 //! queued jobs from the store, train them, and write progress and results back, with
 //! cancellation by flag and a clean hand-back of running jobs at shutdown.
 
+pub mod figures;
 pub mod result;
 pub mod runner;
 

@@ -1,9 +1,12 @@
 //! The study's figures as SVG, drawn with plotters: W0(3,1) against sigma (the paper's
 //! Fig. 5), the test residual (Fig. 6) and the tracking error. LS is drawn as red
-//! triangles, IV as blue circles, each with its mean per noise level as a line.
+//! triangles, IV as blue circles, each with its mean per noise level as a line; phi0's
+//! value dashed and, for the test residual and tracking error, what no feedforward gives
+//! dotted; a log axis where the values span decades; plain tick labels.
 
 use std::ops::Range;
 
+use plotters::coord::ranged1d::Ranged;
 use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 
@@ -65,8 +68,9 @@ impl Figure {
 #[error(transparent)]
 pub struct FigureError(#[from] DrawingAreaErrorKind<std::io::Error>);
 
-/// The chart a figure is drawn on: sigma (N) across, the plotted quantity up.
-type Chart<'a, 'b> = ChartContext<'a, SVGBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+/// The chart a figure is drawn on: sigma (N) across, the plotted quantity up (linear or
+/// log, `Y`).
+type Chart<'a, 'b, Y> = ChartContext<'a, SVGBackend<'b>, Cartesian2d<RangedCoordf64, Y>>;
 
 fn style(c: CriterionKind) -> (RGBColor, &'static str) {
     match c {
@@ -88,8 +92,79 @@ fn marker<DB: DrawingBackend, C: Clone + 'static>(
     }
 }
 
+/// A tick label without needless digits: `0`, `0.25`, `120`, `1e-4`, `2.5e-7` (four
+/// significant digits at most).
+pub fn plain(v: f64) -> String {
+    fn trim(s: &str) -> &str {
+        if s.contains('.') {
+            s.trim_end_matches('0').trim_end_matches('.')
+        } else {
+            s
+        }
+    }
+    if v == 0.0 {
+        return "0".into();
+    }
+    if !v.is_finite() {
+        return format!("{v}");
+    }
+    let a = v.abs();
+    if (1e-3..1e5).contains(&a) {
+        let decimals = (3 - a.log10().floor() as i32).max(0) as usize;
+        return trim(&format!("{v:.decimals$}")).to_string();
+    }
+    let s = format!("{v:.2e}");
+    let (m, e) = s.split_once('e').unwrap_or((&s, "0"));
+    format!("{}e{e}", trim(m))
+}
+
+/// A horizontal reference line across the chart: its value, label and whether dashed
+/// (phi0) or dotted (no feedforward).
+#[derive(Debug, Clone, PartialEq)]
+struct Reference {
+    value: f64,
+    label: &'static str,
+    dashed: bool,
+}
+
+/// The figure's reference lines: phi0's value when the caller gives it, and for the test
+/// residual and tracking figures what no feedforward at all gives on the noiseless
+/// experiment (`|u0|` from sample `p` on: the residual of F = 0; `|r - y|` of feedback
+/// alone), computed from the study's experiment.
+fn references(fig: Figure, spec: &StudySpec, phi0: Option<f64>) -> Vec<Reference> {
+    let mut refs: Vec<Reference> = phi0
+        .filter(|v| v.is_finite())
+        .map(|value| Reference {
+            value,
+            label: "noiseless fit φ0",
+            dashed: true,
+        })
+        .into_iter()
+        .collect();
+    if fig == Figure::Parameter {
+        return refs;
+    }
+    let Ok(sig) = spec.simulation_for(0.0, 0).run(None) else {
+        return refs;
+    };
+    let norm = |v: &mut dyn Iterator<Item = f64>| v.map(|x| x * x).sum::<f64>().sqrt();
+    let value = match fig {
+        Figure::TestResidual => norm(&mut sig.u.iter().skip(spec.model.lags).copied()),
+        _ => norm(&mut sig.r.iter().zip(&sig.y).map(|(r, y)| r - y)),
+    };
+    if value.is_finite() {
+        refs.push(Reference {
+            value,
+            label: "no feedforward",
+            dashed: false,
+        });
+    }
+    refs
+}
+
 /// Draws one figure as SVG. `phi0` is the noiseless fit's value of the plotted quantity,
-/// drawn dashed (for the parameter figure).
+/// drawn dashed; the test residual and tracking figures also show what no feedforward
+/// gives (dotted), and use a log axis when their positive values span more than a factor 30.
 pub fn draw(
     fig: Figure,
     spec: &StudySpec,
@@ -104,30 +179,75 @@ pub fn draw(
                 .map(|v| (r.sigma, v, r.criterion))
         })
         .collect();
-    let (x, y) = ranges(spec, &points, phi0);
+    let refs = references(fig, spec, phi0);
+    let x = x_range(spec);
+    let (y0, y1) = y_span(
+        points
+            .iter()
+            .map(|p| p.1)
+            .chain(refs.iter().map(|r| r.value)),
+    );
+    let log = fig != Figure::Parameter && y0 > 0.0 && y1 / y0 > 30.0;
     let mut buf = String::new();
     {
         let root = SVGBackend::with_string(&mut buf, (800, 500)).into_drawing_area();
         root.fill(&WHITE)?;
-        let (title, ylabel) = fig.labels();
-        let mut chart = ChartBuilder::on(&root)
+        let ctx = Drawing {
+            fig,
+            spec,
+            points: &points,
+            refs: &refs,
+            x,
+        };
+        if log {
+            ctx.render(&root, ((y0 / 1.5)..(y1 * 1.5)).log_scale())?;
+        } else {
+            let pad = 0.06 * (y1 - y0);
+            ctx.render(&root, (y0 - pad)..(y1 + pad))?;
+        }
+        root.present()?;
+    }
+    Ok(buf)
+}
+
+/// What one figure shows, ready to be drawn on either kind of axis.
+struct Drawing<'s> {
+    fig: Figure,
+    spec: &'s StudySpec,
+    points: &'s [(f64, f64, CriterionKind)],
+    refs: &'s [Reference],
+    x: Range<f64>,
+}
+
+impl Drawing<'_> {
+    fn render<Y>(
+        &self,
+        root: &DrawingArea<SVGBackend<'_>, plotters::coord::Shift>,
+        y: Y,
+    ) -> Result<(), FigureError>
+    where
+        Y: plotters::coord::ranged1d::AsRangedCoord<Value = f64>,
+        Y::CoordDescType: plotters::coord::ranged1d::ValueFormatter<f64>,
+    {
+        let (title, ylabel) = self.fig.labels();
+        let mut chart = ChartBuilder::on(root)
             .caption(title, ("sans-serif", 22))
             .margin(12)
             .x_label_area_size(45)
             .y_label_area_size(85)
-            .build_cartesian_2d(x.clone(), y)?;
+            .build_cartesian_2d(self.x.clone(), y)?;
         chart
             .configure_mesh()
             .x_desc("noise standard deviation σ [N]")
             .y_desc(ylabel)
-            .x_label_formatter(&|v| format!("{v:.3}"))
-            .y_label_formatter(&|v| format!("{v:.3e}"))
+            .x_label_formatter(&|v| plain(*v))
+            .y_label_formatter(&|v| plain(*v))
             .draw()?;
-        for &c in &spec.criteria {
-            draw_criterion(&mut chart, c, &points, &spec.sigmas)?;
+        for &c in &self.spec.criteria {
+            draw_criterion(&mut chart, c, self.points, &self.spec.sigmas)?;
         }
-        if let Some(p) = phi0 {
-            draw_phi0(&mut chart, &x, p)?;
+        for r in self.refs {
+            draw_reference(&mut chart, &self.x, r)?;
         }
         chart
             .configure_series_labels()
@@ -135,35 +255,37 @@ pub fn draw(
             .border_style(BLACK)
             .position(SeriesLabelPosition::UpperLeft)
             .draw()?;
-        root.present()?;
+        Ok(())
     }
-    Ok(buf)
 }
 
-/// The noiseless fit's value `p` as a dashed line across the chart (`x`, N).
-fn draw_phi0<'a, 'b: 'a>(
-    chart: &mut Chart<'a, 'b>,
+/// A reference value as a horizontal line across the chart (`x`, N): dashed for phi0,
+/// dotted for no feedforward.
+fn draw_reference<'a, 'b: 'a, Y: Ranged<ValueType = f64>>(
+    chart: &mut Chart<'a, 'b, Y>,
     x: &Range<f64>,
-    p: f64,
+    r: &Reference,
 ) -> Result<(), FigureError> {
+    let (dash, gap, color) = if r.dashed {
+        (8, 5, BLACK)
+    } else {
+        (2, 4, RGBColor(110, 110, 110))
+    };
+    let line = vec![(x.start, r.value), (x.end, r.value)];
     chart
         .draw_series(DashedLineSeries::new(
-            vec![(x.start, p), (x.end, p)],
-            8,
-            5,
-            BLACK.stroke_width(1),
+            line,
+            dash,
+            gap,
+            color.stroke_width(2),
         ))?
-        .label("noiseless fit φ0")
-        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.stroke_width(1)));
+        .label(r.label)
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
     Ok(())
 }
 
-/// The plotted ranges, padded: the noise levels across, the values (and `phi0`) up.
-fn ranges(
-    spec: &StudySpec,
-    points: &[(f64, f64, CriterionKind)],
-    phi0: Option<f64>,
-) -> (Range<f64>, Range<f64>) {
+/// The noise levels across, padded, N.
+fn x_range(spec: &StudySpec) -> Range<f64> {
     let (mut x0, mut x1) = spec
         .sigmas
         .iter()
@@ -175,8 +297,12 @@ fn ranges(
         x1 += 0.001;
     }
     let pad_x = 0.04 * (x1 - x0);
-    let ys = points.iter().map(|p| p.1).chain(phi0);
-    let (mut y0, mut y1) = ys.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+    (x0 - pad_x)..(x1 + pad_x)
+}
+
+/// The smallest and largest value plotted (widened when they coincide).
+fn y_span(values: impl Iterator<Item = f64>) -> (f64, f64) {
+    let (mut y0, mut y1) = values.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
         (a.min(v), b.max(v))
     });
     if !y0.is_finite() {
@@ -187,13 +313,12 @@ fn ranges(
         y0 -= d;
         y1 += d;
     }
-    let pad_y = 0.06 * (y1 - y0);
-    ((x0 - pad_x)..(x1 + pad_x), (y0 - pad_y)..(y1 + pad_y))
+    (y0, y1)
 }
 
 /// One criterion's points (one marker per realization) and its mean per noise level.
-fn draw_criterion<'a, 'b: 'a>(
-    chart: &mut Chart<'a, 'b>,
+fn draw_criterion<'a, 'b: 'a, Y: Ranged<ValueType = f64>>(
+    chart: &mut Chart<'a, 'b, Y>,
     c: CriterionKind,
     points: &[(f64, f64, CriterionKind)],
     sigmas: &[f64],
@@ -256,5 +381,94 @@ mod tests {
         assert!(svg.contains("noise standard deviation"));
         assert!(svg.contains("W0(3,1) [-]"));
         assert!(svg.contains("LS mean") && svg.contains("IV mean"));
+        assert!(svg.contains("noiseless fit φ0"));
+        assert!(!svg.contains("no feedforward"), "W0(3,1) has no such line");
+    }
+
+    fn rows_with(spec: &StudySpec, value: impl Fn(CriterionKind, f64) -> f64) -> Vec<Row> {
+        spec.runs()
+            .iter()
+            .map(|run| Row {
+                sigma: run.sigma,
+                realization: run.realization,
+                criterion: run.criterion,
+                job_id: None,
+                status: "succeeded".into(),
+                w0_31: None,
+                parameter_distance: None,
+                test_residual_norm: Some(value(run.criterion, run.sigma)),
+                tracking_error_norm: Some(value(run.criterion, run.sigma)),
+                iterations: Some(3),
+            })
+            .collect()
+    }
+
+    fn y_tick_labels(svg: &str) -> Vec<String> {
+        // Tick labels are <text> elements anchored at the end (right-aligned y labels).
+        svg.split("<text")
+            .filter(|t| t.contains("text-anchor=\"end\""))
+            .filter_map(|t| t.split('>').nth(1))
+            .map(|t| t.trim_end_matches("</text").trim().to_string())
+            .collect()
+    }
+
+    #[test]
+    fn values_spanning_decades_get_a_log_axis_with_plain_labels_and_a_no_feedforward_line() {
+        let spec = StudySpec {
+            sigmas: vec![0.0, 0.005, 0.01],
+            realizations: 2,
+            ..Default::default()
+        };
+        // LS grows with sigma, IV stays four decades below: a log axis.
+        let rows = rows_with(&spec, |c, s| match c {
+            CriterionKind::Ls => 1e-2 + s,
+            _ => 1e-6 * (1.0 + s),
+        });
+        let svg = draw(Figure::TestResidual, &spec, &rows, Some(2e-6)).unwrap();
+        let labels = y_tick_labels(&svg);
+        assert!(!labels.is_empty(), "{svg}");
+        assert!(
+            labels
+                .iter()
+                .all(|l| !l.contains("e+") && !l.contains(".000")),
+            "{labels:?}"
+        );
+        // Decades are ticked as powers of ten.
+        assert!(
+            labels.iter().any(|l| l == "1e-4" || l == "1e-5"),
+            "{labels:?}"
+        );
+        assert!(svg.contains("no feedforward") && svg.contains("noiseless fit φ0"));
+        // The no-feedforward level is |u0|: far above every fitted residual here, so the
+        // axis reaches up to it.
+        let refs = references(Figure::TestResidual, &spec, None);
+        assert_eq!(refs.len(), 1);
+        assert!(refs[0].value > 1e-2, "{refs:?}");
+        // Values within a factor 30: linear.
+        let rows = rows_with(&spec, |c, s| {
+            if c == CriterionKind::Ls {
+                2.0 + s
+            } else {
+                1.0 + s
+            }
+        });
+        let svg = draw(Figure::Parameter, &spec, &rows, None).unwrap();
+        assert!(svg.starts_with("<svg"));
+    }
+
+    #[test]
+    fn plain_labels() {
+        for (v, s) in [
+            (0.0, "0"),
+            (0.25, "0.25"),
+            (120.0, "120"),
+            (1e-4, "1e-4"),
+            (2.5e-7, "2.5e-7"),
+            (0.005, "0.005"),
+            (-0.0123456, "-0.01235"),
+            (3e6, "3e6"),
+        ] {
+            assert_eq!(plain(v), s, "{v}");
+        }
     }
 }

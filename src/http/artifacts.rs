@@ -1,0 +1,177 @@
+//! What a succeeded job yields besides its result document: its feedforward as source code
+//! (`GET /v1/jobs/{id}/model.c`, `model.py`, see [`crate::export`]) and its figures
+//! (`GET /v1/jobs/{id}/figures/{figure}`, see [`crate::jobs::figures`]), linked from the
+//! result's `figures`. An unknown job or figure is `404`; a job that has not succeeded
+//! (queued, running, failed, cancelled) is `409`.
+
+use axum::extract::State;
+use axum::http::header;
+use axum::response::{IntoResponse, Response};
+
+use super::error::ApiError;
+use super::extract::PathParams;
+use super::routes::{Routes, get};
+use super::{AppState, blocking};
+use crate::export::{Provenance, c_source, python_source};
+use crate::jobs::figures::{self, JobFigure};
+use crate::nn::Network;
+use crate::pipeline::spec::JobResult;
+use crate::store::{Columns, DatasetMeta, JobRecord, JobStatus, Store};
+
+/// The routes of this resource.
+pub fn routes() -> Routes {
+    Routes::new()
+        .route("/v1/jobs/{id}/model.c", get(model_c))
+        .route("/v1/jobs/{id}/model.py", get(model_py))
+        .route("/v1/jobs/{id}/figures/{figure}", get(figure))
+}
+
+/// The stored result of a succeeded job: `404` for an unknown job, `409` (saying its
+/// status, and a failed job's error) for one that has not succeeded.
+pub fn succeeded_result(store: &dyn Store, id: &str) -> Result<(JobRecord, JobResult), ApiError> {
+    let job = store
+        .get_job(id)?
+        .ok_or_else(|| ApiError::NotFound(format!("job {id}")))?;
+    match &job.status {
+        JobStatus::Succeeded => {}
+        JobStatus::Failed => {
+            return Err(ApiError::Conflict(format!(
+                "job {id} failed, it has no model: {}",
+                job.error.clone().unwrap_or_default()
+            )));
+        }
+        s => {
+            return Err(ApiError::Conflict(format!(
+                "job {id} is {}; it has a model once it has succeeded",
+                s.as_str()
+            )));
+        }
+    }
+    let stored = store
+        .get_result(id)?
+        .ok_or_else(|| ApiError::internal("succeeded job without result"))?;
+    let result = serde_json::from_value(stored)
+        .map_err(|e| ApiError::internal(crate::domain::Context::new("stored job result", e)))?;
+    Ok((job, result))
+}
+
+type Generator =
+    fn(&crate::nn::ModelDocument, &Provenance<'_>) -> Result<String, crate::nn::ModelError>;
+
+/// The job's model through `generate`, answered as `content_type`.
+async fn source(
+    app: AppState,
+    id: String,
+    generate: Generator,
+    content_type: &'static str,
+) -> Result<Response, ApiError> {
+    let text = blocking(move || -> Result<String, ApiError> {
+        let (_, result) = succeeded_result(app.store.as_ref(), &id)?;
+        let about = Provenance {
+            job_id: Some(&id),
+            metrics: Some(&result.metrics),
+        };
+        // A stored model always reads back; if it did not, that is a bug (500).
+        generate(&result.model, &about).map_err(ApiError::internal)
+    })
+    .await?;
+    Ok(([(header::CONTENT_TYPE, content_type)], text).into_response())
+}
+
+async fn model_c(
+    State(app): State<AppState>,
+    PathParams(id): PathParams<String>,
+) -> Result<Response, ApiError> {
+    source(app, id, c_source, "text/x-c; charset=utf-8").await
+}
+
+async fn model_py(
+    State(app): State<AppState>,
+    PathParams(id): PathParams<String>,
+) -> Result<Response, ApiError> {
+    source(app, id, python_source, "text/x-python; charset=utf-8").await
+}
+
+/// The URLs of a succeeded job's figures (the result's `figures`): `fit` while its dataset
+/// exists, `tracking` when that dataset is simulated.
+pub fn figure_links(store: &dyn Store, job: &JobRecord) -> Result<serde_json::Value, ApiError> {
+    let meta = store.get_dataset(&job.dataset_id)?;
+    let url = |f: JobFigure| format!("/v1/jobs/{}/figures/{}.svg", job.id, f.name());
+    let mut links = serde_json::Map::new();
+    for f in JobFigure::ALL {
+        let available = match f {
+            JobFigure::Convergence => true,
+            JobFigure::Fit => meta.is_some(),
+            JobFigure::Tracking => meta.as_ref().is_some_and(|m| m.simulation.is_some()),
+        };
+        if available {
+            links.insert(f.name().into(), url(f).into());
+        }
+    }
+    Ok(links.into())
+}
+
+/// The job's training dataset, `409` when it was deleted.
+fn dataset(store: &dyn Store, job: &JobRecord) -> Result<(DatasetMeta, Columns), ApiError> {
+    let gone = || {
+        ApiError::Conflict(format!(
+            "dataset {} of job {} was deleted; only convergence.svg can be drawn",
+            job.dataset_id, job.id
+        ))
+    };
+    let meta = store.get_dataset(&job.dataset_id)?.ok_or_else(gone)?;
+    let cols = store.get_columns(&job.dataset_id)?.ok_or_else(gone)?;
+    Ok((meta, cols))
+}
+
+/// One figure of a succeeded job as SVG.
+fn job_figure(store: &dyn Store, id: &str, fig: JobFigure) -> Result<String, ApiError> {
+    let (job, result) = succeeded_result(store, id)?;
+    if fig == JobFigure::Convergence {
+        return figures::convergence(&result.metrics).map_err(ApiError::internal);
+    }
+    let net = Network::from_document(&result.model).map_err(ApiError::internal)?;
+    let (meta, cols) = dataset(store, &job)?;
+    let svg = match fig {
+        JobFigure::Tracking => {
+            let sim = meta.simulation.as_ref().ok_or_else(|| {
+                ApiError::NotFound(format!(
+                    "figure tracking.svg of job {id}: its dataset {} is not simulated, so there is no closed loop to replay",
+                    job.dataset_id
+                ))
+            })?;
+            let (with, without) = figures::tracking_errors(&sim.spec, cols.get("r"), &net)
+                .map_err(|e| {
+                    ApiError::Conflict(format!(
+                        "the recorded closed loop cannot be replayed with this feedforward: {e}"
+                    ))
+                })?;
+            figures::tracking(meta.ts, &with, &without)
+        }
+        _ => {
+            let col = |name| {
+                cols.get(name).ok_or_else(|| {
+                    ApiError::internal(format!("dataset {} has no {name}", job.dataset_id))
+                })
+            };
+            figures::fit(&net, col("u")?, col("y")?)
+        }
+    };
+    svg.map_err(ApiError::internal)
+}
+
+async fn figure(
+    State(app): State<AppState>,
+    PathParams((id, name)): PathParams<(String, String)>,
+) -> Result<Response, ApiError> {
+    let fig = name
+        .strip_suffix(".svg")
+        .and_then(JobFigure::parse)
+        .ok_or_else(|| {
+            ApiError::NotFound(format!(
+                "figure {name} (convergence.svg, fit.svg, tracking.svg)"
+            ))
+        })?;
+    let svg = blocking(move || job_figure(app.store.as_ref(), &id, fig)).await?;
+    Ok(([(header::CONTENT_TYPE, "image/svg+xml")], svg).into_response())
+}
