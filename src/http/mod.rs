@@ -374,7 +374,8 @@ async fn require_token(State(app): State<AppState>, req: Request, next: Next) ->
         let ok: bool = given.as_bytes().ct_eq(token.as_bytes()).into();
         // The status page's session cookie opens its GET links too (never a write).
         let safe = matches!(*req.method(), Method::GET | Method::HEAD);
-        if !ok && !(safe && page::cookie_grants(req.headers(), token)) {
+        let cookie = safe && page::cookie_grants(req.headers(), token);
+        if !(ok || cookie) {
             return ApiError::Unauthorized.into_response();
         }
     }
