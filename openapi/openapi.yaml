@@ -120,6 +120,8 @@ paths:
           $ref: '#/components/responses/ValidationFailed'
         '500':
           $ref: '#/components/responses/Internal'
+        '503':
+          $ref: '#/components/responses/Unavailable'
     post:
       tags: [datasets]
       operationId: uploadDataset
@@ -192,6 +194,8 @@ paths:
           $ref: '#/components/responses/ValidationFailed'
         '500':
           $ref: '#/components/responses/Internal'
+        '503':
+          $ref: '#/components/responses/Unavailable'
   /v1/datasets/{id}:
     parameters:
       - $ref: '#/components/parameters/Id'
@@ -223,6 +227,8 @@ paths:
           $ref: '#/components/responses/ValidationFailed'
         '500':
           $ref: '#/components/responses/Internal'
+        '503':
+          $ref: '#/components/responses/Unavailable'
     delete:
       tags: [datasets]
       operationId: deleteDataset
@@ -244,6 +250,8 @@ paths:
           $ref: '#/components/responses/Conflict'
         '500':
           $ref: '#/components/responses/Internal'
+        '503':
+          $ref: '#/components/responses/Unavailable'
   /v1/simulations:
     parameters:
       - $ref: '#/components/parameters/RequestId'
@@ -299,6 +307,8 @@ paths:
           $ref: '#/components/responses/ValidationFailed'
         '500':
           $ref: '#/components/responses/Internal'
+        '503':
+          $ref: '#/components/responses/Unavailable'
   /v1/jobs:
     parameters:
       - $ref: '#/components/parameters/RequestId'
@@ -328,6 +338,8 @@ paths:
           $ref: '#/components/responses/ValidationFailed'
         '500':
           $ref: '#/components/responses/Internal'
+        '503':
+          $ref: '#/components/responses/Unavailable'
     post:
       tags: [jobs]
       operationId: submitJob
@@ -387,6 +399,8 @@ paths:
           $ref: '#/components/responses/QueueFull'
         '500':
           $ref: '#/components/responses/Internal'
+        '503':
+          $ref: '#/components/responses/Unavailable'
   /v1/jobs/{id}:
     parameters:
       - $ref: '#/components/parameters/Id'
@@ -413,6 +427,8 @@ paths:
           $ref: '#/components/responses/RequestTimeout'
         '500':
           $ref: '#/components/responses/Internal'
+        '503':
+          $ref: '#/components/responses/Unavailable'
     delete:
       tags: [jobs]
       operationId: cancelJob
@@ -441,6 +457,8 @@ paths:
           $ref: '#/components/responses/Conflict'
         '500':
           $ref: '#/components/responses/Internal'
+        '503':
+          $ref: '#/components/responses/Unavailable'
   /v1/jobs/{id}/result:
     parameters:
       - $ref: '#/components/parameters/Id'
@@ -470,6 +488,8 @@ paths:
           $ref: '#/components/responses/Conflict'
         '500':
           $ref: '#/components/responses/Internal'
+        '503':
+          $ref: '#/components/responses/Unavailable'
   /v1/jobs/{id}/events:
     parameters:
       - $ref: '#/components/parameters/Id'
@@ -518,6 +538,8 @@ paths:
           $ref: '#/components/responses/NotFound'
         '500':
           $ref: '#/components/responses/Internal'
+        '503':
+          $ref: '#/components/responses/Unavailable'
   /v1/models/evaluate:
     parameters:
       - $ref: '#/components/parameters/RequestId'
@@ -566,6 +588,8 @@ paths:
           $ref: '#/components/responses/ValidationFailed'
         '500':
           $ref: '#/components/responses/Internal'
+        '503':
+          $ref: '#/components/responses/Unavailable'
   /v1/studies:
     parameters:
       - $ref: '#/components/parameters/RequestId'
@@ -640,6 +664,8 @@ paths:
           $ref: '#/components/responses/QueueFull'
         '500':
           $ref: '#/components/responses/Internal'
+        '503':
+          $ref: '#/components/responses/Unavailable'
   /v1/studies/{id}:
     parameters:
       - $ref: '#/components/parameters/Id'
@@ -670,6 +696,8 @@ paths:
           $ref: '#/components/responses/RequestTimeout'
         '500':
           $ref: '#/components/responses/Internal'
+        '503':
+          $ref: '#/components/responses/Unavailable'
     delete:
       tags: [studies]
       operationId: cancelStudy
@@ -696,6 +724,8 @@ paths:
           $ref: '#/components/responses/RequestTimeout'
         '500':
           $ref: '#/components/responses/Internal'
+        '503':
+          $ref: '#/components/responses/Unavailable'
   /v1/studies/{id}/figures/{figure}:
     parameters:
       - $ref: '#/components/parameters/Id'
@@ -731,6 +761,8 @@ paths:
           $ref: '#/components/responses/RequestTimeout'
         '500':
           $ref: '#/components/responses/Internal'
+        '503':
+          $ref: '#/components/responses/Unavailable'
   /healthz:
     parameters:
       - $ref: '#/components/parameters/RequestId'
@@ -787,7 +819,9 @@ paths:
       description: |
         Prometheus text exposition format 0.0.4: `ivnn_http_requests_total{method,route,status}`
         (counter), `ivnn_jobs{state}` (gauge, jobs in the store by state),
-        `ivnn_lm_iterations_total` (counter) and `ivnn_training_seconds_total` (counter, s).
+        `ivnn_lm_iterations_total` (counter), `ivnn_training_seconds_total` (counter, s) and
+        `ivnn_instance_info{instance,store}` (gauge, always 1: which instance answered, from
+        `--instance-name`, and its store, `sqlite` or `postgres`).
       security: []
       responses:
         '200':
@@ -801,6 +835,8 @@ paths:
                 type: string
         '500':
           $ref: '#/components/responses/Internal'
+        '503':
+          $ref: '#/components/responses/Unavailable'
   /openapi.yaml:
     parameters:
       - $ref: '#/components/parameters/RequestId'
@@ -928,7 +964,7 @@ components:
       description: The problem type, the last segment of a problem's `type`.
       schema:
         type: string
-        enum: [malformed, unauthorized, not-found, method-not-allowed, timeout, conflict, too-large, media-type, validation, queue-full, internal]
+        enum: [malformed, unauthorized, not-found, method-not-allowed, timeout, conflict, too-large, media-type, validation, queue-full, internal, unavailable]
     UploadTs:
       name: ts
       in: query
@@ -1101,6 +1137,16 @@ components:
         application/problem+json:
           schema:
             $ref: '#/components/schemas/Problem'
+    Unavailable:
+      description: The database cannot be reached now (a PostgreSQL store that is down, restarting or out of connections); nothing was stored; retry later. The service reconnects by itself.
+      x-problem-type: /problems/unavailable
+      headers:
+        x-request-id:
+          $ref: '#/components/headers/RequestId'
+      content:
+        application/problem+json:
+          schema:
+            $ref: '#/components/schemas/Problem'
   schemas:
     # ---------------------------------------------------------------- errors
     Problem:
@@ -1117,7 +1163,7 @@ components:
             The problem type: `/problems/` followed by one of `malformed` (400),
             `unauthorized` (401), `not-found` (404), `method-not-allowed` (405), `timeout`
             (408), `conflict` (409), `too-large` (413), `media-type` (415), `validation`
-            (422), `queue-full` (429), `internal` (500). A path of this service, relative
+            (422), `queue-full` (429), `internal` (500), `unavailable` (503). A path of this service, relative
             (resolve it against the request's URL): `GET /problems/{slug}` explains the
             problem and what to do.
           examples: [/problems/validation]
@@ -2095,6 +2141,12 @@ components:
         cancel_requested:
           type: boolean
           description: A user asked to cancel it while it ran.
+        instance:
+          type: string
+          description: |
+            The service instance (`--instance-name`, default host and process id) whose worker
+            claimed the latest attempt; omitted until a worker first claims the job. With
+            several instances on one PostgreSQL database, the one that ran it.
         links:
           $ref: '#/components/schemas/JobLinks'
     JobProgress:

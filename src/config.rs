@@ -62,6 +62,42 @@ pub struct Config {
     /// finish and running jobs go back to the queue within it.
     #[arg(long, global = true, env = "IVNN_SHUTDOWN_GRACE", default_value_t = 10, value_parser = clap::value_parser!(u64).range(0..=3600))]
     pub shutdown_grace: u64,
+    /// PostgreSQL to keep everything in instead of the data folder, as
+    /// `postgres://user[:password]@host[:port]/database`; several instances given one
+    /// database share its API state and its job queue.
+    #[arg(long, global = true, env = "IVNN_DATABASE_URL", hide_env_values = true)]
+    pub database_url: Option<String>,
+    /// Most connections to PostgreSQL this instance holds open.
+    #[arg(long, global = true, env = "IVNN_DB_POOL_SIZE", default_value_t = 8, value_parser = clap::value_parser!(u32).range(1..=1000))]
+    pub db_pool_size: u32,
+    /// The PostgreSQL schema the tables live in (created if missing; default `public`):
+    /// separate schemas are separate services on one database.
+    #[arg(long, global = true, env = "IVNN_DATABASE_SCHEMA", value_parser = parse_schema)]
+    pub database_schema: Option<String>,
+    /// This instance's name: recorded on the jobs it runs and carried by /metrics. Two live
+    /// instances must not share one (a restart requeues the running jobs of its name).
+    #[arg(long, global = true, env = "IVNN_INSTANCE_NAME", default_value_t = default_instance_name())]
+    pub instance_name: String,
+}
+
+/// `host-pid`: unique among the live processes of a set of hosts with distinct names.
+pub fn default_instance_name() -> String {
+    let host = std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .ok()
+        .or_else(|| std::env::var("HOSTNAME").ok())
+        .map(|h| h.trim().to_string())
+        .filter(|h| !h.is_empty())
+        .unwrap_or_else(|| "host".into());
+    format!("{host}-{}", std::process::id())
+}
+
+/// A schema name: lowercase letters, digits and `_`, not starting with a digit.
+fn parse_schema(s: &str) -> Result<String, String> {
+    if crate::store::postgres::valid_schema(s) {
+        Ok(s.to_string())
+    } else {
+        Err("use 1 to 63 lowercase letters, digits and _, not starting with a digit".into())
+    }
 }
 
 impl Config {

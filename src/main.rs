@@ -197,15 +197,7 @@ async fn run(config: Config) -> Result<(), String> {
         lease_ms: (config.lease_seconds.max(1) * 1000) as i64,
         max_attempts: config.max_attempts.max(1),
     };
-    let clock = Arc::new(ivnn::store::SystemClock);
-    let store = ivnn::store::sqlite::SqliteStore::open_with(&config.data_dir, clock, policy)
-        .map_err(|e| {
-            format!(
-                "cannot open the store in {}: {e}",
-                config.data_dir.display()
-            )
-        })?;
-    let store: Arc<dyn ivnn::store::Store> = Arc::new(store);
+    let store = open_store(&config, policy)?;
     let listener = tokio::net::TcpListener::bind(config.bind)
         .await
         .map_err(|e| format!("cannot listen on {}: {e}", config.bind))?;
@@ -256,6 +248,36 @@ async fn run(config: Config) -> Result<(), String> {
         Ok(Err(e)) | Err(e) => return Err(format!("stopping the workers failed: {e}")),
     }
     Ok(())
+}
+
+/// The store the flags name: PostgreSQL with `--database-url`, else the SQLite folder. A
+/// database that cannot be reached is an error here, before anything is served.
+fn open_store(
+    config: &Config,
+    policy: ivnn::store::LeasePolicy,
+) -> Result<Arc<dyn ivnn::store::Store>, String> {
+    let clock = Arc::new(ivnn::store::SystemClock);
+    let instance = config.instance_name.clone();
+    if let Some(url) = &config.database_url {
+        let opts = ivnn::store::postgres::PgOptions {
+            url: url.clone(),
+            pool_size: config.db_pool_size,
+            schema: config.database_schema.clone(),
+            instance,
+        };
+        let store = ivnn::store::postgres::PgStore::connect(&opts, clock, policy)
+            .map_err(|e| format!("cannot open the PostgreSQL store: {e}"))?;
+        tracing::info!(instance = %config.instance_name, "store: PostgreSQL");
+        return Ok(Arc::new(store));
+    }
+    let store = ivnn::store::sqlite::SqliteStore::open_with(&config.data_dir, clock, policy)
+        .map_err(|e| {
+            format!(
+                "cannot open the store in {}: {e}",
+                config.data_dir.display()
+            )
+        })?;
+    Ok(Arc::new(store.with_instance(instance)))
 }
 
 async fn shutdown_signal() {

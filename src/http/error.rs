@@ -54,6 +54,9 @@ pub enum ApiError {
     /// A bug or an infrastructure failure (500); the cause is logged, not sent.
     #[error("internal error")]
     Internal(#[source] BoxError),
+    /// The database cannot be reached now (503); retry later.
+    #[error("store unavailable")]
+    Unavailable(String),
 }
 
 impl ApiError {
@@ -90,6 +93,9 @@ impl From<DomainError> for ApiError {
                 adding,
                 max_queue,
             } => ApiError::queue_full(queued, adding, max_queue),
+            DomainError::Store(crate::store::StoreError::Unavailable(why)) => {
+                ApiError::Unavailable(why)
+            }
             DomainError::Store(e) => ApiError::internal(e),
             DomainError::Internal(cause) => ApiError::Internal(cause),
         }
@@ -197,8 +203,16 @@ impl Kind {
         remedy: "Retry later; if it persists, report it with the answer's `x-request-id`, which the server's log names.",
     };
 
+    const UNAVAILABLE: Kind = Kind {
+        status: StatusCode::SERVICE_UNAVAILABLE,
+        slug: "unavailable",
+        title: "Service unavailable",
+        about: "The database cannot be reached now: a PostgreSQL store that is down, restarting or out of connections. Nothing was stored.",
+        remedy: "Retry later (with the same `Idempotency-Key`); the service reconnects by itself when the database is back.",
+    };
+
     /// Every problem type the service answers with.
-    pub const ALL: [Kind; 11] = [
+    pub const ALL: [Kind; 12] = [
         Kind::MALFORMED,
         Kind::UNAUTHORIZED,
         Kind::NOT_FOUND,
@@ -210,6 +224,7 @@ impl Kind {
         Kind::VALIDATION,
         Kind::QUEUE_FULL,
         Kind::INTERNAL,
+        Kind::UNAVAILABLE,
     ];
 
     /// The problem type with this slug.
@@ -278,6 +293,13 @@ impl ApiError {
                 Kind::INTERNAL,
                 "the server failed; the cause is in its log".into(),
             ),
+            ApiError::Unavailable(why) => {
+                tracing::warn!(cause = %why, "store unavailable");
+                (
+                    Kind::UNAVAILABLE,
+                    "the database cannot be reached; retry later".into(),
+                )
+            }
         };
         (kind, detail, None)
     }

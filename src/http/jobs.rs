@@ -48,6 +48,9 @@ pub struct JobView {
     #[serde(skip_serializing_if = "Option::is_none")]
     error: Option<String>,
     cancel_requested: bool,
+    /// The instance that claimed its latest attempt (`--instance-name`), once claimed.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    instance: Option<String>,
     links: Links,
 }
 
@@ -79,6 +82,7 @@ impl From<JobRecord> for JobView {
             progress: j.progress,
             error: j.error,
             cancel_requested: j.cancel_requested,
+            instance: j.instance,
         }
     }
 }

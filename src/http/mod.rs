@@ -406,11 +406,26 @@ async fn readyz(State(app): State<AppState>) -> Response {
 async fn metrics(State(app): State<AppState>) -> Result<Response, ApiError> {
     let store = app.store.clone();
     let counts = blocking(move || store.count_jobs()).await?;
-    Ok((
-        [(header::CONTENT_TYPE, "text/plain; version=0.0.4")],
-        crate::telemetry::METRICS.render(&counts),
+    let mut text = crate::telemetry::METRICS.render(&counts);
+    text.push_str(&instance_info(&app.config));
+    Ok(([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], text).into_response())
+}
+
+/// The metric naming this instance and its store, so metrics of several instances on one
+/// database can be told apart.
+fn instance_info(config: &crate::config::Config) -> String {
+    let store = if config.database_url.is_some() {
+        "postgres"
+    } else {
+        "sqlite"
+    };
+    format!(
+        "# HELP ivnn_instance_info This instance (--instance-name) and its store.\n# TYPE ivnn_instance_info gauge\nivnn_instance_info{{instance=\"{}\",store=\"{store}\"}} 1\n",
+        config
+            .instance_name
+            .replace('\\', "\\\\")
+            .replace('"', "\\\"")
     )
-        .into_response())
 }
 
 async fn openapi() -> Response {

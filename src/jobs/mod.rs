@@ -12,7 +12,7 @@ use std::thread::JoinHandle;
 use std::time::Duration;
 
 use crate::pipeline::spec::JobSpec;
-use crate::store::{JobRecord, JobStatus, Store, StoreResult};
+use crate::store::{JobRecord, JobStatus, Store, StoreError, StoreResult};
 pub use result::{JobModelError, succeeded_model};
 use runner::RunOutcome;
 
@@ -21,6 +21,9 @@ pub const PROGRESS_INTERVAL: Duration = Duration::from_millis(250);
 
 /// How often a running job's optimizer state is saved by default (`--checkpoint-seconds`).
 pub const CHECKPOINT_INTERVAL: Duration = Duration::from_secs(10);
+
+/// How long a worker keeps retrying the end of a job while the database is unreachable.
+pub const OUTAGE_RETRY: Duration = Duration::from_secs(300);
 
 /// A job a worker is training: its cancellation flag and the attempt it holds the lease by.
 struct Running {
@@ -45,8 +48,10 @@ impl WorkerPool {
     }
 
     /// Starts `workers` threads that save a running job's optimizer state every
-    /// `checkpoint_every`, so a later attempt resumes from it. Jobs left running by a process
-    /// that died are queued again first, so they run (with the next attempt number).
+    /// `checkpoint_every`, so a later attempt resumes from it. Jobs left running by this
+    /// instance's previous process are queued again first, so they run (with the next
+    /// attempt number); on a shared store, other instances' jobs are left to their leases
+    /// (see [`Store::requeue_running`]).
     pub fn start_with(
         store: Arc<dyn Store>,
         workers: usize,
@@ -184,7 +189,7 @@ impl WorkerPool {
             Err(e) => RunOutcome::Failed(format!("stored job spec does not parse: {e}")),
         };
         self.lock_running().remove(&job.id);
-        match self.write_outcome(&job, &outcome) {
+        match self.write_outcome_retrying(&job, &outcome) {
             Ok(true) => tracing::info!(outcome = outcome_name(&outcome), "training ended"),
             Ok(false) => tracing::warn!("job was taken over; result discarded"),
             Err(e) => tracing::error!(error = %e, "writing the job's end failed"),
@@ -227,10 +232,14 @@ impl WorkerPool {
             save: &mut save,
         };
         let report = |p| {
-            still_ours(
+            let ours = still_ours(
                 self.store.update_progress(&job.id, job.attempt, p),
                 "writing progress",
-            )
+            );
+            if ours && self.cancel_requested_in_store(&job.id) {
+                cancel.store(true, Ordering::Relaxed);
+            }
+            ours
         };
         runner::run(
             self.store.as_ref(),
@@ -241,6 +250,34 @@ impl WorkerPool {
             checkpoints,
             report,
         )
+    }
+
+    /// Whether the store holds a cancel request for the job: a cancel sent to another
+    /// instance sharing the store reaches this worker so, at its next progress write.
+    fn cancel_requested_in_store(&self, id: &str) -> bool {
+        match self.store.get_job(id) {
+            Ok(job) => job.is_some_and(|j| j.cancel_requested),
+            Err(e) => {
+                tracing::error!(error = %e, "reading the cancel flag failed");
+                false
+            }
+        }
+    }
+
+    /// [`WorkerPool::write_outcome`], retried once a second while the database is out of
+    /// reach (for up to [`OUTAGE_RETRY`]), so a job that ended during an outage is not
+    /// trained again: the write is fenced by attempt, so a retry after a takeover is refused.
+    fn write_outcome_retrying(&self, job: &JobRecord, outcome: &RunOutcome) -> StoreResult<bool> {
+        let until = std::time::Instant::now() + OUTAGE_RETRY;
+        loop {
+            match self.write_outcome(job, outcome) {
+                Err(StoreError::Unavailable(why)) if std::time::Instant::now() < until => {
+                    tracing::warn!(cause = %why, "store unavailable; retrying the job's end");
+                    std::thread::sleep(Duration::from_secs(1));
+                }
+                other => return other,
+            }
+        }
     }
 
     /// Writes how a job ended: its result, error or cancellation, or gives it back to the

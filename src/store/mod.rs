@@ -1,6 +1,8 @@
 //! Persistence: datasets (as compact binary columns), jobs (spec, status, progress,
 //! attempt, timestamps, result), studies and idempotency keys, behind a [`Store`] trait so
-//! a second backend can come later. [`sqlite::SqliteStore`] is the embedded default.
+//! several backends serve one API. [`sqlite::SqliteStore`] is the embedded default (one
+//! process owns a data folder); [`postgres::PgStore`] is the shared store that several
+//! instances use at once.
 //!
 //! What every backend shares lives here: the records, how values are encoded for storage
 //! ([`codec`]), time and leases ([`Clock`], [`LeasePolicy`]) and the trait. A backend holds
@@ -10,6 +12,7 @@ pub mod codec;
 #[cfg(test)]
 mod conformance;
 mod lease;
+pub mod postgres;
 mod records;
 pub mod sqlite;
 
@@ -22,6 +25,13 @@ pub enum StoreError {
     /// SQLite said no.
     #[error("sqlite: {0}")]
     Sqlite(#[from] rusqlite::Error),
+    /// PostgreSQL refused a query (a bug or a schema problem, not an outage).
+    #[error("postgres: {0}")]
+    Postgres(::postgres::Error),
+    /// The database cannot be reached now (down, restarting, out of connections): the
+    /// request may be retried later. Answered 503.
+    #[error("database unavailable: {0}")]
+    Unavailable(String),
     /// A stored JSON document did not parse.
     #[error("stored json: {0}")]
     Json(#[from] serde_json::Error),
@@ -52,6 +62,16 @@ pub enum StoreError {
         /// The limit (`--max-queue`).
         max: usize,
     },
+}
+
+impl From<::postgres::Error> for StoreError {
+    fn from(e: ::postgres::Error) -> Self {
+        if postgres::is_unavailable(&e) {
+            StoreError::Unavailable(e.to_string())
+        } else {
+            StoreError::Postgres(e)
+        }
+    }
 }
 
 /// Result of a store call.
@@ -124,7 +144,10 @@ pub trait Store: Send + Sync + 'static {
     fn release_job(&self, id: &str, attempt: u32) -> StoreResult<bool>;
     /// Cancels a queued job at once, flags a running one.
     fn request_cancel(&self, id: &str) -> StoreResult<CancelOutcome>;
-    /// At start-up: jobs left running by a process that died go back to the queue.
+    /// At start-up: jobs left running by this instance's previous process go back to the
+    /// queue. SQLite (one process per folder): every running job. PostgreSQL (shared): only
+    /// those claimed under this instance's name; other instances' jobs come back by lease
+    /// expiry alone.
     fn requeue_running(&self) -> StoreResult<usize>;
     /// Number of jobs in each state.
     fn count_jobs(&self) -> StoreResult<Vec<(JobStatus, u64)>>;

@@ -193,6 +193,9 @@ pub struct JobRecord {
     pub error: Option<String>,
     /// A user asked to cancel it while it ran.
     pub cancel_requested: bool,
+    /// The instance (`--instance-name`) whose worker claimed its latest attempt; `None`
+    /// until a worker first claims it.
+    pub instance: Option<String>,
 }
 
 /// A job to enqueue.

@@ -42,12 +42,101 @@ pub struct TestApp {
     data_dir: Option<PathBuf>,
     token: Option<String>,
     flags: Vec<String>,
+    postgres: Option<Postgres>,
+}
+
+/// Where a server on PostgreSQL keeps its tables: the database and the schema.
+#[derive(Debug, Clone)]
+struct Postgres {
+    url: String,
+    /// A schema shared by several servers (the caller drops it), or `None`: one named
+    /// after the data folder, dropped with it.
+    shared: Option<String>,
+}
+
+/// The PostgreSQL the tests may use (`IVNN_TEST_DATABASE_URL`), if any.
+pub fn test_database_url() -> Option<String> {
+    std::env::var("IVNN_TEST_DATABASE_URL")
+        .ok()
+        .filter(|u| !u.is_empty())
+}
+
+/// The test database's URL, or `None` after printing that `test` is skipped.
+pub fn postgres_or_skip(test: &str) -> Option<String> {
+    let url = test_database_url();
+    if url.is_none() {
+        eprintln!("skipped {test}: IVNN_TEST_DATABASE_URL is not set (no PostgreSQL)");
+    }
+    url
+}
+
+/// A fresh schema name for tests (lowercase, a valid `--database-schema`).
+pub fn fresh_schema() -> String {
+    format!("ivnn_test_{}", uuid::Uuid::new_v4().simple())
+}
+
+/// The schema a server on PostgreSQL gets for its data folder: the same folder, the same
+/// schema, so a restart on the folder finds its data.
+fn schema_of(dir: &Path) -> String {
+    use sha2::Digest;
+    let h = sha2::Sha256::digest(dir.display().to_string().as_bytes());
+    let hex: String = h[..12].iter().map(|b| format!("{b:02x}")).collect();
+    format!("ivnn_test_{hex}")
+}
+
+/// Drops a schema and everything in it (test clean-up; errors ignored).
+pub fn drop_schema(url: &str, schema: &str) {
+    if let Ok(mut c) = postgres::Client::connect(url, postgres::NoTls) {
+        let _ = c.batch_execute(&format!("DROP SCHEMA IF EXISTS \"{schema}\" CASCADE"));
+    }
 }
 
 impl TestApp {
-    /// The binary's defaults, on `127.0.0.1:0` and a fresh folder.
+    /// The binary's defaults, on `127.0.0.1:0` and a fresh folder; on PostgreSQL (a schema
+    /// of its own) instead of SQLite when `IVNN_TEST_STORE=postgres` and
+    /// `IVNN_TEST_DATABASE_URL` are set, so a suite runs unchanged on either store.
     pub fn new() -> TestApp {
-        TestApp::default()
+        let app = TestApp::default();
+        match (
+            std::env::var("IVNN_TEST_STORE").as_deref(),
+            test_database_url(),
+        ) {
+            (Ok("postgres"), Some(url)) => app.postgres(&url),
+            (Ok("postgres"), None) => {
+                panic!("IVNN_TEST_STORE=postgres needs IVNN_TEST_DATABASE_URL")
+            }
+            _ => app,
+        }
+    }
+
+    /// Runs on PostgreSQL at `url`, in a schema named after the data folder (dropped when
+    /// the [`Server`] that owns the folder is dropped).
+    pub fn postgres(mut self, url: &str) -> TestApp {
+        self.postgres = Some(Postgres {
+            url: url.to_string(),
+            shared: None,
+        });
+        self
+    }
+
+    /// Runs on PostgreSQL at `url` in `schema`, which several servers may share (the
+    /// caller drops it with [`drop_schema`]).
+    pub fn shared_postgres(mut self, url: &str, schema: &str) -> TestApp {
+        self.postgres = Some(Postgres {
+            url: url.to_string(),
+            shared: Some(schema.to_string()),
+        });
+        self
+    }
+
+    /// `--instance-name`.
+    pub fn instance(self, name: &str) -> TestApp {
+        self.flag("--instance-name", name)
+    }
+
+    /// `--lease-seconds`: how long a job is held without renewal.
+    pub fn lease_seconds(self, seconds: u64) -> TestApp {
+        self.flag("--lease-seconds", seconds)
     }
 
     /// Any flag with a value (`--name value`); the named setters below cover most.
@@ -136,6 +225,11 @@ impl TestApp {
             "--data-dir".into(),
             dir.display().to_string(),
         ];
+        if let Some(pg) = &self.postgres {
+            let schema = pg.shared.clone().unwrap_or_else(|| schema_of(dir));
+            args.extend(["--database-url".into(), pg.url.clone()]);
+            args.extend(["--database-schema".into(), schema]);
+        }
         args.extend(self.flags.iter().cloned());
         let mut cmd = Command::new(env!("CARGO_BIN_EXE_ivnn"));
         cmd.args(&args).env("RUST_LOG", "warn");
@@ -170,6 +264,10 @@ impl TestApp {
             .timeout_global(Some(Duration::from_secs(120)))
             .build()
             .into();
+        let own_schema = self
+            .postgres
+            .filter(|pg| pg.shared.is_none())
+            .map(|pg| (pg.url, schema_of(&dir)));
         Server {
             child,
             base,
@@ -177,6 +275,7 @@ impl TestApp {
             args,
             agent,
             token: self.token,
+            own_schema,
         }
     }
 }
@@ -191,6 +290,8 @@ pub struct Server {
     args: Vec<String>,
     agent: ureq::Agent,
     token: Option<String>,
+    /// On PostgreSQL in the schema of its folder: the database and that schema.
+    own_schema: Option<(String, String)>,
 }
 
 /// A response as the tests see it.
@@ -507,6 +608,9 @@ impl Drop for Server {
         self.child.wait().ok();
         if !self.data_dir.as_os_str().is_empty() {
             std::fs::remove_dir_all(&self.data_dir).ok();
+            if let Some((url, schema)) = &self.own_schema {
+                drop_schema(url, schema);
+            }
         }
     }
 }

@@ -13,7 +13,7 @@ use crate::store::{
 };
 
 /// The columns [`from_row`] reads, in its order.
-const COLUMNS: &str = "id, status, criterion, dataset_id, spec, attempt, created_at, started_at, finished_at, iteration, max_iterations, cost, error, cancel_requested";
+const COLUMNS: &str = "id, status, criterion, dataset_id, spec, attempt, created_at, started_at, finished_at, iteration, max_iterations, cost, error, cancel_requested, instance";
 
 /// A job from a row of [`COLUMNS`].
 fn from_row(r: &Row<'_>) -> StoreResult<JobRecord> {
@@ -34,6 +34,7 @@ fn from_row(r: &Row<'_>) -> StoreResult<JobRecord> {
         },
         error: r.get(12)?,
         cancel_requested: r.get::<_, i64>(13)? != 0,
+        instance: r.get(14)?,
     })
 }
 
@@ -78,6 +79,7 @@ pub(super) fn insert(
         },
         error: None,
         cancel_requested: false,
+        instance: None,
     })
 }
 
@@ -147,7 +149,7 @@ pub(super) fn of_study(conn: &Connection, study_id: &str) -> StoreResult<Vec<Job
     let sql = format!("SELECT {COLUMNS}, result FROM jobs WHERE study_id = ?1 ORDER BY seq");
     all_rows(conn, &sql, [study_id], |r| {
         let result = r
-            .get::<_, Option<String>>(14)?
+            .get::<_, Option<String>>(15)?
             .map(|t| serde_json::from_str(&t))
             .transpose()?;
         Ok((from_row(r)?, result))
@@ -161,6 +163,7 @@ pub(super) fn claim_next(
     conn: &mut Connection,
     clock: &dyn Clock,
     leases: LeasePolicy,
+    instance: &str,
 ) -> StoreResult<Option<JobRecord>> {
     let tx = immediate(conn)?;
     fail_orphans(&tx)?;
@@ -171,8 +174,14 @@ pub(super) fn claim_next(
         return Ok(None);
     };
     tx.execute(
-        "UPDATE jobs SET status = ?2, attempt = attempt + 1, started_at = ?3, iteration = 0, cost = NULL, lease_until = ?4 WHERE id = ?1",
-        params![id, JobStatus::Running, timestamp(), now_ms + leases.lease_ms],
+        "UPDATE jobs SET status = ?2, attempt = attempt + 1, started_at = ?3, iteration = 0, cost = NULL, lease_until = ?4, instance = ?5 WHERE id = ?1",
+        params![
+            id,
+            JobStatus::Running,
+            timestamp(),
+            now_ms + leases.lease_ms,
+            instance
+        ],
     )?;
     let job = get(&tx, &id)?;
     tx.commit()?;

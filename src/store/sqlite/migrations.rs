@@ -35,6 +35,11 @@ const MIGRATIONS: &[Migration] = &[
         name: "dataset_experiments",
         sql: include_str!("migrations/0003_dataset_experiments.sql"),
     },
+    Migration {
+        version: 4,
+        name: "job_instance",
+        sql: include_str!("migrations/0004_job_instance.sql"),
+    },
 ];
 
 /// The record of the steps a store has had.
@@ -271,7 +276,7 @@ CREATE TABLE IF NOT EXISTS studies (
         let dir = TempDir::new();
         old_store(&dir, true);
         let s = SqliteStore::open(dir.path()).unwrap();
-        assert_eq!(recorded(&s), [1, 2, 3]);
+        assert_eq!(recorded(&s), [1, 2, 3, 4]);
         assert_old_rows_read_back(&s);
         // It goes on working: a new job is queued after the old one.
         let job = s
@@ -293,7 +298,7 @@ CREATE TABLE IF NOT EXISTS studies (
         let dir = TempDir::new();
         old_store(&dir, false);
         let s = SqliteStore::open(dir.path()).unwrap();
-        assert_eq!(recorded(&s), [1, 2, 3]);
+        assert_eq!(recorded(&s), [1, 2, 3, 4]);
         assert_old_rows_read_back(&s);
         assert!(column_exists(&s.conn(), "jobs", "checkpoint").unwrap());
     }
@@ -302,7 +307,7 @@ CREATE TABLE IF NOT EXISTS studies (
     fn opening_twice_applies_each_step_once_and_keeps_the_data() {
         let dir = TempDir::new();
         let s = SqliteStore::open(dir.path()).unwrap();
-        assert_eq!(recorded(&s), [1, 2, 3]);
+        assert_eq!(recorded(&s), [1, 2, 3, 4]);
         let before = schema(&s);
         let ds = s
             .insert_dataset(NewDataset {
@@ -316,8 +321,8 @@ CREATE TABLE IF NOT EXISTS studies (
             .unwrap();
         drop(s);
         let s = SqliteStore::open(dir.path()).unwrap();
-        assert_eq!(recorded(&s), [1, 2, 3]);
-        assert_eq!(rows(&s, "schema_migrations"), 3);
+        assert_eq!(recorded(&s), [1, 2, 3, 4]);
+        assert_eq!(rows(&s, "schema_migrations"), 4);
         assert_eq!(schema(&s), before);
         assert_eq!(s.get_dataset(&ds.id).unwrap().unwrap(), ds);
     }

@@ -28,6 +28,7 @@ pub struct SqliteStore {
     conn: Mutex<Connection>,
     clock: Arc<dyn Clock>,
     leases: LeasePolicy,
+    instance: String,
 }
 
 impl SqliteStore {
@@ -54,7 +55,15 @@ impl SqliteStore {
             conn: Mutex::new(conn),
             clock,
             leases,
+            instance: "local".into(),
         })
+    }
+
+    /// Names the instance recorded on the jobs this store's workers claim
+    /// (`--instance-name`; `local` by default).
+    pub fn with_instance(mut self, name: impl Into<String>) -> Self {
+        self.instance = name.into();
+        self
     }
 
     fn conn(&self) -> MutexGuard<'_, Connection> {
@@ -178,7 +187,7 @@ impl Store for SqliteStore {
     }
 
     fn claim_next(&self) -> StoreResult<Option<JobRecord>> {
-        jobs::claim_next(&mut self.conn(), &*self.clock, self.leases)
+        jobs::claim_next(&mut self.conn(), &*self.clock, self.leases, &self.instance)
     }
 
     fn update_progress(&self, id: &str, attempt: u32, p: JobProgress) -> StoreResult<bool> {
