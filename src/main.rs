@@ -173,10 +173,20 @@ fn serve(config: Config) -> ExitCode {
             return ExitCode::FAILURE;
         }
     };
-    let served = runtime.block_on(run(config));
+    // The store is opened and finally dropped here, outside the runtime: the PostgreSQL
+    // client blocks on a runtime of its own, which may not start inside another's task.
+    let store = match check_bind(&config).and_then(|()| open_store(&config)) {
+        Ok(store) => store,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let served = runtime.block_on(run(config, Arc::clone(&store)));
     // Blocking work still running past the grace period (a request cut off mid-way; its
     // write gate is closed) is abandoned rather than waited for without bound.
     runtime.shutdown_timeout(std::time::Duration::from_millis(500));
+    drop(store);
     match served {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
@@ -186,28 +196,33 @@ fn serve(config: Config) -> ExitCode {
     }
 }
 
-async fn run(config: Config) -> Result<(), String> {
+/// Refuses a public bind without a token (unless told to).
+fn check_bind(config: &Config) -> Result<(), String> {
     if !config.bind.ip().is_loopback() && config.api_token.is_none() && !config.insecure_no_auth {
         return Err(format!(
             "refusing to serve {} without --api-token (IVNN_API_TOKEN): anyone who can reach it could use it; pass --insecure-no-auth to do it anyway",
             config.bind
         ));
     }
-    let policy = ivnn::store::LeasePolicy {
-        lease_ms: (config.lease_seconds.max(1) * 1000) as i64,
-        max_attempts: config.max_attempts.max(1),
-    };
-    let store = open_store(&config, policy)?;
+    Ok(())
+}
+
+async fn run(config: Config, store: Arc<dyn ivnn::store::Store>) -> Result<(), String> {
     let listener = tokio::net::TcpListener::bind(config.bind)
         .await
         .map_err(|e| format!("cannot listen on {}: {e}", config.bind))?;
     let addr = listener.local_addr().map_err(|e| e.to_string())?;
     let workers = config.worker_count();
-    let pool = ivnn::jobs::WorkerPool::start_with(
+    // Off the runtime: starting requeues this instance's jobs, a blocking store call.
+    let (pool_store, every) = (
         Arc::clone(&store),
-        workers,
         std::time::Duration::from_secs(config.checkpoint_seconds),
     );
+    let pool = tokio::task::spawn_blocking(move || {
+        ivnn::jobs::WorkerPool::start_with(pool_store, workers, every)
+    })
+    .await
+    .map_err(|e| format!("starting the workers failed: {e}"))?;
     let grace = std::time::Duration::from_secs(config.shutdown_grace);
     let limits = ivnn::http::server::ConnectionLimits {
         header_read_timeout: std::time::Duration::from_secs(config.header_read_timeout.max(1)),
@@ -252,10 +267,11 @@ async fn run(config: Config) -> Result<(), String> {
 
 /// The store the flags name: PostgreSQL with `--database-url`, else the SQLite folder. A
 /// database that cannot be reached is an error here, before anything is served.
-fn open_store(
-    config: &Config,
-    policy: ivnn::store::LeasePolicy,
-) -> Result<Arc<dyn ivnn::store::Store>, String> {
+fn open_store(config: &Config) -> Result<Arc<dyn ivnn::store::Store>, String> {
+    let policy = ivnn::store::LeasePolicy {
+        lease_ms: (config.lease_seconds.max(1) * 1000) as i64,
+        max_attempts: config.max_attempts.max(1),
+    };
     let clock = Arc::new(ivnn::store::SystemClock);
     let instance = config.instance_name.clone();
     if let Some(url) = &config.database_url {

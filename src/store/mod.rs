@@ -67,7 +67,8 @@ pub enum StoreError {
 impl From<::postgres::Error> for StoreError {
     fn from(e: ::postgres::Error) -> Self {
         if postgres::is_unavailable(&e) {
-            StoreError::Unavailable(e.to_string())
+            let cause = std::error::Error::source(&e).map(|s| format!(": {s}"));
+            StoreError::Unavailable(format!("{e}{}", cause.unwrap_or_default()))
         } else {
             StoreError::Postgres(e)
         }
