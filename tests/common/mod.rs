@@ -228,6 +228,11 @@ impl TestApp {
         if let Some(pg) = &self.postgres {
             let schema = pg.shared.clone().unwrap_or_else(|| schema_of(dir));
             args.extend(["--database-url".into(), pg.url.clone()]);
+            if pg.shared.is_none() {
+                // A stable name per folder, as a restarted instance keeps its name: it then
+                // takes its own running jobs back at once, as on SQLite.
+                args.extend(["--instance-name".into(), schema.clone()]);
+            }
             args.extend(["--database-schema".into(), schema]);
         }
         args.extend(self.flags.iter().cloned());
