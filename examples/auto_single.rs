@@ -46,6 +46,7 @@ fn main() {
             y: &sig.y,
             r: Some(&sig.r),
             instrument_y: None,
+            experiments: &[],
         };
         let judge = |m: &Network| {
             let t = tracking(&cl, m, &clean.r).map_or(f64::NAN, |t| t.with_feedforward);

@@ -133,6 +133,9 @@ paths:
 
         CSV: the header names the columns `u`, `y`, `r` and optionally `t` (time, s), in any
         order, case-insensitive, surrounding whitespace trimmed; `u` and `y` are required.
+        An optional `experiment` column labels each row's experiment: the rows of one label
+        must be one contiguous block (a 422 names the first row, `/experiment/{row}`, that
+        breaks it); with `t`, the sample time comes from the first experiment's `t`.
         The sample time comes from `?ts=` or, without it, from the mean step of the `t`
         column, which must be uniform to 1e-6 relative. The name comes from `?name=`.
         The query parameters `ts` and `name` are used for CSV uploads only.
@@ -1191,10 +1194,39 @@ components:
     # ---------------------------------------------------------------- datasets
     DatasetUpload:
       type: object
-      description: A closed-loop dataset. `u`, `y` and `r` must have the same length (3 ..= 10 000 000) and finite values.
+      description: |
+        A closed-loop dataset. `u`, `y` and `r` must have the same length (3 ..= 10 000 000) and finite values.
+        Several experiments (e.g. repetitions of one move, each from rest): give `experiments` instead of
+        `u`, `y`, `r`; every experiment must have the columns of the first. They are stored one after the
+        other (`n` is the total, `experiment_samples` their lengths); no delay line or instrument lag
+        crosses from one into the next. Errors name the field, e.g. `/experiments/3/y`.
       additionalProperties: false
-      required: [ts, u, y]
+      required: [ts]
       properties:
+        experiments:
+          type: array
+          minItems: 1
+          description: The experiments, in order (instead of the flat `u`, `y`, `r`).
+          items:
+            type: object
+            additionalProperties: false
+            required: [u, y]
+            properties:
+              u:
+                type: array
+                minItems: 3
+                items:
+                  type: number
+              y:
+                type: array
+                minItems: 3
+                items:
+                  type: number
+              r:
+                type: array
+                minItems: 3
+                items:
+                  type: number
         ts:
           type: number
           exclusiveMinimum: 0
@@ -1333,6 +1365,15 @@ components:
       description: A closed-loop experiment; every field is optional and defaults to the paper's setting.
       additionalProperties: false
       properties:
+        repetitions:
+          type: integer
+          minimum: 1
+          maximum: 1000
+          default: 1
+          description: |
+            P: the same reference P times, each from rest, with independent noise, stored as P
+            experiments. Repetition i (0-based) uses the noise seed `seed + i * 0x9E3779B97F4A7C15`
+            (wrapping 64-bit), so repetition 0 is the plain simulation with `seed`.
         ts:
           type: number
           exclusiveMinimum: 0
@@ -1860,6 +1901,13 @@ components:
         reference_model:
           $ref: '#/components/schemas/ModelRefInput'
           description: A model with as many parameters as the trained one, for the metric `parameter_distance` = || phi - phi_ref ||_2.
+        preprocess:
+          type: string
+          enum: [average]
+          description: |
+            `average`: train on the sample-wise mean of the dataset's experiments, which must repeat one
+            reference (at least 2, equal lengths, r equal to 1e-12; simulated repetitions do): the noise
+            variance falls by P. `auto` averages repetitions by itself and sets its ridge from their spread.
         regularization:
           type: object
           description: Penalties of a physics-guided model's objective (auto, init physics, model.physics, or a physics-guided init model only). Default for `auto` orthogonal 1, ridge 1e-4; otherwise 0.
@@ -1882,9 +1930,12 @@ components:
       properties:
         kind:
           type: string
-          enum: [reference_lags, dataset_output_lags, reference_jacobian]
+          enum: [reference_lags, dataset_output_lags, reference_jacobian, cross_experiment]
           default: reference_lags
           description: |
+            `cross_experiment`: for a dataset of P >= 2 repetitions of one reference, z(k) of
+            experiment i = dF/dphi on the mean of the *other* experiments' y, at the current
+            parameters (recomputed in 5 rounds), 2SLS-weighted by (Z^T Z)^(-1/2).
             `reference_lags` (the paper's): z(k) = [r(k), ..., r(k-L+1)].
             `dataset_output_lags`: the same lags of y of another dataset recorded with the same
             reference (`dataset_id`, same length). `reference_jacobian`: z(k) = dF/dphi on the

@@ -20,6 +20,105 @@ pub fn upload(ts: f64, name: Option<String>, columns: Columns) -> Result<NewData
     })
 }
 
+/// An uploaded dataset of several experiments (each a set of named columns, e.g. u, y and
+/// r), stored concatenated with their lengths. Every experiment must have the columns of
+/// the first and pass [`validate_columns`]; errors point at `/experiments/{i}/...`.
+pub fn upload_experiments(
+    ts: f64,
+    name: Option<String>,
+    experiments: Vec<Columns>,
+) -> Result<NewDataset, DomainError> {
+    let mut errors = FieldErrors::default();
+    errors.gather(check_ts(ts))?;
+    if experiments.is_empty() {
+        errors.push("/experiments", "needs at least one experiment");
+        return errors.finish().map(|_| unreachable!("an error was pushed"));
+    }
+    let names = experiments[0].names();
+    let mut total = 0usize;
+    for (i, ex) in experiments.iter().enumerate() {
+        let at = format!("/experiments/{i}");
+        for want in &names {
+            if ex.get(want).is_none() {
+                errors.push(
+                    format!("{at}/{want}"),
+                    format!(
+                        "experiment 0 has a {want} column; every experiment needs the same columns"
+                    ),
+                );
+            }
+        }
+        for got in ex.names().iter().filter(|n| !names.contains(n)) {
+            errors.push(
+                format!("{at}/{got}"),
+                format!(
+                    "experiment 0 has no {got} column; every experiment needs the same columns"
+                ),
+            );
+        }
+        errors.gather(validate_columns(ts, ex).map_err(|e| e.under(&at)))?;
+        total = total.saturating_add(ex.samples());
+    }
+    if total > MAX_SAMPLES {
+        errors.push(
+            "/experiments",
+            format!("{total} samples in all, at most {MAX_SAMPLES} allowed"),
+        );
+    }
+    errors.finish()?;
+    let experiment_samples = experiments.iter().map(Columns::samples).collect();
+    Ok(NewDataset {
+        name,
+        ts,
+        source: DatasetSource::Upload,
+        simulation: None,
+        columns: concatenate(&names, &experiments),
+        experiment_samples,
+    })
+}
+
+/// The columns `names` of every experiment, one after the other.
+pub fn concatenate(names: &[String], experiments: &[Columns]) -> Columns {
+    Columns(
+        names
+            .iter()
+            .map(|n| {
+                let v = experiments
+                    .iter()
+                    .flat_map(|ex| ex.get(n).unwrap_or_default().iter().copied())
+                    .collect();
+                (n.clone(), v)
+            })
+            .collect(),
+    )
+}
+
+/// Splits columns by an experiment label per row: rows with the same label must be one
+/// contiguous block. Returns the block lengths in order; the error names the first row
+/// (0-based data row) whose label was already used by an earlier block.
+pub fn experiment_blocks(labels: &[String]) -> Result<Vec<usize>, DomainError> {
+    let mut lengths: Vec<usize> = Vec::new();
+    let mut seen = std::collections::HashSet::new();
+    for (row, label) in labels.iter().enumerate() {
+        if row > 0 && labels[row - 1] == *label {
+            if let Some(last) = lengths.last_mut() {
+                *last += 1;
+            }
+            continue;
+        }
+        if !seen.insert(label.as_str()) {
+            return Err(DomainError::field(
+                format!("/experiment/{row}"),
+                format!(
+                    "experiment {label:?} appears again after another one; each experiment's rows must be one contiguous block"
+                ),
+            ));
+        }
+        lengths.push(1);
+    }
+    Ok(lengths)
+}
+
 /// Checks a sample time given on its own (s): positive and finite.
 pub fn check_ts(ts: f64) -> Result<(), DomainError> {
     if ts.is_finite() && ts > 0.0 {

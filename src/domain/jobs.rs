@@ -9,7 +9,10 @@ use super::simulations::{SimulationRequest, simulate};
 use super::{DomainError, FieldErrors, queued_jobs};
 use crate::nn::{BasisFn, Physics};
 use crate::nn::{InputTransform, ModelDocument, Network};
-use crate::pipeline::spec::{InitSpec, InstrumentSpec, JobSpec, PhysicsSpec, Regularization};
+use crate::pipeline::experiments::{ExperimentsError, check_repetitions};
+use crate::pipeline::spec::{
+    InitSpec, InstrumentSpec, JobSpec, PhysicsSpec, Preprocess, Regularization,
+};
 use crate::store::{NewBatch, NewDataset, NewJob, Store, new_id};
 use crate::train::{CriterionKind, InstrumentKind, LmOptions};
 
@@ -122,6 +125,9 @@ pub struct JobRequest {
     /// Penalties of a physics-guided model's objective (auto: orthogonal 1, ridge 1e-4).
     #[serde(default)]
     pub regularization: Option<Regularization>,
+    /// What to do to the experiments before training (`average`).
+    #[serde(default)]
+    pub preprocess: Option<Preprocess>,
 }
 
 /// A checked job request: the spec, and the dataset of an inline simulation that must be
@@ -194,6 +200,10 @@ struct DatasetFacts {
     ts: f64,
     /// Whether it holds the reference r.
     has_r: bool,
+    /// Samples of each experiment (one entry for a single experiment).
+    experiments: Vec<usize>,
+    /// Whether the experiments repeat one reference (see `check_repetitions`), or why not.
+    repetitions: Result<usize, ExperimentsError>,
 }
 
 /// The facts of a stored dataset; a field error at `field` when it does not exist.
@@ -201,10 +211,18 @@ fn facts(store: &dyn Store, id: &str, field: &str) -> Result<DatasetFacts, Domai
     let meta = store
         .get_dataset(id)?
         .ok_or_else(|| DomainError::field(field, format!("dataset {id} does not exist")))?;
+    let repetitions = if meta.experiments >= 2 {
+        let cols = store.get_columns(id)?.unwrap_or_default();
+        check_repetitions(&meta.experiment_samples, cols.get("r"))
+    } else {
+        Err(ExperimentsError::TooFew(1))
+    };
     Ok(DatasetFacts {
         n: meta.n,
         ts: meta.ts,
         has_r: meta.columns.iter().any(|c| c == "r"),
+        experiments: meta.experiment_samples,
+        repetitions,
     })
 }
 
@@ -234,6 +252,7 @@ pub fn resolve_job(store: &dyn Store, req: JobRequest) -> Result<ResolvedJob, Do
         None => architecture(&model, &input_transform, data.ts)?,
     };
     check_length(&data, &net, simulated.is_some(), &mut errors);
+    check_repeated(&req, &data, &mut errors);
     let instruments = instruments(store, &req, &data, &mut errors)?;
     let optimizer = req.optimizer.unwrap_or_default();
     if let Err((name, reason)) = optimizer.validate() {
@@ -261,6 +280,7 @@ pub fn resolve_job(store: &dyn Store, req: JobRequest) -> Result<ResolvedJob, Do
         init_job_id: start.job_id,
         physics: model.physics,
         regularization: req.regularization,
+        preprocess: req.preprocess,
     };
     Ok(ResolvedJob { spec, simulated })
 }
@@ -327,6 +347,7 @@ fn physics_init(
 /// The training data must be longer than the delay line (`simulated`: it comes from the
 /// request's simulation).
 fn check_length(data: &DatasetFacts, net: &Network, simulated: bool, errors: &mut FieldErrors) {
+    check_experiment_lengths(data, net, errors);
     if data.n <= net.lags + 1 {
         let field = if simulated {
             "/simulation/reference"
@@ -342,6 +363,48 @@ fn check_length(data: &DatasetFacts, net: &Network, simulated: bool, errors: &mu
                 net.lags + 2
             ),
         );
+    }
+}
+
+/// Every experiment of a dataset must be longer than the delay line.
+fn check_experiment_lengths(data: &DatasetFacts, net: &Network, errors: &mut FieldErrors) {
+    if data.experiments.len() < 2 {
+        return;
+    }
+    if let Some((i, len)) = data
+        .experiments
+        .iter()
+        .enumerate()
+        .find(|(_, l)| **l <= net.lags + 1)
+    {
+        errors.push(
+            "/dataset_id",
+            format!(
+                "experiment {i} has {len} samples; {} lags need at least {} in every experiment",
+                net.lags,
+                net.lags + 2
+            ),
+        );
+    }
+}
+
+/// `preprocess: average` and `cross_experiment` instruments need repetitions of one
+/// reference.
+fn check_repeated(req: &JobRequest, data: &DatasetFacts, errors: &mut FieldErrors) {
+    let cross = req
+        .instruments
+        .as_ref()
+        .is_some_and(|i| i.kind == InstrumentKind::CrossExperiment);
+    for (wanted, field) in [
+        (req.preprocess == Some(Preprocess::Average), "/preprocess"),
+        (cross, "/instruments/kind"),
+    ] {
+        if let (true, Err(e)) = (wanted, &data.repetitions) {
+            errors.push(
+                field,
+                format!("needs repetitions of one reference (same length and r): {e}"),
+            );
+        }
     }
 }
 
@@ -372,10 +435,13 @@ fn training_data(
         (Some(id), None) => Ok((facts(store, id, "/dataset_id")?, None)),
         (None, Some(sim)) => {
             let ds = simulate(store, sim).map_err(|e| e.under("/simulation"))?;
+            let experiments = ds.experiment_lengths();
             let f = DatasetFacts {
                 n: ds.columns.samples(),
                 ts: ds.ts,
                 has_r: true,
+                repetitions: check_repetitions(&experiments, ds.columns.get("r")),
+                experiments,
             };
             Ok((f, Some(ds)))
         }
@@ -502,6 +568,14 @@ fn instruments(
     }
     let ins = req.instruments.clone().unwrap_or_default();
     match ins.kind {
+        InstrumentKind::CrossExperiment => {
+            if ins.dataset_id.is_some() || ins.lags.is_some() {
+                errors.push(
+                    "/instruments",
+                    "cross_experiment instruments come from the dataset's own experiments; dataset_id and lags do not apply",
+                );
+            }
+        }
         InstrumentKind::ReferenceLags | InstrumentKind::ReferenceJacobian => {
             if !data.has_r {
                 errors.push(

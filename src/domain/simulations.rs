@@ -43,6 +43,22 @@ pub struct SimulationRequest {
     /// Name of the resulting dataset.
     #[serde(default)]
     pub name: Option<String>,
+    /// Repetitions P of the experiment (default 1): the same reference P times, each from
+    /// rest, with independent noise (seeds by [`repetition_seed`]), stored one after the
+    /// other as P experiments.
+    #[serde(default)]
+    pub repetitions: Option<usize>,
+}
+
+/// Most repetitions per simulation request.
+pub const MAX_REPETITIONS: usize = 1000;
+
+/// The noise seed of repetition `i` (0-based) of a simulation with seed `seed`: the seed
+/// itself for the first (so P = 1 is the plain simulation), then `seed + i * 0x9E3779B97F4A7C15`
+/// (the 64-bit golden-ratio increment, wrapping), which keeps the streams of nearby seeds
+/// and repetitions apart.
+pub fn repetition_seed(seed: u64, i: usize) -> u64 {
+    seed.wrapping_add((i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15))
 }
 
 impl SimulationRequest {
@@ -68,7 +84,27 @@ pub fn simulate(store: &dyn Store, req: &SimulationRequest) -> Result<NewDataset
         Some(m) => Some(m.resolve(store).map_err(|e| e.under("/feedforward"))?.0),
         None => None,
     };
-    let signals = experiment.run(feedforward.as_ref())?;
+    let repetitions = req.repetitions.unwrap_or(1);
+    if repetitions == 0 || repetitions > MAX_REPETITIONS {
+        return Err(DomainError::field(
+            "/repetitions",
+            format!("must be 1 ..= {MAX_REPETITIONS}"),
+        ));
+    }
+    if repetitions.saturating_mul(experiment.reference.len()) > MAX_SAMPLES {
+        return Err(DomainError::field(
+            "/repetitions",
+            format!(
+                "{repetitions} repetitions of {} samples exceed {MAX_SAMPLES} samples",
+                experiment.reference.len()
+            ),
+        ));
+    }
+    let mut runs = Vec::with_capacity(repetitions);
+    for i in 0..repetitions {
+        let seed = repetition_seed(experiment.spec.seed, i);
+        runs.push(experiment.run_seeded(feedforward.as_ref(), seed)?);
+    }
     let record = req.feedforward.as_ref().map(|m| match m {
         ModelRef::Job { job_id } => FeedforwardRecord::Job {
             job_id: job_id.clone(),
@@ -77,7 +113,20 @@ pub fn simulate(store: &dyn Store, req: &SimulationRequest) -> Result<NewDataset
             model: InlineModel::GivenInline,
         },
     });
-    Ok(recorded(req.name.clone(), experiment.spec, record, signals))
+    let lengths: Vec<usize> = runs.iter().map(|r| r.u.len()).collect();
+    let mut signals = runs.remove(0);
+    for mut run in runs {
+        signals.r.append(&mut run.r);
+        signals.u.append(&mut run.u);
+        signals.y.append(&mut run.y);
+        signals.d.append(&mut run.d);
+        signals.f.append(&mut run.f);
+    }
+    let mut ds = recorded(req.name.clone(), experiment.spec, record, signals);
+    if repetitions > 1 {
+        ds.experiment_samples = lengths;
+    }
+    Ok(ds)
 }
 
 /// A checked experiment: its closed loop and reference, ready to run.
@@ -119,13 +168,22 @@ impl Experiment {
 
     /// Runs the loop, with the feedforward `F(r)` of a network when given.
     pub fn run(&self, feedforward: Option<&Network>) -> Result<LoopSignals, DomainError> {
+        self.run_seeded(feedforward, self.spec.seed)
+    }
+
+    /// [`Experiment::run`] with the noise seed `seed` instead of the spec's.
+    pub fn run_seeded(
+        &self,
+        feedforward: Option<&Network>,
+        seed: u64,
+    ) -> Result<LoopSignals, DomainError> {
         let f = feedforward.map(|net| net.evaluate(&self.reference));
         self.closed_loop
             .simulate(
                 &self.reference,
                 f.as_deref(),
                 self.spec.disturbance.sigma,
-                self.spec.seed,
+                seed,
             )
             .map_err(|e| DomainError::field("", e.to_string()))
     }

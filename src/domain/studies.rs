@@ -157,6 +157,7 @@ fn phi0(spec: &StudySpec, clean_id: &str) -> JobSpec {
         init_job_id: None,
         physics: None,
         regularization: None,
+        preprocess: None,
     }
 }
 

@@ -10,7 +10,9 @@ use super::error::{ApiError, FieldError};
 use super::extract::{BodyLimit, PathParams, QueryParams, body_bytes, decode_json, media_type};
 use super::routes::{Routes, get};
 use super::{AppState, Page, PageQuery, WriteGate, blocking};
-use crate::domain::datasets::{MAX_SAMPLES, check_ts, ts_from_t, upload as new_upload};
+use crate::domain::datasets::{
+    MAX_SAMPLES, check_ts, experiment_blocks, ts_from_t, upload as new_upload, upload_experiments,
+};
 use crate::store::{Columns, DatasetMeta, DeleteOutcome};
 
 /// The routes of this resource.
@@ -20,16 +22,48 @@ pub fn routes() -> Routes {
         .route("/v1/datasets/{id}", get(show).delete(remove))
 }
 
+/// A JSON upload: the flat form `{ts, u, y, r?}` (one experiment) or
+/// `{ts, experiments: [{u, y, r?}, ...]}`.
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct UploadJson {
     ts: f64,
+    #[serde(default)]
+    u: Option<Vec<f64>>,
+    #[serde(default)]
+    y: Option<Vec<f64>>,
+    #[serde(default)]
+    r: Option<Vec<f64>>,
+    #[serde(default)]
+    experiments: Option<Vec<ExperimentJson>>,
+    #[serde(default)]
+    name: Option<String>,
+}
+
+/// One experiment of a JSON upload.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ExperimentJson {
     u: Vec<f64>,
     y: Vec<f64>,
     #[serde(default)]
     r: Option<Vec<f64>>,
-    #[serde(default)]
-    name: Option<String>,
+}
+
+impl ExperimentJson {
+    fn columns(self) -> Columns {
+        let mut cols = vec![("u".to_string(), self.u), ("y".to_string(), self.y)];
+        if let Some(r) = self.r {
+            cols.push(("r".to_string(), r));
+        }
+        Columns(cols)
+    }
+}
+
+/// What an upload parses into: one experiment's columns, or several experiments'.
+enum Parsed {
+    One(Columns),
+    Several(Vec<Columns>),
 }
 
 #[derive(Deserialize)]
@@ -46,12 +80,15 @@ fn bad_csv(reason: String) -> ApiError {
     ApiError::Malformed(FieldError::new("", reason))
 }
 
-/// The columns of a CSV upload, named by its header row.
-fn parse_csv(bytes: &[u8]) -> Result<Columns, ApiError> {
+/// The columns of a CSV upload, named by its header row, and the `experiment` column's
+/// labels when there is one (kept as text, not a signal).
+fn parse_csv(bytes: &[u8]) -> Result<(Columns, Option<Vec<String>>), ApiError> {
     let mut rdr = csv::ReaderBuilder::new()
         .trim(csv::Trim::All)
         .from_reader(bytes);
     let headers = csv_headers(&mut rdr)?;
+    let label_col = headers.iter().position(|h| h == "experiment");
+    let mut labels = label_col.map(|_| Vec::new());
     let mut cols: Vec<(String, Vec<f64>)> =
         headers.iter().map(|h| (h.clone(), Vec::new())).collect();
     for (line, rec) in rdr.records().enumerate() {
@@ -74,6 +111,12 @@ fn parse_csv(bytes: &[u8]) -> Result<Columns, ApiError> {
             ));
         }
         for (j, field) in rec.iter().enumerate() {
+            if Some(j) == label_col {
+                if let Some(l) = labels.as_mut() {
+                    l.push(field.to_string());
+                }
+                continue;
+            }
             let v: f64 = field.parse().map_err(|_| {
                 ApiError::field(
                     format!("/{}/{line}", headers[j]),
@@ -83,7 +126,10 @@ fn parse_csv(bytes: &[u8]) -> Result<Columns, ApiError> {
             cols[j].1.push(v);
         }
     }
-    Ok(Columns(cols))
+    if let Some(j) = label_col {
+        cols.remove(j);
+    }
+    Ok((Columns(cols), labels))
 }
 
 /// The header row, lowercased: known columns, each once, u and y among them.
@@ -96,10 +142,10 @@ fn csv_headers(rdr: &mut csv::Reader<&[u8]>) -> Result<Vec<String>, ApiError> {
         .collect();
     let mut seen = std::collections::HashSet::new();
     for h in &headers {
-        if !["u", "y", "r", "t"].contains(&h.as_str()) {
+        if !["u", "y", "r", "t", "experiment"].contains(&h.as_str()) {
             return Err(ApiError::field(
                 format!("/{h}"),
-                "unknown CSV column; allowed: u, y, r, t",
+                "unknown CSV column; allowed: u, y, r, t, experiment",
             ));
         }
         if !seen.insert(h.clone()) {
@@ -132,7 +178,7 @@ async fn upload(
         .map_or(usize::MAX, |l| l.0);
     let media = media_type(&req);
     let bytes = body_bytes(req, limit).await?;
-    let (ts, name, columns) = match media.as_deref() {
+    let (ts, name, parsed) = match media.as_deref() {
         Some("application/json") => from_json(&bytes)?,
         Some("text/csv") => from_csv(&bytes, q)?,
         other => {
@@ -142,30 +188,55 @@ async fn upload(
             )));
         }
     };
-    let ds = new_upload(ts, name, columns)?;
+    let ds = match parsed {
+        Parsed::One(columns) => new_upload(ts, name, columns)?,
+        Parsed::Several(experiments) => upload_experiments(ts, name, experiments)?,
+    };
     gate.enter_or_timeout()?;
     let meta = blocking(move || app.store.insert_dataset(ds)).await?;
     Ok(created(&meta))
 }
 
 /// Sample time (s), name and columns of a JSON upload.
-fn from_json(bytes: &[u8]) -> Result<(f64, Option<String>, Columns), ApiError> {
+fn from_json(bytes: &[u8]) -> Result<(f64, Option<String>, Parsed), ApiError> {
     let body: UploadJson = decode_json(bytes)?;
-    let mut cols = vec![("u".to_string(), body.u), ("y".to_string(), body.y)];
-    if let Some(r) = body.r {
-        cols.push(("r".to_string(), r));
-    }
-    Ok((body.ts, body.name, Columns(cols)))
+    let parsed = match (body.experiments, body.u, body.y) {
+        (Some(ex), None, None) if body.r.is_none() => {
+            Parsed::Several(ex.into_iter().map(ExperimentJson::columns).collect())
+        }
+        (Some(_), _, _) => {
+            return Err(ApiError::field(
+                "/experiments",
+                "give either experiments or the flat u, y, r, not both",
+            ));
+        }
+        (None, Some(u), Some(y)) => Parsed::One(ExperimentJson { u, y, r: body.r }.columns()),
+        (None, u, _) => {
+            let missing = if u.is_none() { "/u" } else { "/y" };
+            return Err(ApiError::field(
+                missing,
+                "required (or give experiments: [{u, y, r?}, ...])",
+            ));
+        }
+    };
+    Ok((body.ts, body.name, parsed))
 }
 
 /// Sample time (s, from the query or a `t` column), name and columns (u, y, r) of a CSV
 /// upload.
-fn from_csv(bytes: &[u8], q: UploadQuery) -> Result<(f64, Option<String>, Columns), ApiError> {
-    let mut cols = parse_csv(bytes)?;
+fn from_csv(bytes: &[u8], q: UploadQuery) -> Result<(f64, Option<String>, Parsed), ApiError> {
+    let (mut cols, labels) = parse_csv(bytes)?;
+    let blocks = labels.as_deref().map(experiment_blocks).transpose()?;
+    // With experiments, each may restart its clock: ts comes from the first one's t.
+    let first = blocks.as_ref().and_then(|b| b.first().copied());
     let t = cols
         .iter()
         .position(|c| c.0 == "t")
-        .map(|i| cols.0.remove(i).1);
+        .map(|i| cols.0.remove(i).1)
+        .map(|mut t| {
+            t.truncate(first.unwrap_or(t.len()));
+            t
+        });
     let ts = match (q.ts, t) {
         (Some(ts), _) => ts,
         (None, Some(t)) => ts_from_t(&t)?,
@@ -179,7 +250,27 @@ fn from_csv(bytes: &[u8], q: UploadQuery) -> Result<(f64, Option<String>, Column
     // Store in the canonical order u, y, r.
     cols.0
         .sort_by_key(|c| ["u", "y", "r"].iter().position(|n| *n == c.0));
-    Ok((ts, q.name, cols))
+    let parsed = match blocks {
+        None => Parsed::One(cols),
+        Some(lengths) => Parsed::Several(split_experiments(&cols, &lengths)),
+    };
+    Ok((ts, q.name, parsed))
+}
+
+/// Columns cut into consecutive experiments of the given lengths.
+fn split_experiments(cols: &Columns, lengths: &[usize]) -> Vec<Columns> {
+    let mut start = 0;
+    lengths
+        .iter()
+        .map(|&len| {
+            let part = cols
+                .iter()
+                .map(|(n, v)| (n.clone(), v[start..start + len].to_vec()))
+                .collect();
+            start += len;
+            Columns(part)
+        })
+        .collect()
 }
 
 /// `201 Created` with the dataset and its Location.

@@ -10,8 +10,11 @@ use crate::control::ClosedLoop;
 use crate::control::simulation::{SimulationError, SimulationSpec};
 use crate::nn::{ModelError, Network};
 use crate::pipeline::spec::{InitSpec, JobMetrics, JobResult, JobSpec};
-use crate::pipeline::{Judges, PipelineError, TrainingData, metrics, physics, train_from};
+use crate::pipeline::{
+    Judges, PipelineError, TrainingData, experiments, metrics, physics, train_from,
+};
 use crate::store::{Columns, DatasetMeta, JobProgress, Store, StoreError};
+use crate::train::CriterionKind;
 use crate::train::{LmReport, LmState, Progress, Termination};
 use serde::{Deserialize, Serialize};
 
@@ -157,16 +160,27 @@ fn run_inner(
         Some(id) => Some(load(store, id)?.1),
         None => None,
     };
-    let data = TrainingData {
+    let raw = TrainingData {
         u,
         y,
         r: cols.get("r"),
         instrument_y: other.as_ref().and_then(|c| c.get("y")),
+        experiments: &meta.experiment_samples,
     };
+    let averaged = experiments::averaged_for(spec.criterion, spec.preprocess, &raw)?;
+    let data = averaged.as_ref().map_or(raw, |a| a.data());
     let mut net = initial_network(store, spec, meta.ts)?;
     let mut steps = Vec::new();
     if matches!(spec.init, InitSpec::Physics { .. }) {
         (net, steps) = physics::physics_start(&net, spec.physics.as_ref(), &data)?;
+    }
+    let mut regularization = spec.regularization;
+    let mut repeated = None;
+    if let (CriterionKind::Auto, None, Some(avg)) = (spec.criterion, regularization, &averaged) {
+        let (reg, pre) = experiments::auto_repeated(&net, &raw, avg)?;
+        repeated = Some((avg.count, pre[1].cost));
+        regularization = Some(reg);
+        steps.splice(0..0, pre);
     }
     let resume = supervisor.start(&net, spec.optimizer.max_iterations);
     let hook = |p: &Progress, st: &LmState| supervisor.after_iteration(p, st);
@@ -175,7 +189,7 @@ fn run_inner(
             &net,
             resume,
             spec.criterion,
-            spec.regularization,
+            regularization,
             &data,
             &spec.optimizer,
             hook,
@@ -198,18 +212,16 @@ fn run_inner(
     if !rep.cost_final.is_finite() || trained.params.iter().any(|v| !v.is_finite()) {
         return Err(RunError::Diverged);
     }
-    let judging = Judging::load(store, spec, &meta, data.r)?;
+    let judging = Judging::load(store, spec, &meta, raw.r)?;
     let mut metrics = judging.metrics(spec, &net, &trained, &rep, &data, seconds)?;
     if net.physics.is_some() {
         let has_r = data.r.is_some();
         let kind = spec.criterion;
-        metrics.method = Some(physics::method(
-            steps,
-            kind,
-            spec.regularization,
-            &rep,
-            has_r,
-        ));
+        let mut method = physics::method(steps, kind, regularization, &rep, has_r);
+        if let (Some((p, sigma_d2)), Some(reg)) = (repeated, regularization) {
+            method.limitations = experiments::repeated_limitations(reg, p, sigma_d2);
+        }
+        metrics.method = Some(method);
     }
     Ok(RunOutcome::Succeeded(Box::new(JobResult {
         model: trained.to_document(),
@@ -379,8 +391,8 @@ fn fitting_checkpoint(bytes: &[u8], net: &Network) -> Option<Checkpoint> {
 /// What a trained job is judged on besides its training data, as its spec names it: a
 /// test set, a reference model, and the closed loop the data was recorded on.
 struct Judging {
-    /// The test dataset's columns (checked to hold u and y).
-    test: Option<Columns>,
+    /// The test dataset's columns (checked to hold u and y) and its experiments' samples.
+    test: Option<(Columns, Vec<usize>)>,
     reference: Option<Network>,
     /// The recorded loop and its noise-free reference r, m.
     closed_loop: Option<(ClosedLoop, Vec<f64>)>,
@@ -395,10 +407,13 @@ impl Judging {
         r: Option<&[f64]>,
     ) -> Result<Self, RunError> {
         let test = match &spec.test_dataset_id {
-            Some(id) => Some(load(store, id)?.1),
+            Some(id) => {
+                let (m, c) = load(store, id)?;
+                Some((c, m.experiment_samples))
+            }
             None => None,
         };
-        if let Some(c) = &test {
+        if let Some((c, _)) = &test {
             for name in ["u", "y"] {
                 c.get(name).ok_or(RunError::NoTestColumn(name))?;
             }
@@ -411,8 +426,10 @@ impl Judging {
         let closed_loop = match recorded_loop(meta).map_err(RunError::RecordedLoop)? {
             Some(sim) => {
                 let cl = sim.closed_loop()?;
+                // Repetitions replay the same reference: tracking runs it once.
+                let first = meta.experiment_samples.first().copied();
                 let reference = match r {
-                    Some(r) => r.to_vec(),
+                    Some(r) => r[..first.unwrap_or(r.len()).min(r.len())].to_vec(),
                     None => sim.reference()?,
                 };
                 Some((cl, reference))
@@ -437,7 +454,11 @@ impl Judging {
         seconds: f64,
     ) -> Result<JobMetrics, PipelineError> {
         let judges = Judges {
-            test: self.test.as_ref().and_then(|c| c.get("u").zip(c.get("y"))),
+            test: self.test.as_ref().and_then(|(c, e)| {
+                c.get("u")
+                    .zip(c.get("y"))
+                    .map(|(u, y)| (u, y, e.as_slice()))
+            }),
             reference: self.reference.as_ref(),
             closed_loop: self.closed_loop.as_ref().map(|(cl, r)| (cl, r.as_slice())),
         };

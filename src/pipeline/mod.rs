@@ -2,6 +2,7 @@
 //! the job workers and the in-process study (`ivnn reproduce`), and the specification of a
 //! training job it runs from.
 
+pub mod experiments;
 pub mod physics;
 pub mod spec;
 
@@ -9,6 +10,7 @@ use std::ops::ControlFlow;
 
 use crate::control::ClosedLoop;
 use crate::nn::Network;
+use crate::train::criteria::experiment_ranges;
 use crate::train::metrics::{norm, parameter_distance, residuals, tracking};
 use crate::train::{
     Criterion, CriterionError, CriterionKind, InstrumentKind, InstrumentSource, Instruments,
@@ -34,9 +36,13 @@ pub enum PipelineError {
     /// The requested physical part does not fit the network.
     #[error("physics: {0}")]
     Physics(#[from] crate::nn::ModelError),
+    /// The experiments do not allow what was asked (averaging, cross-experiment IV).
+    #[error("experiments: {0}")]
+    Experiments(experiments::ExperimentsError),
 }
 
 /// The signals one training needs, already loaded.
+#[derive(Clone, Copy)]
 pub struct TrainingData<'a> {
     /// Controller output u, N.
     pub u: &'a [f64],
@@ -46,13 +52,35 @@ pub struct TrainingData<'a> {
     pub r: Option<&'a [f64]>,
     /// Another realization's y, for `dataset_output_lags`.
     pub instrument_y: Option<&'a [f64]>,
+    /// Samples of each experiment, in order, summing to N (`DatasetMeta::experiment_samples`);
+    /// empty for one experiment.
+    pub experiments: &'a [usize],
+}
+
+impl TrainingData<'_> {
+    /// The experiments' sample ranges of the concatenated signals (one for one experiment).
+    pub fn ranges(&self) -> Vec<std::ops::Range<usize>> {
+        experiment_ranges(self.u.len(), self.experiments)
+    }
+}
+
+/// `u - F(y)` of every experiment (each from its own delay line), concatenated, N.
+pub fn residuals_in(net: &Network, u: &[f64], y: &[f64], experiments: &[usize]) -> Vec<f64> {
+    if experiments.is_empty() {
+        return residuals(net, u, y);
+    }
+    experiment_ranges(u.len(), experiments)
+        .into_iter()
+        .flat_map(|e| residuals(net, &u[e.clone()], &y[e]))
+        .collect()
 }
 
 /// What a trained model is judged on besides its training data.
 #[derive(Default)]
 pub struct Judges<'a> {
-    /// A test set (u, y): `test_residual_norm`.
-    pub test: Option<(&'a [f64], &'a [f64])>,
+    /// A test set (u, y, its experiments' samples, empty for one): `test_residual_norm`,
+    /// summed over its experiments.
+    pub test: Option<(&'a [f64], &'a [f64], &'a [usize])>,
     /// A reference model: `parameter_distance`.
     pub reference: Option<&'a Network>,
     /// The known closed loop and its reference: `tracking_error_norm`.
@@ -88,6 +116,19 @@ pub fn criterion_for(
                     reference: need_r()?.to_vec(),
                     params: net.params.clone(),
                 },
+                // At `net`; training recomputes them as the parameters move.
+                InstrumentKind::CrossExperiment => {
+                    let m = experiments::check_repetitions(data.experiments, data.r)
+                        .map_err(PipelineError::Experiments)?;
+                    InstrumentSource::Jacobian {
+                        reference: experiments::leave_one_out_means(
+                            data.y,
+                            data.experiments.len(),
+                            m,
+                        ),
+                        params: net.params.clone(),
+                    }
+                }
             };
             Criterion::Iv(Instruments {
                 source,
@@ -124,8 +165,14 @@ pub fn train_from(
     if net.physics.is_some() {
         return physics::train_joint(net, resume, kind, None, data, opts, hook);
     }
+    if kind == CriterionKind::Iv
+        && instruments.is_some_and(|i| i.kind == InstrumentKind::CrossExperiment)
+    {
+        let (trained, rep, _) = experiments::train_cross(net, data, opts, hook)?;
+        return Ok((trained, rep));
+    }
     let criterion = criterion_for(kind, instruments, net, data)?;
-    let obj = Objective::new(net, data.u, data.y, criterion, 1)?;
+    let obj = Objective::with_experiments(net, data.u, data.y, criterion, 1, data.experiments)?;
     let rep = minimize(&obj, resume, net.params.clone(), opts, hook);
     let mut trained = net.clone();
     trained.params = rep.params.clone();
@@ -145,7 +192,7 @@ pub fn metrics(
     judges: &Judges,
     seconds: f64,
 ) -> Result<JobMetrics, PipelineError> {
-    let res = residuals(trained, data.u, data.y);
+    let res = residuals_in(trained, data.u, data.y, data.experiments);
     let j_ls = norm(&res).powi(2);
     let j_iv = match (kind, data.r) {
         // The paper's J_IV is not defined for a physics-guided model.
@@ -155,7 +202,9 @@ pub fn metrics(
         (CriterionKind::Ls, Some(_)) => Some(iv_cost(start, trained, None, data)?),
         _ => None,
     };
-    let test_residual_norm = judges.test.map(|(u, y)| norm(&residuals(trained, u, y)));
+    let test_residual_norm = judges
+        .test
+        .map(|(u, y, e)| norm(&residuals_in(trained, u, y, e)));
     let parameter_distance = judges
         .reference
         .filter(|r| r.n_params() == trained.n_params())
@@ -196,6 +245,6 @@ fn iv_cost(
     data: &TrainingData,
 ) -> Result<f64, PipelineError> {
     let c = criterion_for(CriterionKind::Iv, instruments, start, data)?;
-    let obj = Objective::new(start, data.u, data.y, c, 1)?;
+    let obj = Objective::with_experiments(start, data.u, data.y, c, 1, data.experiments)?;
     Ok(obj.cost(&trained.params))
 }

@@ -7,7 +7,7 @@ use std::ops::ControlFlow;
 use super::spec::{Method, MethodStep, PhysicsSpec, Regularization};
 use super::{PipelineError, TrainingData};
 use crate::nn::{BasisFn, Network, Physics};
-use crate::train::physics::{Joint, eps_candidates, fit_theta, physics_sse};
+use crate::train::physics::{Joint, eps_candidates_in, fit_theta_in, physics_sse_in};
 use crate::train::{CriterionKind, LmOptions, LmReport, LmState, Progress, minimize};
 
 /// Basis of `auto` and of a physics init without one: mass, viscous and smoothed Coulomb
@@ -52,15 +52,16 @@ pub fn physics_start(
     let basis = spec.map_or_else(|| DEFAULT_BASIS.to_vec(), |s| s.basis.clone());
     let given_eps = spec.and_then(|s| s.eps);
     let (ts, lags) = (net.ts, net.lags);
+    let ranges = data.ranges();
     let mut steps = Vec::new();
     let eps = match (basis.contains(&BasisFn::SignDx), given_eps) {
         (true, None) => {
             let mut best: Option<(f64, f64)> = None;
-            let candidates = eps_candidates(data.y, ts);
+            let candidates = eps_candidates_in(data.y, ts, &ranges);
             for &eps in &candidates {
                 let mut ph = Physics::new(basis.clone(), Some(eps), lags)?;
-                ph.weights = fit_theta(&ph, ts, lags, data.u, data.y, data.y);
-                let sse = physics_sse(&ph, ts, lags, data.u, data.y);
+                ph.weights = fit_theta_in(&ph, ts, lags, data.u, data.y, data.y, &ranges);
+                let sse = physics_sse_in(&ph, ts, lags, data.u, data.y, &ranges);
                 if sse.is_finite() && best.is_none_or(|(_, b)| sse < b) {
                     best = Some((eps, sse));
                 }
@@ -78,12 +79,12 @@ pub fn physics_start(
     };
     let mut physics = Physics::new(basis, eps, lags)?;
     let z = data.r.unwrap_or(data.y);
-    physics.weights = fit_theta(&physics, ts, lags, data.u, data.y, z);
+    physics.weights = fit_theta_in(&physics, ts, lags, data.u, data.y, z, &ranges);
     steps.push(MethodStep {
         step: "physics_closed_form".into(),
         criterion: if data.r.is_some() { "iv" } else { "ls" }.into(),
         iterations: 0,
-        cost: physics_sse(&physics, ts, lags, data.u, data.y),
+        cost: physics_sse_in(&physics, ts, lags, data.u, data.y, &ranges),
     });
     let mut start = net.clone();
     if let Some(last) = start.layers.last().copied() {
@@ -115,10 +116,11 @@ pub fn train_joint(
         phi0.extend_from_slice(&ph.weights);
     }
     let ridge = (reg.ridge > 0.0).then(|| (reg.ridge, phi0.clone()));
-    let obj =
-        Joint::new(net, data.u, data.y, reg.orthogonal, ridge).ok_or(PipelineError::Physics(
-            crate::nn::ModelError::new("/physics", "the model has no physical part"),
-        ))?;
+    let obj = Joint::with_experiments(net, data.u, data.y, reg.orthogonal, ridge, data.ranges())
+        .ok_or(PipelineError::Physics(crate::nn::ModelError::new(
+            "/physics",
+            "the model has no physical part",
+        )))?;
     let mut opts = *opts;
     if kind == CriterionKind::Auto {
         opts.max_iterations = opts.max_iterations.min(AUTO_ITERATIONS);
@@ -209,6 +211,7 @@ mod tests {
                 y: &sig.y,
                 r,
                 instrument_y: None,
+                experiments: &[],
             };
             let (start, steps) = physics_start(&net, None, &data).unwrap();
             let theta = &start.physics.as_ref().unwrap().weights;

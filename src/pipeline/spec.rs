@@ -107,6 +107,18 @@ pub struct JobSpec {
     /// Penalties for a physics-guided model (auto's defaults when absent).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub regularization: Option<Regularization>,
+    /// What is done to the experiments before training.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub preprocess: Option<Preprocess>,
+}
+
+/// A preprocessing of a dataset of several experiments.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Preprocess {
+    /// Average experiments that repeat one reference (equal lengths, r equal to 1e-12):
+    /// one experiment whose noise variance is the raw one / P (docs/estimators.md).
+    Average,
 }
 
 impl JobSpec {

@@ -93,7 +93,7 @@ pub fn run(
         .thread_name(|i| format!("ivnn-study-{i}"))
         .build()?;
     let judges = Judges {
-        test: Some((&clean.u, &clean.y)),
+        test: Some((&clean.u, &clean.y, &[])),
         reference: Some(&phi0),
         closed_loop: Some((&cl, &clean.r)),
     };
@@ -131,6 +131,7 @@ fn fit_phi0(
         y: &clean.y,
         r: Some(&clean.r),
         instrument_y: None,
+        experiments: &[],
     };
     let optimizer = &spec.phi0_optimizer;
     let continue_ = |_: &Progress| ControlFlow::Continue(());
@@ -158,6 +159,7 @@ fn train_run(
         y: &sig.y,
         r: Some(&sig.r),
         instrument_y: None,
+        experiments: &[],
     };
     let t = Instant::now();
     let ins = (run.criterion == CriterionKind::Iv).then_some(&spec.instruments);

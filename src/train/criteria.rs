@@ -41,6 +41,10 @@ pub enum InstrumentKind {
     /// `z(k) = dF/dphi` on the delay line of the noise-free reference at the initial
     /// parameters. Not in the paper.
     ReferenceJacobian,
+    /// `z(k) = dF/dphi` on the leave-one-out mean of the *other* experiments' y (P >= 2
+    /// repetitions of one reference), at the current parameters, recomputed in outer
+    /// rounds and 2SLS-whitened (docs/estimators.md, section 1). Not in the paper.
+    CrossExperiment,
 }
 
 /// The signal instruments are built from, with how many columns and whether a constant
@@ -114,6 +118,7 @@ impl Instruments {
         &self,
         net: &Network,
         range: Range<usize>,
+        origin: usize,
         zt: &mut [f64],
         ws: &mut crate::nn::Workspace,
     ) {
@@ -121,12 +126,12 @@ impl Instruments {
         match &self.source {
             InstrumentSource::Lags { signal, count } => {
                 for (col, k) in zt.chunks_exact_mut(l).zip(range) {
-                    // Values before the start equal the first sample.
-                    let direct = (k + 1).min(*count);
+                    // Values before the experiment's start equal its first sample.
+                    let direct = (k - origin + 1).min(*count);
                     for (j, z) in col[..direct].iter_mut().enumerate() {
                         *z = signal[k - j];
                     }
-                    col[direct..*count].fill(signal[0]);
+                    col[direct..*count].fill(signal[origin]);
                 }
             }
             InstrumentSource::Jacobian { reference, params } => {
@@ -148,12 +153,12 @@ impl Instruments {
 
     /// The lag rows of Z for the samples `range` (`count x range.len()`, entry (j, s) =
     /// `signal[range.start + s - j]`) as a view into the signal itself, when no sample in
-    /// the range reaches before the start; `None` otherwise and for other sources. The
-    /// constant row, if any, is not part of the view.
-    fn lag_view(&self, range: Range<usize>) -> Option<MatRef<'_, f64>> {
+    /// the range reaches before the start `origin` of its experiment; `None` otherwise and
+    /// for other sources. The constant row, if any, is not part of the view.
+    fn lag_view(&self, range: Range<usize>, origin: usize) -> Option<MatRef<'_, f64>> {
         match &self.source {
             InstrumentSource::Lags { signal, count }
-                if range.start + 1 >= *count && range.end <= signal.len() =>
+                if range.start + 1 >= *count + origin && range.end <= signal.len() =>
             {
                 // SAFETY: entry (j, s) is at offset range.start + s - j from the start of
                 // `signal`, within 0 ..= range.end - 1 < signal.len() for j < count,
@@ -175,11 +180,13 @@ impl Instruments {
 
     /// Writes z(k) for k in `range` as the columns of a row-major `L x range.len()`
     /// matrix with row stride `stride`: instrument j of sample `range.start + s` goes to
-    /// `zt[j * stride + s]`. The same values as [`Instruments::fill`].
+    /// `zt[j * stride + s]`; lags before `origin` (the start of the samples' experiment)
+    /// take the experiment's first sample. The same values as [`Instruments::fill`].
     fn fill_rows(
         &self,
         net: &Network,
         range: Range<usize>,
+        origin: usize,
         zt: &mut [f64],
         stride: usize,
         ws: &mut BatchWorkspace,
@@ -190,9 +197,9 @@ impl Instruments {
             InstrumentSource::Lags { signal, count } => {
                 for j in 0..*count {
                     let row = &mut zt[j * stride..j * stride + b];
-                    // z_j(k) = signal[k - j], the first sample before the start.
-                    let pad = j.saturating_sub(range.start).min(b);
-                    row[..pad].fill(signal[0]);
+                    // z_j(k) = signal[k - j], the experiment's first sample before its start.
+                    let pad = j.saturating_sub(range.start - origin).min(b);
+                    row[..pad].fill(signal[origin]);
                     if pad < b {
                         row[pad..].copy_from_slice(&signal[range.start + pad - j..range.end - j]);
                     }
@@ -216,14 +223,15 @@ impl Instruments {
         &'z self,
         net: &Network,
         range: Range<usize>,
+        origin: usize,
         zt: &'z mut [f64],
         ws: &mut BatchWorkspace,
     ) -> MatRef<'z, f64> {
-        if let Some(z) = self.lag_view(range.clone()) {
+        if let Some(z) = self.lag_view(range.clone(), origin) {
             return z;
         }
         let (l, b) = (self.len(), range.len());
-        self.fill_rows(net, range, zt, STRIDE, ws);
+        self.fill_rows(net, range, origin, zt, STRIDE, ws);
         MatRef::from_row_major_slice_with_stride(&zt[..(l - 1) * STRIDE + b], l, b, STRIDE)
     }
 }
@@ -333,6 +341,17 @@ impl Partial {
         }
     }
 
+    /// Adds the sums of another block or experiment.
+    fn add(&mut self, other: &Partial, jacobian: bool) {
+        self.sse += other.sse;
+        for (a, b) in self.vec.iter_mut().zip(&other.vec) {
+            *a += b;
+        }
+        if jacobian {
+            self.mat += &other.mat;
+        }
+    }
+
     /// Adds one chunk of LS: `sum e^2`, and with the chunk's Jacobian `jt` (N_phi x b) the
     /// lower triangle of `J_F^T J_F` and `J_F^T e`.
     fn add_ls(&mut self, e: &[f64], jt: Option<MatRef<'_, f64>>) {
@@ -397,8 +416,27 @@ impl Scratch {
     }
 }
 
+/// The experiments of a dataset of `n` samples as contiguous ranges of its concatenated
+/// columns, from their lengths (`DatasetMeta::experiment_samples`; empty = one experiment).
+pub fn experiment_ranges(n: usize, lengths: &[usize]) -> Vec<Range<usize>> {
+    if lengths.is_empty() {
+        return vec![0..n];
+    }
+    let mut start = 0;
+    lengths
+        .iter()
+        .map(|&len| {
+            let r = start..start + len;
+            start += len;
+            r
+        })
+        .collect()
+}
+
 /// One criterion on one dataset: the closed-loop signals u (N) and y (m), the network
-/// architecture, and the thread count used for a pass.
+/// architecture, and the thread count used for a pass. A dataset of several experiments
+/// sums over them: each experiment's first `lags` samples only feed its delay line, and no
+/// delay line or lag instrument reaches into the experiment before.
 pub struct Objective<'a> {
     net: &'a Network,
     u: &'a [f64],
@@ -408,10 +446,15 @@ pub struct Objective<'a> {
     threads: usize,
     /// One per block of [`split`].
     scratch: Vec<Mutex<Scratch>>,
+    /// The experiments' sample ranges (one range for a single experiment).
+    experiments: Vec<Range<usize>>,
+    /// Lower Cholesky factor `L` of `Z^T Z` (IV only): the residual is `L^{-1} Z^T e`
+    /// (2SLS weighting, [`Objective::whitened`]).
+    whiten: Option<Vec<f64>>,
 }
 
 impl<'a> Objective<'a> {
-    /// Sets up a criterion; `threads` >= 1 worker threads split each pass.
+    /// Sets up a criterion on one experiment; `threads` >= 1 worker threads split each pass.
     pub fn new(
         net: &'a Network,
         u: &'a [f64],
@@ -419,14 +462,25 @@ impl<'a> Objective<'a> {
         criterion: Criterion,
         threads: usize,
     ) -> Result<Self, CriterionError> {
+        Self::with_experiments(net, u, y, criterion, threads, &[])
+    }
+
+    /// Sets up a criterion on the concatenated experiments of `lengths` samples each
+    /// (empty = one experiment of all samples).
+    pub fn with_experiments(
+        net: &'a Network,
+        u: &'a [f64],
+        y: &'a [f64],
+        criterion: Criterion,
+        threads: usize,
+        lengths: &[usize],
+    ) -> Result<Self, CriterionError> {
         if net.physics.is_some() {
             return Err(CriterionError::Physics);
         }
         let n = u.len();
         check_len("y", n, y.len())?;
-        if n <= net.lags {
-            return Err(CriterionError::TooFewSamples { n, lags: net.lags });
-        }
+        let experiments = check_experiments(n, lengths, net.lags)?;
         check_finite("u", u)?;
         check_finite("y", y)?;
         if let Criterion::Iv(ins) = &criterion {
@@ -443,7 +497,11 @@ impl<'a> Objective<'a> {
             None
         };
         let l = criterion.instrument_count();
-        let blocks = split(net.lags..n, threads).len();
+        let blocks = experiments
+            .iter()
+            .map(|e| split(e.start + net.lags..e.end, threads).len())
+            .max()
+            .unwrap_or(1);
         let scratch = (0..blocks)
             .map(|_| Mutex::new(Scratch::new(net, l)))
             .collect();
@@ -455,21 +513,52 @@ impl<'a> Objective<'a> {
             pool,
             threads,
             scratch,
+            experiments,
+            whiten: None,
         })
     }
 
-    /// The samples the criterion sums over: 0-based `p .. N`.
-    pub fn samples(&self) -> Range<usize> {
-        self.net.lags..self.u.len()
+    /// The samples the criterion sums over: 0-based `p .. N` of each experiment.
+    pub fn samples(&self) -> impl Iterator<Item = usize> + '_ {
+        let lags = self.net.lags;
+        self.experiments
+            .iter()
+            .flat_map(move |e| e.start + lags..e.end)
     }
 
-    /// Length of the residual vector: N - p for LS, L for IV.
+    /// The start of the experiment sample `k` belongs to.
+    pub fn origin(&self, k: usize) -> usize {
+        self.experiments
+            .iter()
+            .find(|e| e.contains(&k))
+            .map_or(0, |e| e.start)
+    }
+
+    /// Length of the residual vector: N - p per experiment for LS, L for IV.
     pub fn residual_len(&self) -> usize {
         match &self.criterion {
-            Criterion::Ls => self.samples().len(),
+            Criterion::Ls => self.samples().count(),
             Criterion::Iv(ins) => ins.len(),
         }
     }
+}
+
+/// The experiments' ranges, each long enough for the delay line (`lags + 1` samples).
+fn check_experiments(
+    n: usize,
+    lengths: &[usize],
+    lags: usize,
+) -> Result<Vec<Range<usize>>, CriterionError> {
+    if !lengths.is_empty() {
+        check_len("experiment_samples", n, lengths.iter().sum())?;
+    }
+    let experiments = experiment_ranges(n, lengths);
+    for e in &experiments {
+        if e.len() <= lags {
+            return Err(CriterionError::TooFewSamples { n: e.len(), lags });
+        }
+    }
+    Ok(experiments)
 }
 
 impl LeastSquares for Objective<'_> {
@@ -481,7 +570,7 @@ impl LeastSquares for Objective<'_> {
         let part = self.pass(params, false);
         match self.criterion {
             Criterion::Ls => part.sse,
-            Criterion::Iv(_) => part.vec.iter().map(|s| s * s).sum(),
+            Criterion::Iv(_) => self.weighted(part.vec).iter().map(|s| s * s).sum(),
         }
     }
 
@@ -504,9 +593,10 @@ impl LeastSquares for Objective<'_> {
                 }
             }
             Criterion::Iv(_) => {
-                // res = s = Z^T e, J = -A with A = Z^T J_F: G = A^T A, g = -A^T s.
-                let a = part.mat.as_ref();
-                let s = MatRef::from_column_major_slice(&part.vec, part.vec.len(), 1);
+                // res = s = W Z^T e, J = -A with A = W Z^T J_F: G = A^T A, g = -A^T s.
+                let (svec, amat) = self.weighted_pair(part.vec, part.mat);
+                let a = amat.as_ref();
+                let s = MatRef::from_column_major_slice(&svec, svec.len(), 1);
                 let mut normal = Mat::<f64>::zeros(p, p);
                 matmul(
                     normal.as_mut(),
@@ -519,7 +609,7 @@ impl LeastSquares for Objective<'_> {
                 let mut g = Mat::<f64>::zeros(p, 1);
                 matmul(g.as_mut(), Accum::Replace, a.transpose(), s, -1.0, Par::Seq);
                 Linearization {
-                    cost: part.vec.iter().map(|v| v * v).sum(),
+                    cost: svec.iter().map(|v| v * v).sum(),
                     gradient: (0..p).map(|i| g[(i, 0)]).collect(),
                     normal,
                 }
@@ -529,8 +619,100 @@ impl LeastSquares for Objective<'_> {
 }
 
 impl Objective<'_> {
+    /// The IV criterion with the 2SLS weighting `W = L^{-1}`, `L L^T = Z^T Z`: the cost
+    /// becomes `s^T (Z^T Z)^{-1} s` and the Gauss–Newton matrix `J^T P_Z J`, as well
+    /// conditioned as LS when Z spans J (instead of `(J^T J)^2` for `Z ~ J` unweighted).
+    /// A no-op for LS.
+    pub fn whitened(mut self) -> Self {
+        if let Criterion::Iv(ins) = &self.criterion {
+            let l = ins.len();
+            let mut gram = Mat::<f64>::zeros(l, l);
+            let mut scratch = Scratch::new(self.net, l);
+            let mut dummy = vec![0.0; l];
+            for e in &self.experiments {
+                let mut start = e.start + self.net.lags;
+                while start < e.end {
+                    let end = (start + CHUNK).min(e.end);
+                    let b = end - start;
+                    ins.fill_rows(
+                        self.net,
+                        start..end,
+                        e.start,
+                        &mut scratch.zt,
+                        STRIDE,
+                        &mut scratch.zws,
+                    );
+                    let z = MatRef::from_row_major_slice_with_stride(
+                        &scratch.zt[..(l - 1) * STRIDE + b],
+                        l,
+                        b,
+                        STRIDE,
+                    );
+                    add_normal_equations(gram.as_mut(), &mut dummy, z, &scratch.e[..b]);
+                    start = end;
+                }
+            }
+            // The lower triangle holds Z^T Z; read it symmetrically.
+            let dense: Vec<f64> = (0..l * l)
+                .map(|i| {
+                    let (r, c) = (i / l, i % l);
+                    gram[(r.max(c), r.min(c))]
+                })
+                .collect();
+            self.whiten = Some(super::physics::cholesky(&dense, l, 1e-12));
+        }
+        self
+    }
+
+    /// `W s` (the identity without whitening).
+    fn weighted(&self, mut s: Vec<f64>) -> Vec<f64> {
+        if let Some(lf) = &self.whiten {
+            let l = s.len();
+            super::physics::forward_subst(lf, &mut s, l);
+        }
+        s
+    }
+
+    /// `(W s, W A)`.
+    fn weighted_pair(&self, s: Vec<f64>, mut a: Mat<f64>) -> (Vec<f64>, Mat<f64>) {
+        if let Some(lf) = &self.whiten {
+            let l = s.len();
+            let mut col = vec![0.0; l];
+            for c in 0..a.ncols() {
+                for (r, v) in col.iter_mut().enumerate() {
+                    *v = a[(r, c)];
+                }
+                super::physics::forward_subst(lf, &mut col, l);
+                for (r, v) in col.iter().enumerate() {
+                    a[(r, c)] = *v;
+                }
+            }
+        }
+        (self.weighted(s), a)
+    }
+
+    /// The sums of a pass over every experiment, added in experiment order.
     fn pass(&self, params: &[f64], jacobian: bool) -> Partial {
-        let range = self.samples();
+        let lags = self.net.lags;
+        let mut total: Option<Partial> = None;
+        for e in &self.experiments {
+            let part = self.pass_range(e.start + lags..e.end, e.start, params, jacobian);
+            match total.as_mut() {
+                None => total = Some(part),
+                Some(t) => t.add(&part, jacobian),
+            }
+        }
+        total.expect("at least one experiment")
+    }
+
+    /// The sums over the samples `range` of the experiment starting at `origin`.
+    fn pass_range(
+        &self,
+        range: Range<usize>,
+        origin: usize,
+        params: &[f64],
+        jacobian: bool,
+    ) -> Partial {
         let blocks = split(range, self.threads);
         let parts: Vec<Partial> = match &self.pool {
             Some(pool) => pool.install(|| {
@@ -538,31 +720,32 @@ impl Objective<'_> {
                 blocks
                     .par_iter()
                     .enumerate()
-                    .map(|(i, b)| self.block(i, params, b.clone(), jacobian))
+                    .map(|(i, b)| self.block(i, params, b.clone(), origin, jacobian))
                     .collect()
             }),
             None => blocks
                 .iter()
                 .enumerate()
-                .map(|(i, b)| self.block(i, params, b.clone(), jacobian))
+                .map(|(i, b)| self.block(i, params, b.clone(), origin, jacobian))
                 .collect(),
         };
         let mut iter = parts.into_iter();
         let mut total = iter.next().expect("at least one block");
         for part in iter {
-            total.sse += part.sse;
-            for (a, b) in total.vec.iter_mut().zip(&part.vec) {
-                *a += b;
-            }
-            if jacobian {
-                total.mat += &part.mat;
-            }
+            total.add(&part, jacobian);
         }
         total
     }
 
     /// The sums of one block of samples (`index` into the scratch buffers), chunk by chunk.
-    fn block(&self, index: usize, params: &[f64], range: Range<usize>, jacobian: bool) -> Partial {
+    fn block(
+        &self,
+        index: usize,
+        params: &[f64],
+        range: Range<usize>,
+        origin: usize,
+        jacobian: bool,
+    ) -> Partial {
         let net = self.net;
         let p = net.n_params();
         let mut guard = self.scratch[index]
@@ -595,7 +778,7 @@ impl Objective<'_> {
             match &self.criterion {
                 Criterion::Ls => part.add_ls(&e[..b], j),
                 Criterion::Iv(ins) => {
-                    let z = ins.chunk_rows(net, start..end, zt, zws);
+                    let z = ins.chunk_rows(net, start..end, origin, zt, zws);
                     part.add_iv(z, ones, &e[..b], j);
                 }
             }
@@ -693,7 +876,7 @@ mod tests {
                 let mut jac = vec![vec![0.0; net.n_params()]; l];
                 let mut z = vec![0.0; l];
                 for (s, k) in obj.samples().enumerate() {
-                    ins.fill(net, k..k + 1, &mut z, &mut zws);
+                    ins.fill(net, k..k + 1, obj.origin(k), &mut z, &mut zws);
                     for i in 0..l {
                         res[i] += z[i] * e[s];
                         for (jj, g) in jac[i].iter_mut().zip(&jf[s]) {
@@ -807,7 +990,7 @@ mod tests {
         };
         let mut z = vec![0.0; 5 * 2];
         let mut ws = net.workspace();
-        ins.fill(&net, 2..4, &mut z, &mut ws);
+        ins.fill(&net, 2..4, 0, &mut z, &mut ws);
         assert_eq!(z, vec![7.0, 6.0, 5.0, 5.0, 1.0, 8.0, 7.0, 6.0, 5.0, 1.0]);
     }
 
@@ -837,9 +1020,9 @@ mod tests {
                 let stride = b + 5;
                 let mut cols = vec![0.0; l * b];
                 let mut rows = vec![f64::NAN; l * stride];
-                ins.fill(&net, range.clone(), &mut cols, &mut net.workspace());
+                ins.fill(&net, range.clone(), 0, &mut cols, &mut net.workspace());
                 let mut bws = net.batch_workspace(b);
-                ins.fill_rows(&net, range.clone(), &mut rows, stride, &mut bws);
+                ins.fill_rows(&net, range.clone(), 0, &mut rows, stride, &mut bws);
                 for s in 0..b {
                     for j in 0..l {
                         assert_eq!(
@@ -850,6 +1033,164 @@ mod tests {
                     }
                 }
             }
+        }
+    }
+
+    /// The criterion of two concatenated experiments is the sum of the criteria of the two
+    /// parts (no delay line or lag instrument crosses the boundary): LS cost, gradient and
+    /// `J^T J` to 1e-12; IV `s = s1 + s2` and `A = A1 + A2`, the instruments padded with each
+    /// experiment's own first sample.
+    #[test]
+    fn two_experiments_sum_their_parts() {
+        let (net, u, y, r) = setup();
+        let n1 = 1100;
+        let rel = |a: f64, b: f64, scale: f64| (a - b).abs() <= 1e-12 * scale.max(1e-300);
+        for threads in [1, 2] {
+            let whole = Objective::with_experiments(
+                &net,
+                &u,
+                &y,
+                Criterion::Ls,
+                threads,
+                &[n1, u.len() - n1],
+            )
+            .unwrap();
+            let a = Objective::new(&net, &u[..n1], &y[..n1], Criterion::Ls, threads).unwrap();
+            let b = Objective::new(&net, &u[n1..], &y[n1..], Criterion::Ls, threads).unwrap();
+            assert_eq!(whole.residual_len(), a.residual_len() + b.residual_len());
+            let (lw, la, lb) = (
+                whole.linearize(&net.params),
+                a.linearize(&net.params),
+                b.linearize(&net.params),
+            );
+            assert!(rel(lw.cost, la.cost + lb.cost, lw.cost));
+            let gs = lw.gradient.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            for (i, g) in lw.gradient.iter().enumerate() {
+                assert!(rel(*g, la.gradient[i] + lb.gradient[i], gs), "g[{i}]");
+            }
+            let p = net.n_params();
+            let ns = (0..p).fold(0.0f64, |m, i| m.max(lw.normal[(i, i)]));
+            for i in 0..p {
+                for j in 0..p {
+                    let sum = la.normal[(i, j)] + lb.normal[(i, j)];
+                    assert!(rel(lw.normal[(i, j)], sum, ns), "G[{i},{j}]");
+                }
+            }
+        }
+        let lags = |signal: Vec<f64>| Instruments {
+            source: InstrumentSource::Lags { signal, count: 40 },
+            constant: true,
+        };
+        let whole = Objective::with_experiments(
+            &net,
+            &u,
+            &y,
+            Criterion::Iv(lags(r.clone())),
+            2,
+            &[n1, u.len() - n1],
+        )
+        .unwrap();
+        let a = Objective::new(
+            &net,
+            &u[..n1],
+            &y[..n1],
+            Criterion::Iv(lags(r[..n1].to_vec())),
+            1,
+        )
+        .unwrap();
+        let b = Objective::new(
+            &net,
+            &u[n1..],
+            &y[n1..],
+            Criterion::Iv(lags(r[n1..].to_vec())),
+            1,
+        )
+        .unwrap();
+        let (pw, pa, pb) = (
+            whole.pass(&net.params, true),
+            a.pass(&net.params, true),
+            b.pass(&net.params, true),
+        );
+        let ss = pw.vec.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        for (i, s) in pw.vec.iter().enumerate() {
+            assert!(rel(*s, pa.vec[i] + pb.vec[i], ss), "s[{i}]");
+        }
+        let am = (0..pw.mat.nrows())
+            .flat_map(|i| (0..pw.mat.ncols()).map(move |j| (i, j)))
+            .fold(0.0f64, |m, ij| m.max(pw.mat[ij].abs()));
+        for i in 0..pw.mat.nrows() {
+            for j in 0..pw.mat.ncols() {
+                assert!(
+                    rel(pw.mat[(i, j)], pa.mat[(i, j)] + pb.mat[(i, j)], am),
+                    "A[{i},{j}]"
+                );
+            }
+        }
+        // And against the dense sums, which pad per experiment through `origin`.
+        check_against_dense(&whole, &net.params);
+        assert!(matches!(
+            Objective::with_experiments(&net, &u, &y, Criterion::Ls, 1, &[n1, 2, u.len() - n1 - 2]),
+            Err(CriterionError::TooFewSamples { n: 2, lags: 2 })
+        ));
+        assert!(matches!(
+            Objective::with_experiments(&net, &u, &y, Criterion::Ls, 1, &[n1, 5]),
+            Err(CriterionError::Length {
+                field: "experiment_samples",
+                ..
+            })
+        ));
+    }
+
+    /// With 2SLS whitening the IV cost is `s^T (Z^T Z)^{-1} s`, checked densely, and its
+    /// gradient is half the cost's derivative.
+    #[test]
+    fn whitened_iv_is_the_projected_cost() {
+        let (net, u, y, _) = setup();
+        // A rough signal, so that Z^T Z is well conditioned and the dense solve exact.
+        let signal: Vec<f64> = (0..u.len())
+            .map(|k| ((k * 7919) % 1009) as f64 / 1009.0)
+            .collect();
+        let ins = Instruments {
+            source: InstrumentSource::Lags { signal, count: 8 },
+            constant: true,
+        };
+        let plain = Objective::new(&net, &u, &y, Criterion::Iv(ins.clone()), 1).unwrap();
+        let white = Objective::new(&net, &u, &y, Criterion::Iv(ins.clone()), 1)
+            .unwrap()
+            .whitened();
+        let l = ins.len();
+        let mut gram = vec![0.0; l * l];
+        let mut z = vec![0.0; l];
+        let mut ws = net.workspace();
+        for k in plain.samples() {
+            ins.fill(&net, k..k + 1, 0, &mut z, &mut ws);
+            for i in 0..l {
+                for j in 0..l {
+                    gram[i * l + j] += z[i] * z[j];
+                }
+            }
+        }
+        let mut s = plain.pass(&net.params, false).vec;
+        let s0 = s.clone();
+        super::super::physics::solve_dense(&mut gram, &mut s, l);
+        let want: f64 = s0.iter().zip(&s).map(|(a, b)| a * b).sum();
+        let got = white.cost(&net.params);
+        assert!((got - want).abs() <= 1e-8 * want, "{got} vs {want}");
+        let lin = white.linearize(&net.params);
+        assert!((lin.cost - got).abs() <= 1e-12 * got);
+        for j in [0, 20, net.n_params() - 1] {
+            let h = 1e-4;
+            let mut pp = net.params.clone();
+            pp[j] += h;
+            let cp = white.cost(&pp);
+            pp[j] -= 2.0 * h;
+            let cm = white.cost(&pp);
+            let fd = (cp - cm) / (2.0 * h);
+            let an = 2.0 * lin.gradient[j];
+            assert!(
+                (fd - an).abs() <= 1e-5 * an.abs().max(1e-6 * lin.cost),
+                "{j}: {fd} vs {an}"
+            );
         }
     }
 

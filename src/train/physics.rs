@@ -9,6 +9,7 @@
 //!   `lambda |P_B NN(y)|^2`) and the ridge `sqrt(mu) (phi - phi_ref)`, with an analytic
 //!   Jacobian. Parameters are `[network..., theta...]`.
 
+use std::ops::Range;
 use std::sync::Mutex;
 
 use faer::{Mat, MatRef};
@@ -43,18 +44,35 @@ pub fn fit_theta(
     y: &[f64],
     z: &[f64],
 ) -> Vec<f64> {
+    let n = u.len().min(y.len()).min(z.len());
+    fit_theta_in(physics, ts, lags, u, y, z, &[0..n])
+}
+
+/// [`fit_theta`] summed over experiments (sample ranges of the concatenated signals): each
+/// experiment's first `lags` samples only feed its delay line.
+pub fn fit_theta_in(
+    physics: &Physics,
+    ts: f64,
+    lags: usize,
+    u: &[f64],
+    y: &[f64],
+    z: &[f64],
+    experiments: &[Range<usize>],
+) -> Vec<f64> {
     let nb = physics.len();
     let mut a = vec![0.0; nb * nb];
     let mut rhs = vec![0.0; nb];
     let (mut by, mut bz) = (vec![0.0; nb], vec![0.0; nb]);
-    let n = u.len().min(y.len()).min(z.len());
-    for (k, &uk) in u.iter().enumerate().take(n).skip(lags) {
-        physics.eval(&window(y, k, lags), ts, &mut by);
-        physics.eval(&window(z, k, lags), ts, &mut bz);
-        for i in 0..nb {
-            rhs[i] += bz[i] * uk;
-            for j in 0..nb {
-                a[i * nb + j] += bz[i] * by[j];
+    for e in experiments {
+        let (ue, ye, ze) = (&u[e.clone()], &y[e.clone()], &z[e.clone()]);
+        for (k, &uk) in ue.iter().enumerate().skip(lags) {
+            physics.eval(&window(ye, k, lags), ts, &mut by);
+            physics.eval(&window(ze, k, lags), ts, &mut bz);
+            for i in 0..nb {
+                rhs[i] += bz[i] * uk;
+                for j in 0..nb {
+                    a[i * nb + j] += bz[i] * by[j];
+                }
             }
         }
     }
@@ -64,16 +82,40 @@ pub fn fit_theta(
 
 /// `sum_k (u(k) - theta^T b(y(k)))^2` over `k = lags .. N`, N^2.
 pub fn physics_sse(physics: &Physics, ts: f64, lags: usize, u: &[f64], y: &[f64]) -> f64 {
-    (lags..u.len().min(y.len()))
-        .map(|k| (u[k] - physics.apply(&window(y, k, lags), ts)).powi(2))
+    physics_sse_in(physics, ts, lags, u, y, &[0..u.len().min(y.len())])
+}
+
+/// [`physics_sse`] summed over experiments, no delay line across a boundary, N^2.
+pub fn physics_sse_in(
+    physics: &Physics,
+    ts: f64,
+    lags: usize,
+    u: &[f64],
+    y: &[f64],
+    experiments: &[Range<usize>],
+) -> f64 {
+    experiments
+        .iter()
+        .map(|e| {
+            let (ue, ye) = (&u[e.clone()], &y[e.clone()]);
+            (lags..ue.len())
+                .map(|k| (ue[k] - physics.apply(&window(ye, k, lags), ts)).powi(2))
+                .sum::<f64>()
+        })
         .sum()
 }
 
 /// The `eps` candidates of the scan, m/s: fractions of the largest |dy| of the data
 /// (docs/estimators.md, section 5: {0.05 .. 0.5} m/s at a peak speed of 0.5 m/s).
 pub fn eps_candidates(y: &[f64], ts: f64) -> Vec<f64> {
-    let vmax = y
-        .windows(2)
+    eps_candidates_in(y, ts, &[0..y.len()])
+}
+
+/// [`eps_candidates`] with the largest |dy| taken within each experiment.
+pub fn eps_candidates_in(y: &[f64], ts: f64, experiments: &[Range<usize>]) -> Vec<f64> {
+    let vmax = experiments
+        .iter()
+        .flat_map(|e| y[e.clone()].windows(2))
         .map(|w| ((w[1] - w[0]) / ts).abs())
         .fold(0.0f64, f64::max);
     let scale = if vmax.is_finite() && vmax > 0.0 {
@@ -128,7 +170,7 @@ pub fn solve_dense(a: &mut [f64], b: &mut [f64], n: usize) {
 
 /// Lower Cholesky factor of a symmetric positive semidefinite `n x n` row-major matrix,
 /// with `ridge * max diag` added to the diagonal (so a rank-deficient basis still factors).
-fn cholesky(a: &[f64], n: usize, ridge: f64) -> Vec<f64> {
+pub(crate) fn cholesky(a: &[f64], n: usize, ridge: f64) -> Vec<f64> {
     let dmax = (0..n)
         .map(|i| a[i * n + i])
         .fold(0.0f64, f64::max)
@@ -154,7 +196,7 @@ fn cholesky(a: &[f64], n: usize, ridge: f64) -> Vec<f64> {
 }
 
 /// Solves `L x = b` in place for a lower-triangular row-major `L`.
-fn forward_subst(l: &[f64], b: &mut [f64], n: usize) {
+pub(crate) fn forward_subst(l: &[f64], b: &mut [f64], n: usize) {
     for i in 0..n {
         let s: f64 = (0..i).map(|k| l[i * n + k] * b[k]).sum();
         b[i] = (b[i] - s) / l[i * n + i];
@@ -173,6 +215,9 @@ pub struct Joint<'a> {
     /// `(mu, phi_ref)`.
     ridge: Option<(f64, Vec<f64>)>,
     scratch: Mutex<Scratch>,
+    /// The experiments' sample ranges; the data rows are summed over them, no delay line
+    /// across a boundary.
+    experiments: Vec<Range<usize>>,
 }
 
 struct Scratch {
@@ -206,12 +251,25 @@ impl<'a> Joint<'a> {
         lambda: f64,
         ridge: Option<(f64, Vec<f64>)>,
     ) -> Option<Self> {
+        let n = u.len().min(y.len());
+        Self::with_experiments(net, u, y, lambda, ridge, vec![0..n])
+    }
+
+    /// [`Joint::new`] on concatenated experiments (sample ranges of `u` and `y`).
+    pub fn with_experiments(
+        net: &'a Network,
+        u: &'a [f64],
+        y: &'a [f64],
+        lambda: f64,
+        ridge: Option<(f64, Vec<f64>)>,
+        experiments: Vec<Range<usize>>,
+    ) -> Option<Self> {
         let physics = net.physics.as_ref()?;
         let nb = physics.len();
         let ortho = (lambda > 0.0).then(|| {
             let mut g = vec![0.0; nb * nb];
             let mut b = vec![0.0; nb];
-            for k in net.lags..y.len() {
+            for k in experiments.iter().flat_map(|e| e.start + net.lags..e.end) {
                 physics.eval(&window(y, k, net.lags), net.ts, &mut b);
                 for i in 0..nb {
                     for j in 0..nb {
@@ -235,6 +293,7 @@ impl<'a> Joint<'a> {
                 e: vec![0.0; CHUNK],
                 jt: vec![0.0; p * STRIDE],
             }),
+            experiments,
         })
     }
 
@@ -243,7 +302,6 @@ impl<'a> Joint<'a> {
         let pn = net.n_params();
         let nb = self.physics.len();
         let p = pn + nb;
-        let (phi, theta) = params.split_at(pn);
         let mut sums = Sums {
             sse: 0.0,
             v: vec![0.0; p],
@@ -256,10 +314,30 @@ impl<'a> Joint<'a> {
             bj: vec![0.0; if jac { nb * p } else { 0 }],
         };
         let mut guard = self.scratch.lock().unwrap_or_else(|e| e.into_inner());
-        let Scratch { ws, nn, e, jt } = &mut *guard;
         let mut bv = vec![0.0; nb];
-        let n = self.u.len().min(self.y.len());
-        let mut start = net.lags;
+        for range in &self.experiments {
+            self.pass_range(range.clone(), params, jac, &mut sums, &mut guard, &mut bv);
+        }
+        sums
+    }
+
+    /// Adds the data rows of one experiment (samples `range`) to `sums`.
+    fn pass_range(
+        &self,
+        range: Range<usize>,
+        params: &[f64],
+        jac: bool,
+        sums: &mut Sums,
+        scratch: &mut Scratch,
+        bv: &mut [f64],
+    ) {
+        let net = self.net;
+        let pn = net.n_params();
+        let p = pn + self.physics.len();
+        let (phi, theta) = params.split_at(pn);
+        let Scratch { ws, nn, e, jt } = scratch;
+        let n = range.end;
+        let mut start = range.start + net.lags;
         while start < n {
             let end = (start + CHUNK).min(n);
             let b = end - start;
@@ -269,8 +347,7 @@ impl<'a> Joint<'a> {
             }
             for s in 0..b {
                 let k = start + s;
-                self.physics
-                    .eval(&window(self.y, k, net.lags), net.ts, &mut bv);
+                self.physics.eval(&window(self.y, k, net.lags), net.ts, bv);
                 let phys: f64 = bv.iter().zip(theta).map(|(b, t)| b * t).sum();
                 e[s] = self.u[k] - (nn[s] + phys);
                 if jac {
@@ -302,7 +379,6 @@ impl<'a> Joint<'a> {
             }
             start = end;
         }
-        sums
     }
 
     /// `L_b^{-1} B^T NN(y)` scaled by `sqrt(lambda)`: the penalty's residual rows.
@@ -326,7 +402,11 @@ impl<'a> Joint<'a> {
         if let Some(ph) = net.physics.as_mut() {
             ph.weights = params[pn..].to_vec();
         }
-        let mut out = super::metrics::residuals(&net, self.u, self.y);
+        let mut out: Vec<f64> = self
+            .experiments
+            .iter()
+            .flat_map(|e| super::metrics::residuals(&net, &self.u[e.clone()], &self.y[e.clone()]))
+            .collect();
         out.extend(self.ortho_rows(&self.pass(params, false).bnn));
         if let Some((mu, r)) = &self.ridge {
             out.extend(params.iter().zip(r).map(|(a, b)| mu.sqrt() * (a - b)));
@@ -425,6 +505,72 @@ mod tests {
         let got = fit_theta(&ph, ts, 2, &u, &y, &y);
         for (g, t) in got.iter().zip(&ph.weights) {
             assert!((g - t).abs() < 1e-6 * t.abs().max(1.0), "{got:?}");
+        }
+    }
+
+    /// On concatenated experiments the data rows of the joint objective and the physics
+    /// residual are the sums of the parts' (no delay line across the boundary), to 1e-12.
+    #[test]
+    fn experiments_sum_their_parts() {
+        let mut net = Network::new(1e-3, 2, &InputTransform::Derivative, &[4, 3]).unwrap();
+        net.randomize(3);
+        let basis = vec![BasisFn::D2x, BasisFn::Dx, BasisFn::SignDx];
+        let mut ph = Physics::new(basis, Some(0.05), 2).unwrap();
+        ph.weights = vec![5.0, 1.0, 0.3];
+        net.physics = Some(ph.clone());
+        let n = 1500;
+        let y: Vec<f64> = (0..n)
+            .map(|k| 0.1 * (k as f64 * 0.004).sin() + 1e-5 * (k as f64 * 0.7).cos())
+            .collect();
+        let u: Vec<f64> = (0..n).map(|k| (k as f64 * 0.01).sin()).collect();
+        let n1 = 600;
+        let mut params = net.params.clone();
+        params.extend([5.0, 1.0, 0.3]);
+        let whole = Joint::with_experiments(&net, &u, &y, 0.0, None, vec![0..n1, n1..n]).unwrap();
+        let a = Joint::new(&net, &u[..n1], &y[..n1], 0.0, None).unwrap();
+        let b = Joint::new(&net, &u[n1..], &y[n1..], 0.0, None).unwrap();
+        let (lw, la, lb) = (
+            whole.linearize(&params),
+            a.linearize(&params),
+            b.linearize(&params),
+        );
+        let close = |x: f64, y: f64, s: f64| (x - y).abs() <= 1e-12 * s.max(1e-300);
+        assert!(close(lw.cost, la.cost + lb.cost, lw.cost));
+        let gs = lw.gradient.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        for i in 0..params.len() {
+            assert!(close(lw.gradient[i], la.gradient[i] + lb.gradient[i], gs));
+            for j in 0..params.len() {
+                let sum = la.normal[(i, j)] + lb.normal[(i, j)];
+                assert!(close(
+                    lw.normal[(i, j)],
+                    sum,
+                    lw.normal[(i, i)].max(lw.normal[(j, j)])
+                ));
+            }
+        }
+        let ranges = [0..n1, n1..n];
+        let sse = physics_sse_in(&ph, 1e-3, 2, &u, &y, &ranges);
+        let parts = physics_sse(&ph, 1e-3, 2, &u[..n1], &y[..n1])
+            + physics_sse(&ph, 1e-3, 2, &u[n1..], &y[n1..]);
+        assert!(close(sse, parts, sse));
+        // A model exact on each part is recovered from the concatenation although the
+        // boundary is a jump (a delay line across it would see a huge d2x).
+        let mut y2 = y.clone();
+        for v in &mut y2[n1..] {
+            *v += 0.3;
+        }
+        let exact: Vec<f64> = ranges
+            .iter()
+            .flat_map(|e| {
+                let ye = &y2[e.clone()];
+                (0..ye.len())
+                    .map(|k| ph.apply(&window(ye, k, 2), 1e-3))
+                    .collect::<Vec<_>>()
+            })
+            .collect();
+        let got = fit_theta_in(&ph, 1e-3, 2, &exact, &y2, &y2, &ranges);
+        for (g, t) in got.iter().zip(&ph.weights) {
+            assert!((g - t).abs() < 1e-8 * t.abs().max(1.0), "{got:?}");
         }
     }
 
