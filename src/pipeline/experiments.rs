@@ -324,6 +324,87 @@ pub fn train_cross(
 mod tests {
     use super::*;
 
+    use crate::control::simulation::SimulationSpec;
+    use crate::domain::simulations::repetition_seed;
+    use crate::nn::InputTransform;
+
+    /// P repetitions of the default experiment at sigma = 0.005 (seeds 11 + ...), and the
+    /// noiseless output y0.
+    fn repetitions(p: usize) -> (Vec<crate::control::LoopSignals>, Vec<f64>) {
+        let mut sim = SimulationSpec::default();
+        let y0 = sim.run(None).unwrap().y;
+        sim.disturbance.sigma = 0.005;
+        let runs = (0..p)
+            .map(|i| {
+                sim.seed = repetition_seed(11, i);
+                sim.run(None).unwrap()
+            })
+            .collect();
+        (runs, y0)
+    }
+
+    fn concat(
+        runs: &[crate::control::LoopSignals],
+        f: fn(&crate::control::LoopSignals) -> &Vec<f64>,
+    ) -> Vec<f64> {
+        runs.iter().flat_map(|r| f(r).iter().copied()).collect()
+    }
+
+    /// The averaged output's error against the noiseless output falls like 1/sqrt(P).
+    #[test]
+    fn averaging_divides_the_noise_by_sqrt_p() {
+        let (runs, y0) = repetitions(16);
+        let m = y0.len();
+        let rms = |p: usize| {
+            let y = concat(&runs[..p], |r| &r.y);
+            let ybar = mean_of(&y, p, m);
+            (ybar
+                .iter()
+                .zip(&y0)
+                .map(|(a, b)| (a - b).powi(2))
+                .sum::<f64>()
+                / m as f64)
+                .sqrt()
+        };
+        let (e1, e4, e16) = (rms(1), rms(4), rms(16));
+        eprintln!("rms(ybar - y0): P=1 {e1:.3e}, P=4 {e4:.3e}, P=16 {e16:.3e} m");
+        // Measured: 6.45e-9, 3.25e-9, 1.64e-9 m (ratios 1.99 and 3.94; sqrt(P) = 2 and 4).
+        assert!((1.8..2.2).contains(&(e1 / e4)), "{}", e1 / e4);
+        assert!((3.5..4.5).contains(&(e1 / e16)), "{}", e1 / e16);
+    }
+
+    /// The noise variance from the spread of the repetitions around the physics start
+    /// matches the variance of the true disturbance d the simulation recorded.
+    #[test]
+    fn noise_variance_matches_the_recorded_disturbance() {
+        let p = 4;
+        let (runs, _) = repetitions(p);
+        let (u, y, r) = (
+            concat(&runs, |s| &s.u),
+            concat(&runs, |s| &s.y),
+            concat(&runs, |s| &s.r),
+        );
+        let d = concat(&runs, |s| &s.d);
+        let lengths = vec![runs[0].u.len(); p];
+        let raw = TrainingData {
+            u: &u,
+            y: &y,
+            r: Some(&r),
+            instrument_y: None,
+            experiments: &lengths,
+        };
+        let avg = Averaged::of(&raw).unwrap();
+        let mut net = Network::new(1e-3, 2, &InputTransform::Derivative, &[10, 10]).unwrap();
+        net.randomize(1);
+        let (start, _) = super::super::physics::physics_start(&net, None, &avg.data()).unwrap();
+        let est = noise_variance(&start, &raw).unwrap();
+        let mean_d = d.iter().sum::<f64>() / d.len() as f64;
+        let var_d = d.iter().map(|v| (v - mean_d).powi(2)).sum::<f64>() / d.len() as f64;
+        eprintln!("sigma_d^2: estimated {est:.4e}, recorded d {var_d:.4e} N^2 (sigma^2 = 2.5e-5)");
+        // Measured: 2.238e-5 vs 2.229e-5 N^2 (0.4 %).
+        assert!((est / var_d - 1.0).abs() < 0.05, "{est} vs {var_d}");
+    }
+
     #[test]
     fn repetitions_must_share_length_and_reference() {
         let r: Vec<f64> = (0..6).map(|k| k as f64).collect();
