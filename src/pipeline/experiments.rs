@@ -70,7 +70,7 @@ pub fn check_repetitions(lengths: &[usize], r: Option<&[f64]>) -> Result<usize, 
                 .zip(&r[..m])
                 .map(|(a, b)| (a - b).abs())
                 .enumerate()
-                .find(|(_, d)| !(*d <= SAME_REFERENCE))
+                .find(|(_, d)| d.is_nan() || *d > SAME_REFERENCE)
             {
                 return Err(ExperimentsError::Reference {
                     index,

@@ -420,7 +420,7 @@ impl Scratch {
 /// columns, from their lengths (`DatasetMeta::experiment_samples`; empty = one experiment).
 pub fn experiment_ranges(n: usize, lengths: &[usize]) -> Vec<Range<usize>> {
     if lengths.is_empty() {
-        return vec![0..n];
+        return std::iter::once(0..n).collect();
     }
     let mut start = 0;
     lengths

@@ -45,7 +45,7 @@ pub fn fit_theta(
     z: &[f64],
 ) -> Vec<f64> {
     let n = u.len().min(y.len()).min(z.len());
-    fit_theta_in(physics, ts, lags, u, y, z, &[0..n])
+    fit_theta_in(physics, ts, lags, u, y, z, std::slice::from_ref(&(0..n)))
 }
 
 /// [`fit_theta`] summed over experiments (sample ranges of the concatenated signals): each
@@ -82,7 +82,8 @@ pub fn fit_theta_in(
 
 /// `sum_k (u(k) - theta^T b(y(k)))^2` over `k = lags .. N`, N^2.
 pub fn physics_sse(physics: &Physics, ts: f64, lags: usize, u: &[f64], y: &[f64]) -> f64 {
-    physics_sse_in(physics, ts, lags, u, y, &[0..u.len().min(y.len())])
+    let all = 0..u.len().min(y.len());
+    physics_sse_in(physics, ts, lags, u, y, std::slice::from_ref(&all))
 }
 
 /// [`physics_sse`] summed over experiments, no delay line across a boundary, N^2.
@@ -108,7 +109,7 @@ pub fn physics_sse_in(
 /// The `eps` candidates of the scan, m/s: fractions of the largest |dy| of the data
 /// (docs/estimators.md, section 5: {0.05 .. 0.5} m/s at a peak speed of 0.5 m/s).
 pub fn eps_candidates(y: &[f64], ts: f64) -> Vec<f64> {
-    eps_candidates_in(y, ts, &[0..y.len()])
+    eps_candidates_in(y, ts, std::slice::from_ref(&(0..y.len())))
 }
 
 /// [`eps_candidates`] with the largest |dy| taken within each experiment.
@@ -252,7 +253,7 @@ impl<'a> Joint<'a> {
         ridge: Option<(f64, Vec<f64>)>,
     ) -> Option<Self> {
         let n = u.len().min(y.len());
-        Self::with_experiments(net, u, y, lambda, ridge, vec![0..n])
+        Self::with_experiments(net, u, y, lambda, ridge, std::iter::once(0..n).collect())
     }
 
     /// [`Joint::new`] on concatenated experiments (sample ranges of `u` and `y`).
