@@ -4,7 +4,8 @@
 //!
 //! `cargo bench --bench lm` runs every case, each in a child process of its own so the peak
 //! memory (VmHWM) is that case's. `cargo bench --bench lm -- CASE N THREADS` runs one:
-//! CASE is `ls`, `iv` (the paper's reference-lag instruments), `ivjac` or `fit`.
+//! CASE is `ls`, `iv` (the paper's reference-lag instruments, `Z^T J` by FFT), `ivdense`
+//! (the same by the dense product), `ivjac` or `fit`.
 
 use std::ops::ControlFlow;
 use std::process::Command;
@@ -52,7 +53,7 @@ fn run_case(case: &str, n: usize, threads: usize) {
     net.randomize(1);
     let criterion = match case {
         "ls" | "fit" => Criterion::Ls,
-        "iv" => Criterion::Iv(Instruments {
+        "iv" | "ivdense" => Criterion::Iv(Instruments {
             source: InstrumentSource::Lags {
                 signal: sig.r.clone(),
                 count: net.n_params(),
@@ -68,7 +69,10 @@ fn run_case(case: &str, n: usize, threads: usize) {
         }),
         other => panic!("unknown case {other}"),
     };
-    let obj = Objective::new(&net, &sig.u, &sig.y, criterion, threads).unwrap();
+    let mut obj = Objective::new(&net, &sig.u, &sig.y, criterion, threads).unwrap();
+    if case == "ivdense" {
+        obj = obj.dense_instruments();
+    }
     let (iters, target) = if case == "fit" {
         (20_000, 1e-10 * (n - 2) as f64) // rms 1e-5 N
     } else {
@@ -109,7 +113,7 @@ fn run_case(case: &str, n: usize, threads: usize) {
         median(per_iter) * 1e3,
         total,
         match case {
-            "iv" | "ivjac" => f64::NAN,
+            "iv" | "ivdense" | "ivjac" => f64::NAN,
             _ => (report.cost_final / (n - 2) as f64).sqrt(),
         },
         peak_rss_mb()
@@ -129,9 +133,11 @@ fn main() {
     let cases: &[(&str, usize, usize)] = &[
         ("ls", 0, 1),
         ("iv", 0, 1),
+        ("ivdense", 0, 1),
         ("ivjac", 0, 1),
         ("ls", 100_000, 1),
         ("iv", 100_000, 1),
+        ("ivdense", 100_000, 1),
         ("ls", 1_000_000, 2),
         ("iv", 1_000_000, 2),
         ("fit", 0, 1),

@@ -16,6 +16,7 @@ use faer::linalg::matmul::triangular::{BlockStructure, matmul as tri_matmul};
 use faer::{Accum, Mat, MatMut, MatRef, Par};
 use serde::{Deserialize, Serialize};
 
+use super::correlate::{CorrelationScratch, LagCorrelation, Spectra};
 use super::lm::{LeastSquares, Linearization};
 #[cfg(test)]
 use crate::nn::network::fill_window;
@@ -25,6 +26,10 @@ use crate::nn::{BatchWorkspace, Network};
 /// that the chunk's Jacobian (N_phi x CHUNK doubles, 1.3 MB for 161 parameters) stays in
 /// cache.
 pub const CHUNK: usize = 512;
+
+/// Lag instruments from this many on form `Z^T J` by FFT correlation ([`LagCorrelation`])
+/// instead of the dense product: below it the dense product is cheaper.
+pub const FFT_MIN_LAGS: usize = 32;
 
 /// Row stride of the chunk's row-major Jacobian and instruments: padded past `CHUNK` so
 /// that rows are not 4 KiB apart (which maps them all to the same cache sets).
@@ -142,6 +147,17 @@ impl Instruments {
         if self.constant {
             for col in zt.chunks_exact_mut(l) {
                 col[l - 1] = 1.0;
+            }
+        }
+    }
+
+    /// The lagged signal around the samples `range` as [`LagCorrelation::add`] takes it:
+    /// `window[i] = signal(range.start - L + 1 + i)` for `i < range.len() + L - 1`, the first
+    /// sample before the start (as in [`Instruments::fill_rows`]). Lag sources only.
+    fn lag_window(&self, range: Range<usize>, window: &mut [f64]) {
+        if let InstrumentSource::Lags { signal, count } = &self.source {
+            for (i, w) in window[..range.len() + count - 1].iter_mut().enumerate() {
+                *w = signal[(range.start + i).saturating_sub(count - 1)];
             }
         }
     }
@@ -345,7 +361,16 @@ impl Partial {
     /// Adds one chunk of IV: `s += Z^T e` and with the chunk's Jacobian `A += Z^T J_F`. `z`
     /// holds the first rows of Z (all `l` of them, or all but the constant one, which is
     /// then the row of `ones`).
-    fn add_iv(&mut self, z: MatRef<'_, f64>, ones: &[f64], e: &[f64], jt: Option<MatRef<'_, f64>>) {
+    /// With `fft_rows = Some(count)` the first `count` rows of `A` (the lag rows) are left to
+    /// the caller (see [`LagCorrelation`]); a constant row after them is added here.
+    fn add_iv(
+        &mut self,
+        z: MatRef<'_, f64>,
+        ones: &[f64],
+        e: &[f64],
+        jt: Option<MatRef<'_, f64>>,
+        fft_rows: Option<usize>,
+    ) {
         let rows = z.nrows();
         let constant = rows < self.vec.len();
         let ev = col(e);
@@ -355,12 +380,20 @@ impl Partial {
         if constant {
             matmul(col_mut(s_const), Accum::Add, ones, ev, 1.0, Par::Seq);
         }
-        if let Some(j) = jt {
-            let (a_lags, a_const) = self.mat.as_mut().split_at_row_mut(rows);
-            matmul(a_lags, Accum::Add, z, j.transpose(), 1.0, Par::Seq);
-            if constant {
+        let Some(j) = jt else { return };
+        match fft_rows {
+            None => {
+                let (a_lags, a_const) = self.mat.as_mut().split_at_row_mut(rows);
+                matmul(a_lags, Accum::Add, z, j.transpose(), 1.0, Par::Seq);
+                if constant {
+                    matmul(a_const, Accum::Add, ones, j.transpose(), 1.0, Par::Seq);
+                }
+            }
+            Some(count) if count < self.mat.nrows() => {
+                let a_const = self.mat.as_mut().subrows_mut(count, 1);
                 matmul(a_const, Accum::Add, ones, j.transpose(), 1.0, Par::Seq);
             }
+            Some(_) => {}
         }
     }
 }
@@ -380,12 +413,19 @@ struct Scratch {
     zt: Vec<f64>,
     /// `CHUNK` ones (IV only), the constant instrument.
     ones: Vec<f64>,
+    /// Lag instruments by FFT: the block's accumulated spectra, the transforms' buffers and
+    /// the chunk's window of the lagged signal.
+    fft: Option<(Spectra, CorrelationScratch, Vec<f64>)>,
 }
 
 impl Scratch {
     /// Buffers for one chunk of `net` with `l` instrument columns (0 for LS).
-    fn new(net: &Network, l: usize) -> Self {
+    fn new(net: &Network, l: usize, fft: Option<&LagCorrelation>) -> Self {
         Scratch {
+            fft: fft.map(|c| {
+                let window = vec![0.0; CHUNK + c.lags() - 1];
+                (c.spectra(net.n_params()), c.scratch(), window)
+            }),
             ws: net.batch_workspace(CHUNK),
             zws: net.batch_workspace(CHUNK),
             f: vec![0.0; CHUNK],
@@ -408,6 +448,8 @@ pub struct Objective<'a> {
     threads: usize,
     /// One per block of [`split`].
     scratch: Vec<Mutex<Scratch>>,
+    /// The transforms that form `Z^T J` of many reference lags by FFT.
+    correlation: Option<LagCorrelation>,
 }
 
 impl<'a> Objective<'a> {
@@ -443,9 +485,16 @@ impl<'a> Objective<'a> {
             None
         };
         let l = criterion.instrument_count();
+        let correlation = match &criterion {
+            Criterion::Iv(Instruments {
+                source: InstrumentSource::Lags { count, .. },
+                ..
+            }) if *count >= FFT_MIN_LAGS => Some(LagCorrelation::new(*count, CHUNK)),
+            _ => None,
+        };
         let blocks = split(net.lags..n, threads).len();
         let scratch = (0..blocks)
-            .map(|_| Mutex::new(Scratch::new(net, l)))
+            .map(|_| Mutex::new(Scratch::new(net, l, correlation.as_ref())))
             .collect();
         Ok(Self {
             net,
@@ -455,7 +504,19 @@ impl<'a> Objective<'a> {
             pool,
             threads,
             scratch,
+            correlation,
         })
+    }
+
+    /// Forms `Z^T J` of lag instruments by the dense product even where the FFT path would
+    /// be taken: for comparing the two (tests, `cargo bench --bench lm`).
+    pub fn dense_instruments(mut self) -> Self {
+        if self.correlation.take().is_some() {
+            for s in &mut self.scratch {
+                s.get_mut().unwrap_or_else(|p| p.into_inner()).fft = None;
+            }
+        }
+        self
     }
 
     /// The samples the criterion sums over: 0-based `p .. N`.
@@ -576,7 +637,9 @@ impl Objective<'_> {
             jt,
             zt,
             ones,
+            fft,
         } = &mut *guard;
+        let mut fft = fft.as_mut().filter(|_| jacobian);
         let mut part = Partial::zeros(p, self.criterion.instrument_count(), jacobian);
         let mut start = range.start;
         while start < range.end {
@@ -595,11 +658,31 @@ impl Objective<'_> {
             match &self.criterion {
                 Criterion::Ls => part.add_ls(&e[..b], j),
                 Criterion::Iv(ins) => {
+                    if let (Some((spectra, cws, window)), Some(c), Some(j)) =
+                        (fft.as_deref_mut(), &self.correlation, j)
+                    {
+                        ins.lag_window(start..end, window);
+                        c.add(spectra, &window[..b + c.lags() - 1], j, cws);
+                    }
                     let z = ins.chunk_rows(net, start..end, zt, zws);
-                    part.add_iv(z, ones, &e[..b], j);
+                    part.add_iv(
+                        z,
+                        ones,
+                        &e[..b],
+                        j,
+                        fft.is_some()
+                            .then_some(ins.len() - usize::from(ins.constant)),
+                    );
                 }
             }
             start = end;
+        }
+        if let (Some((spectra, cws, _)), Some(c)) = (fft, &self.correlation) {
+            let mut lags = Mat::<f64>::zeros(c.lags(), p);
+            c.finish(spectra, lags.as_mut(), cws);
+            spectra.clear();
+            let mut top = part.mat.as_mut().subrows_mut(0, c.lags());
+            top += &lags;
         }
         part
     }
@@ -749,6 +832,13 @@ mod tests {
                 true,
             ),
             (
+                InstrumentSource::Lags {
+                    signal: r.clone(),
+                    count: 2 * FFT_MIN_LAGS + 3,
+                },
+                true,
+            ),
+            (
                 InstrumentSource::Jacobian {
                     reference: r.clone(),
                     params: net.params.clone(),
@@ -760,6 +850,116 @@ mod tests {
             let obj = Objective::new(&net, &u, &y, Criterion::Iv(ins), 2).unwrap();
             check_against_dense(&obj, &net.params);
         }
+    }
+
+    /// `Z^T J` and `Z^T e` of the paper's instruments (L = N_phi lags of r) by FFT and by the
+    /// dense product, on the default closed loop and on its reference repeated to `n`
+    /// samples: relative Frobenius distance.
+    fn fft_against_dense(n: usize, constant: bool) -> (f64, f64) {
+        use crate::control::simulation::{ReferenceSpec, SampledReference, SimulationSpec};
+        let mut spec = SimulationSpec::default();
+        let base = spec.reference().unwrap();
+        if n > base.len() {
+            let samples = base.iter().copied().cycle().take(n).collect();
+            spec.reference = ReferenceSpec::Samples(SampledReference { samples });
+        }
+        let sig = spec.run(None).unwrap();
+        let mut net = Network::new(1e-3, 2, &InputTransform::Derivative, &[10, 10]).unwrap();
+        net.randomize(3);
+        let ins = Instruments {
+            source: InstrumentSource::Lags {
+                signal: sig.r.clone(),
+                count: net.n_params(),
+            },
+            constant,
+        };
+        let make = || Objective::new(&net, &sig.u, &sig.y, Criterion::Iv(ins.clone()), 2);
+        let fft = make().unwrap();
+        assert!(fft.correlation.is_some());
+        let dense = make().unwrap().dense_instruments();
+        let (a, b) = (fft.pass(&net.params, true), dense.pass(&net.params, true));
+        let dist = |x: &[f64], y: &[f64]| {
+            let d: f64 = x.iter().zip(y).map(|(p, q)| (p - q) * (p - q)).sum();
+            (d / y.iter().map(|q| q * q).sum::<f64>()).sqrt()
+        };
+        (
+            (&a.mat - &b.mat).norm_l2() / b.mat.norm_l2(),
+            dist(&a.vec, &b.vec),
+        )
+    }
+
+    #[test]
+    fn fft_lag_products_equal_the_dense_ones_on_the_default_loop() {
+        for constant in [false, true] {
+            let (mat, vec) = fft_against_dense(0, constant);
+            assert!(mat < 1e-12 && vec < 1e-12, "{mat:e} {vec:e}");
+        }
+    }
+
+    #[test]
+    fn lm_takes_the_same_path_with_fft_lag_products() {
+        use crate::control::simulation::SimulationSpec;
+        use crate::train::lm::{LmOptions, levenberg_marquardt};
+        let mut spec = SimulationSpec::default();
+        let clean = spec.run(None).unwrap();
+        spec.disturbance.sigma = 0.005;
+        let sig = spec.run(None).unwrap();
+        let mut net = Network::new(1e-3, 2, &InputTransform::Derivative, &[10, 10]).unwrap();
+        net.randomize(1);
+        // As in the paper's study: IV starts from an LS fit of noiseless data.
+        let ls = Objective::new(&net, &clean.u, &clean.y, Criterion::Ls, 1).unwrap();
+        let start = LmOptions {
+            max_iterations: 60,
+            ..LmOptions::default()
+        };
+        net.params = levenberg_marquardt(&ls, net.params.clone(), &start, |_| {
+            std::ops::ControlFlow::Continue(())
+        })
+        .params;
+        let ins = Instruments {
+            source: InstrumentSource::Lags {
+                signal: sig.r.clone(),
+                count: net.n_params(),
+            },
+            constant: false,
+        };
+        let opts = LmOptions {
+            max_iterations: 30,
+            ftol: 0.0,
+            xtol: 0.0,
+            gtol: 0.0,
+        };
+        let path = |obj: Objective| {
+            let mut costs = Vec::new();
+            levenberg_marquardt(&obj, net.params.clone(), &opts, |p| {
+                costs.push(p.cost);
+                std::ops::ControlFlow::Continue(())
+            });
+            costs
+        };
+        let make = |t| Objective::new(&net, &sig.u, &sig.y, Criterion::Iv(ins.clone()), t);
+        let fft = path(make(1).unwrap());
+        let dense = path(make(1).unwrap().dense_instruments());
+        let dense2 = path(make(2).unwrap().dense_instruments());
+        let gap = |a: &[f64], b: &[f64]| {
+            assert_eq!(a.len(), b.len());
+            a.iter()
+                .zip(b)
+                .map(|(x, y)| (x - y).abs() / y.abs())
+                .fold(0.0, f64::max)
+        };
+        // The IV criterion is a small difference of large sums and its Gauss-Newton matrix
+        // has the condition of J^T J squared, so rounding alone moves the path: the dense
+        // product summed by one thread or two differs by 2.1e-6 (measured) after 30 steps.
+        // The FFT path must agree as closely in the first steps and stay within that spread.
+        assert!(gap(&fft[..2], &dense[..2]) <= 1e-9);
+        assert!(gap(&fft, &dense) <= 1e-5, "{:e}", gap(&fft, &dense));
+    }
+
+    #[test]
+    fn fft_lag_products_equal_the_dense_ones_on_1e5_samples() {
+        let (mat, vec) = fft_against_dense(100_000, false);
+        assert!(mat < 1e-12 && vec < 1e-12, "{mat:e} {vec:e}");
     }
 
     #[test]

@@ -1,6 +1,7 @@
 //! Training: the LS and IV criteria, instruments, Levenberg–Marquardt, and the metrics a
 //! finished job reports.
 
+pub mod correlate;
 pub mod criteria;
 pub mod lm;
 pub mod metrics;
