@@ -576,7 +576,8 @@ paths:
       description: |
         Validates the request completely, then simulates the noiseless experiment (stored as
         a dataset: the training data of phi0 and the test data of every run), queues the
-        noiseless fit phi0 (an LS job from a seeded random init) and one job per (sigma,
+        noiseless fit phi0 (an LS job from the best of six seeded random inits, `seed` to
+        `seed + 5`, after 100 iterations each) and one job per (sigma,
         realization, criterion). Each run waits for phi0, starts from its model and trains
         on its own simulated dataset (the experiment with `disturbance.sigma` = sigma and a
         noise seed derived from `seed`; LS and IV of one realization share the data). Every
@@ -1993,9 +1994,15 @@ components:
           minimum: 0
           maximum: 18446744073709551615
           default: 0
+        restarts:
+          type: integer
+          minimum: 1
+          maximum: 64
+          default: 1
+          description: Seeds tried, `seed .. seed + restarts - 1`; each is trained 100 LM iterations (at most `max_iterations`) with the job's criterion and the lowest cost is continued to `max_iterations`. Not with a physics-guided start (`auto`, `model.physics`).
     InitPhysics:
       type: object
-      description: Physics-guided start (the basis of model.physics, default [d2x, dx, sign_dx]); Glorot network from the seed with its output layer scaled by 0.01, theta in closed form. `auto` turns a random init into this.
+      description: Physics-guided start (the basis of model.physics, default [d2x, dx, sign_dx]); Glorot network from the seed with its output layer scaled by 0.01, theta in closed form. `auto` turns a random init into this. An `ls` job from this start without `regularization` runs the ridge continuation (orthogonal 1, ridge 1e-6, 1e-8, 0, 0 in four equal shares of `max_iterations`, each stage anchored where the last ended; without `optimizer` 6000 iterations): the noiseless fit of docs/estimators.md section 4.
       additionalProperties: false
       required: [kind]
       properties:

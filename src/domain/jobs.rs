@@ -64,11 +64,15 @@ pub enum TransformRequest {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(tag = "kind", rename_all = "lowercase", deny_unknown_fields)]
 pub enum InitRequest {
-    /// Glorot-uniform from a seed.
+    /// Glorot-uniform from a seed; `restarts` K > 1 tries the seeds `seed .. seed + K - 1`
+    /// for a few iterations each and continues the best.
     Random {
         /// Seed of the stream.
         #[serde(default)]
         seed: u64,
+        /// Seeds tried (1 to [`MAX_RESTARTS`]); default 1.
+        #[serde(default)]
+        restarts: Option<usize>,
     },
     /// A physics-guided start: Glorot network from the seed, output layer scaled down,
     /// theta in closed form (docs/estimators.md, section 5).
@@ -245,6 +249,7 @@ pub fn resolve_job(store: &dyn Store, req: JobRequest) -> Result<ResolvedJob, Do
     let reference_model = reference_model(store, req.reference_model.as_ref(), &net, &mut errors)?;
     let init = physics_init(&req, &model, start.init, &net, &mut errors);
     errors.finish()?;
+    let optimizer = continuation_budget(&req, &init, optimizer);
     let spec = JobSpec {
         criterion: req.criterion,
         dataset_id: req.dataset_id.unwrap_or_default(),
@@ -265,6 +270,21 @@ pub fn resolve_job(store: &dyn Store, req: JobRequest) -> Result<ResolvedJob, Do
     Ok(ResolvedJob { spec, simulated })
 }
 
+/// An LS job from a physics start without `regularization` runs the ridge continuation
+/// (`pipeline::physics::CONTINUATION`); without `optimizer` it gets that schedule's budget.
+fn continuation_budget(req: &JobRequest, init: &InitSpec, given: LmOptions) -> LmOptions {
+    let continuation = req.criterion == CriterionKind::Ls
+        && req.regularization.is_none()
+        && matches!(init, InitSpec::Physics { .. });
+    match req.optimizer {
+        None if continuation => LmOptions {
+            max_iterations: crate::pipeline::physics::CONTINUATION_ITERATIONS,
+            ..given
+        },
+        _ => given,
+    }
+}
+
 /// The start of a physics-guided job (`auto` and `model.physics` turn a random init into a
 /// physics one), with the checks of the physics fields: the basis against the lags, the
 /// regularization's values, and the criteria that do not train such a model.
@@ -277,7 +297,15 @@ fn physics_init(
 ) -> InitSpec {
     let auto = req.criterion == CriterionKind::Auto;
     let init = match init {
-        InitSpec::Random { seed } if auto || model.physics.is_some() => InitSpec::Physics { seed },
+        InitSpec::Random { seed, restarts } if auto || model.physics.is_some() => {
+            if restarts > 1 {
+                errors.push(
+                    "/init/restarts",
+                    "restarts apply to a plain network's random init, not to a physics-guided start",
+                );
+            }
+            InitSpec::Physics { seed }
+        }
         other => other,
     };
     let physics_start = matches!(init, InitSpec::Physics { .. });
@@ -397,8 +425,14 @@ fn start(store: &dyn Store, init: Option<&InitRequest>) -> Result<Start, DomainE
         })
     };
     match init {
-        None => Ok(random(0)),
-        Some(InitRequest::Random { seed }) => Ok(random(*seed)),
+        None => Ok(random(0, DEFAULT_RESTARTS)),
+        Some(InitRequest::Random { seed, restarts }) => match restarts.unwrap_or(1) {
+            k @ 1..=MAX_RESTARTS => Ok(random(*seed, k)),
+            _ => Err(DomainError::field(
+                "/init/restarts",
+                format!("must be between 1 and {MAX_RESTARTS}"),
+            )),
+        },
         Some(InitRequest::Physics { seed }) => Ok(Start {
             init: InitSpec::Physics { seed: *seed },
             job_id: None,
@@ -412,9 +446,15 @@ fn start(store: &dyn Store, init: Option<&InitRequest>) -> Result<Start, DomainE
     }
 }
 
-fn random(seed: u64) -> Start {
+/// Most seeds a random init may try (each costs up to `RESTART_ITERATIONS` iterations).
+pub const MAX_RESTARTS: usize = 64;
+
+/// Seeds tried when a request gives no `init` at all (docs/estimators.md, section 4).
+pub const DEFAULT_RESTARTS: usize = 1;
+
+fn random(seed: u64, restarts: usize) -> Start {
     Start {
-        init: InitSpec::Random { seed },
+        init: InitSpec::Random { seed, restarts },
         job_id: None,
         network: None,
     }

@@ -137,7 +137,8 @@ fn dataset(
     Ok(recorded(Some(name), sim, None, signals))
 }
 
-/// phi0: LS on the noiseless dataset from the study's seeded random init.
+/// phi0: LS on the noiseless dataset from the best of [`crate::pipeline::PHI0_RESTARTS`]
+/// seeds starting at the study's seed.
 fn phi0(spec: &StudySpec, clean_id: &str) -> JobSpec {
     JobSpec {
         criterion: CriterionKind::Ls,
@@ -148,6 +149,7 @@ fn phi0(spec: &StudySpec, clean_id: &str) -> JobSpec {
         input_transform: None,
         init: InitSpec::Random {
             seed: spec.init_seed(),
+            restarts: crate::pipeline::PHI0_RESTARTS,
         },
         optimizer: spec.phi0_optimizer,
         test_dataset_id: None,

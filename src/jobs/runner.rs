@@ -10,7 +10,9 @@ use crate::control::ClosedLoop;
 use crate::control::simulation::{SimulationError, SimulationSpec};
 use crate::nn::{ModelError, Network};
 use crate::pipeline::spec::{InitSpec, JobMetrics, JobResult, JobSpec};
-use crate::pipeline::{Judges, PipelineError, TrainingData, metrics, physics, train_from};
+use crate::pipeline::{
+    Judges, PipelineError, TrainingData, best_restart, metrics, physics, train_from,
+};
 use crate::store::{Columns, DatasetMeta, JobProgress, Store, StoreError};
 use crate::train::{LmReport, LmState, Progress, Termination};
 use serde::{Deserialize, Serialize};
@@ -114,7 +116,7 @@ pub fn run(
 /// Builds the initial network of a job (`Job` inits read the earlier job's stored model).
 pub fn initial_network(store: &dyn Store, spec: &JobSpec, ts: f64) -> Result<Network, RunError> {
     match &spec.init {
-        InitSpec::Random { seed } | InitSpec::Physics { seed } => {
+        InitSpec::Random { seed, .. } | InitSpec::Physics { seed } => {
             let mut net = Network::from_architecture(
                 ts,
                 spec.lags,
@@ -168,7 +170,16 @@ fn run_inner(
     if matches!(spec.init, InitSpec::Physics { .. }) {
         (net, steps) = physics::physics_start(&net, spec.physics.as_ref(), &data)?;
     }
-    let resume = supervisor.start(&net, spec.optimizer.max_iterations);
+    let mut resume = supervisor.start(&net, spec.optimizer.max_iterations);
+    if let (None, InitSpec::Random { seed, restarts }) = (&resume, &spec.init)
+        && *restarts > 1
+    {
+        let ins = spec.instruments.as_ref();
+        let (kind, opts) = (spec.criterion, &spec.optimizer);
+        if let Some((best, st)) = best_restart(&net, *seed, *restarts, kind, ins, &data, opts)? {
+            (net, resume) = (best, Some(st));
+        }
+    }
     let hook = |p: &Progress, st: &LmState| supervisor.after_iteration(p, st);
     let (trained, rep) = if net.physics.is_some() {
         physics::train_joint(

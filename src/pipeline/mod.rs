@@ -199,3 +199,104 @@ fn iv_cost(
     let obj = Objective::new(start, data.u, data.y, c, 1)?;
     Ok(obj.cost(&trained.params))
 }
+
+/// Seeds a study's phi0 tries (`seed .. seed + 5`, the best after [`RESTART_ITERATIONS`]
+/// continued): the seed alone can land in a basin 20 times worse (docs/estimators.md, 4).
+pub const PHI0_RESTARTS: usize = 6;
+
+/// LM iterations of each short run when a random init has restarts (capped by the job's
+/// `max_iterations`): enough to tell the seeds' basins apart (docs/estimators.md, section 4).
+pub const RESTART_ITERATIONS: usize = 100;
+
+/// The best of `restarts` short runs: `template` (an architecture) randomized from each seed
+/// `seed .. seed + restarts - 1`, trained [`RESTART_ITERATIONS`] LM iterations with the job's
+/// criterion, the lowest final cost kept (the first seed on a tie). Returns that seed's
+/// initial network and its optimizer state, which the job continues with [`train_from`];
+/// `None` when the job allows no iteration at all.
+pub fn best_restart(
+    template: &Network,
+    seed: u64,
+    restarts: usize,
+    kind: CriterionKind,
+    instruments: Option<&InstrumentSpec>,
+    data: &TrainingData,
+    opts: &LmOptions,
+) -> Result<Option<(Network, LmState)>, PipelineError> {
+    let short = LmOptions {
+        max_iterations: opts.max_iterations.min(RESTART_ITERATIONS),
+        ..*opts
+    };
+    let mut best: Option<(Network, LmState)> = None;
+    for s in seed..seed.saturating_add(restarts.max(1) as u64) {
+        let mut net = template.clone();
+        net.randomize(s);
+        let mut last = None;
+        let continue_ = |_: &Progress, st: &LmState| {
+            last = Some(st.clone());
+            ControlFlow::Continue(())
+        };
+        train_from(&net, None, kind, instruments, data, &short, continue_)?;
+        let Some(st) = last else { return Ok(None) };
+        let better = best.as_ref().is_none_or(|(_, b)| st.cost < b.cost);
+        if st.cost.is_finite() && better {
+            best = Some((net, st));
+        }
+    }
+    Ok(best)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::control::simulation::SimulationSpec;
+    use crate::nn::InputTransform;
+
+    /// The restarts keep the seed whose short run ends lowest, its network is that seed's
+    /// Glorot start, and its state is the short run's (continued by `train_from`).
+    #[test]
+    fn restarts_keep_the_best_short_run() {
+        let sig = SimulationSpec::default().run(None).unwrap();
+        let template = Network::new(0.001, 2, &InputTransform::Derivative, &[3]).unwrap();
+        let data = TrainingData {
+            u: &sig.u,
+            y: &sig.y,
+            r: Some(&sig.r),
+            instrument_y: None,
+        };
+        let opts = LmOptions {
+            max_iterations: 4,
+            ..LmOptions::default()
+        };
+        let short = |s: u64| {
+            let mut net = template.clone();
+            net.randomize(s);
+            let go = |_: &Progress| ControlFlow::Continue(());
+            train(&net, CriterionKind::Ls, None, &data, &opts, go)
+                .unwrap()
+                .1
+                .cost_final
+        };
+        let costs: Vec<f64> = (5..9).map(short).collect();
+        let ls = CriterionKind::Ls;
+        let (net, st) = best_restart(&template, 5, 4, ls, None, &data, &opts)
+            .unwrap()
+            .unwrap();
+        let best = (0..4)
+            .min_by(|&a, &b| costs[a].total_cmp(&costs[b]))
+            .unwrap();
+        assert_eq!(st.cost, costs[best], "{costs:?}");
+        let mut expected = template.clone();
+        expected.randomize(5 + best as u64);
+        assert_eq!(net.params, expected.params);
+        assert_eq!(st.iterations, 4);
+        let none = LmOptions {
+            max_iterations: 0,
+            ..opts
+        };
+        assert!(
+            best_restart(&template, 5, 2, ls, None, &data, &none)
+                .unwrap()
+                .is_none()
+        );
+    }
+}

@@ -8,7 +8,7 @@ use super::spec::{Method, MethodStep, PhysicsSpec, Regularization};
 use super::{PipelineError, TrainingData};
 use crate::nn::{BasisFn, Network, Physics};
 use crate::train::physics::{Joint, eps_candidates, fit_theta, physics_sse};
-use crate::train::{CriterionKind, LmOptions, LmReport, LmState, Progress, minimize};
+use crate::train::{CriterionKind, LeastSquares, LmOptions, LmReport, LmState, Progress, minimize};
 
 /// Basis of `auto` and of a physics init without one: mass, viscous and smoothed Coulomb
 /// friction (docs/estimators.md, section 2: `x` and `one` add nothing on the default plant).
@@ -109,21 +109,22 @@ pub fn train_joint(
     if kind == CriterionKind::Iv {
         return Err(PipelineError::PhysicsIv);
     }
-    let reg = regularization(kind, given);
     let mut phi0 = net.params.clone();
     if let Some(ph) = &net.physics {
         phi0.extend_from_slice(&ph.weights);
     }
-    let ridge = (reg.ridge > 0.0).then(|| (reg.ridge, phi0.clone()));
-    let obj =
-        Joint::new(net, data.u, data.y, reg.orthogonal, ridge).ok_or(PipelineError::Physics(
-            crate::nn::ModelError::new("/physics", "the model has no physical part"),
-        ))?;
-    let mut opts = *opts;
-    if kind == CriterionKind::Auto {
-        opts.max_iterations = opts.max_iterations.min(AUTO_ITERATIONS);
-    }
-    let rep = minimize(&obj, resume, phi0, &opts, hook);
+    let rep = if kind == CriterionKind::Ls && given.is_none() {
+        continuation(net, resume, phi0, data, opts, hook)?
+    } else {
+        let reg = regularization(kind, given);
+        let ridge = (reg.ridge > 0.0).then(|| (reg.ridge, phi0.clone()));
+        let obj = joint(net, data, reg.orthogonal, ridge)?;
+        let mut opts = *opts;
+        if kind == CriterionKind::Auto {
+            opts.max_iterations = opts.max_iterations.min(AUTO_ITERATIONS);
+        }
+        minimize(&obj, resume, phi0, &opts, hook)
+    };
     let mut trained = net.clone();
     let pn = trained.n_params();
     trained.params = rep.params[..pn].to_vec();
@@ -131,6 +132,90 @@ pub fn train_joint(
         ph.weights = rep.params[pn..].to_vec();
     }
     Ok((trained, rep))
+}
+
+/// The ridge schedule of an LS job from a physics start without a `regularization`:
+/// mu (N^2 per unit parameter^2) of each stage, each stage pulled toward where the last one
+/// ended, with the orthogonal penalty [`CONTINUATION_ORTHOGONAL`]. A strong pull first keeps
+/// the network near the physics while it finds its shape, the last stage is plain LS +
+/// penalty (docs/estimators.md, section 4: 3.6e-5 m / 8.6e-6 N on the noiseless loop).
+pub const CONTINUATION: [f64; 4] = [1e-6, 1e-8, 0.0, 0.0];
+
+/// (The two last stages have the same objective; the second restarts the damping and the
+/// scaling `D`, which measured 1.1e-4 m -> 3.6e-5 m, where one stage as long reached 2.4e-4.)
+///
+/// lambda of the continuation's stages, dimensionless.
+pub const CONTINUATION_ORTHOGONAL: f64 = 1.0;
+
+/// `max_iterations` of an LS job from a physics start when the request gives no
+/// `optimizer`: 1500 per stage of [`CONTINUATION`] (about 55 CPU s at N = 5435).
+pub const CONTINUATION_ITERATIONS: usize = 6000;
+
+/// The joint objective of a physics-guided `net` on `data`.
+fn joint<'a>(
+    net: &'a Network,
+    data: &TrainingData<'a>,
+    lambda: f64,
+    ridge: Option<(f64, Vec<f64>)>,
+) -> Result<Joint<'a>, PipelineError> {
+    Joint::new(net, data.u, data.y, lambda, ridge).ok_or(PipelineError::Physics(
+        crate::nn::ModelError::new("/physics", "the model has no physical part"),
+    ))
+}
+
+/// LM through the stages of [`CONTINUATION`]: stage k ends at iteration
+/// `max_iterations * (k + 1) / stages` (or earlier by a tolerance) and the next starts
+/// from its parameters, with a fresh damping. One optimizer state runs through, carrying
+/// its stage, so a checkpoint resumes in the right stage with the right anchor.
+fn continuation(
+    net: &Network,
+    resume: Option<LmState>,
+    phi0: Vec<f64>,
+    data: &TrainingData,
+    opts: &LmOptions,
+    mut hook: impl FnMut(&Progress, &LmState) -> ControlFlow<()>,
+) -> Result<LmReport, PipelineError> {
+    let (stages, total) = (CONTINUATION.len(), opts.max_iterations);
+    let first = resume.as_ref().map_or(0, |st| st.stage.min(stages - 1));
+    let mut state = resume;
+    for (k, &mu) in CONTINUATION.iter().enumerate().skip(first) {
+        let anchor = match &state {
+            Some(st) if !st.stage_start.is_empty() => st.stage_start.clone(),
+            _ => phi0.clone(),
+        };
+        let obj = joint(
+            net,
+            data,
+            CONTINUATION_ORTHOGONAL,
+            (mu > 0.0).then_some((mu, anchor)),
+        )?;
+        let stage_opts = LmOptions {
+            max_iterations: total * (k + 1) / stages,
+            ..*opts
+        };
+        let (mut seen, mut cancelled) = (state.clone(), false);
+        let rep = minimize(&obj, state.take(), phi0.clone(), &stage_opts, |p, st| {
+            let flow = hook(
+                &Progress {
+                    max_iterations: total,
+                    ..*p
+                },
+                st,
+            );
+            cancelled |= flow.is_break();
+            seen = Some(st.clone());
+            flow
+        });
+        let Some(mut st) = seen.filter(|_| !cancelled && k + 1 < stages) else {
+            return Ok(rep);
+        };
+        let next = CONTINUATION[k + 1];
+        let ridge = (next > 0.0).then(|| (next, st.params.clone()));
+        let cost = joint(net, data, CONTINUATION_ORTHOGONAL, ridge)?.cost(&st.params);
+        st.next_stage(cost);
+        state = Some(st);
+    }
+    unreachable!("the last stage returns")
 }
 
 /// The joint step as a [`MethodStep`].
@@ -181,7 +266,12 @@ pub fn method(
     has_r: bool,
 ) -> Method {
     let reg = regularization(kind, given);
-    steps.push(joint_step(reg, rep));
+    let mut step = joint_step(reg, rep);
+    if kind == CriterionKind::Ls && given.is_none() {
+        step.step = "continuation_lm".into();
+        step.criterion = format!("ls+orthogonal+ridge {CONTINUATION:?}");
+    }
+    steps.push(step);
     Method {
         steps,
         limitations: limitations(reg, has_r),
@@ -215,6 +305,73 @@ mod tests {
             assert!((theta[0] - 5.0).abs() <= 1e-3 * 5.0, "{theta:?}");
             assert_eq!(steps.len(), 2);
             assert_eq!(steps[1].criterion, if r.is_some() { "iv" } else { "ls" });
+        }
+    }
+    /// The continuation through its stages: a run resumed from the state saved after any
+    /// iteration (through JSON, as a checkpoint) ends bit for bit like the uninterrupted
+    /// one, the stages advance at `max_iterations * (k + 1) / stages`, and each stage's
+    /// anchor is where the previous stage ended.
+    #[test]
+    fn the_continuation_resumes_exactly_from_any_checkpoint() {
+        let mut sim = SimulationSpec::default();
+        sim.disturbance.sigma = 0.0;
+        let sig = sim.run(None).unwrap();
+        let mut net = Network::new(sim.ts, 2, &InputTransform::Derivative, &[3]).unwrap();
+        net.randomize(2);
+        let data = TrainingData {
+            u: &sig.u,
+            y: &sig.y,
+            r: Some(&sig.r),
+            instrument_y: None,
+        };
+        let (start, _) = physics_start(&net, None, &data).unwrap();
+        let opts = LmOptions {
+            max_iterations: 2 * CONTINUATION.len(),
+            ftol: 0.0,
+            xtol: 0.0,
+            gtol: 0.0,
+        };
+        let mut states = Vec::new();
+        let (_, whole) = train_joint(
+            &start,
+            None,
+            CriterionKind::Ls,
+            None,
+            &data,
+            &opts,
+            |p, st| {
+                assert_eq!(p.max_iterations, opts.max_iterations);
+                states.push(st.clone());
+                ControlFlow::Continue(())
+            },
+        )
+        .unwrap();
+        assert_eq!(whole.iterations, opts.max_iterations);
+        let stages: Vec<usize> = states.iter().map(|s| s.stage).collect();
+        assert_eq!(stages, vec![0, 0, 1, 1, 2, 2, 3, 3]);
+        assert_eq!(states[2].stage_start, states[1].params);
+        assert!(whole.cost_history.len() == opts.max_iterations);
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        for st in states {
+            let saved: LmState =
+                serde_json::from_str(&serde_json::to_string(&st).unwrap()).unwrap();
+            let k = st.iterations;
+            let (_, rest) = train_joint(
+                &start,
+                Some(saved),
+                CriterionKind::Ls,
+                None,
+                &data,
+                &opts,
+                |p, _| {
+                    assert!(p.iteration > k);
+                    ControlFlow::Continue(())
+                },
+            )
+            .unwrap();
+            assert_eq!(bits(&rest.params), bits(&whole.params), "resumed after {k}");
+            assert_eq!(bits(&rest.cost_history), bits(&whole.cost_history));
+            assert_eq!(rest.iterations, whole.iterations);
         }
     }
 }

@@ -39,15 +39,27 @@ impl Default for InstrumentSpec {
     }
 }
 
+fn one() -> usize {
+    1
+}
+
+fn is_one(k: &usize) -> bool {
+    *k == 1
+}
+
 /// Where training starts.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "lowercase", deny_unknown_fields)]
 pub enum InitSpec {
-    /// Glorot-uniform from a seed.
+    /// Glorot-uniform from a seed; with `restarts` K > 1, K short LS runs from the seeds
+    /// `seed .. seed + K - 1` and the best of them continued (docs/estimators.md, section 4).
     Random {
-        /// Seed of the ChaCha20 stream.
+        /// Seed of the ChaCha20 stream (the first of the restarts).
         #[serde(default)]
         seed: u64,
+        /// Number of seeds tried, 1 = the seed alone (what a spec without the field means).
+        #[serde(default = "one", skip_serializing_if = "is_one")]
+        restarts: usize,
     },
     /// Given weights (an earlier job's result is resolved into this at submission).
     Weights {

@@ -13,8 +13,10 @@ use super::{PlannedRun, Row, StudySpec, Summary, summarize};
 use crate::control::LoopSignals;
 use crate::control::simulation::SimulationError;
 use crate::nn::{ModelError, Network};
-use crate::pipeline::{Judges, PipelineError, TrainingData, metrics, train};
-use crate::train::{CriterionKind, LmReport, Progress};
+use crate::pipeline::{
+    Judges, PHI0_RESTARTS, PipelineError, TrainingData, best_restart, metrics, train, train_from,
+};
+use crate::train::{CriterionKind, LmReport, LmState, Progress};
 
 /// What a reproduction produced.
 pub struct Reproduction {
@@ -125,7 +127,6 @@ fn fit_phi0(
     ts: f64,
 ) -> Result<(Network, LmReport), ReproduceError> {
     let mut start = Network::from_architecture(ts, spec.model.lags, None, &spec.model.hidden)?;
-    start.randomize(spec.init_seed());
     let data = TrainingData {
         u: &clean.u,
         y: &clean.y,
@@ -133,14 +134,18 @@ fn fit_phi0(
         instrument_y: None,
     };
     let optimizer = &spec.phi0_optimizer;
-    let continue_ = |_: &Progress| ControlFlow::Continue(());
-    Ok(train(
-        &start,
-        CriterionKind::Ls,
-        None,
-        &data,
-        optimizer,
-        continue_,
+    let (seed, ls) = (spec.init_seed(), CriterionKind::Ls);
+    let best = best_restart(&start, seed, PHI0_RESTARTS, ls, None, &data, optimizer)?;
+    let resume = best.map(|(net, st)| {
+        start = net;
+        st
+    });
+    if resume.is_none() {
+        start.randomize(seed);
+    }
+    let continue_ = |_: &Progress, _: &LmState| ControlFlow::Continue(());
+    Ok(train_from(
+        &start, resume, ls, None, &data, optimizer, continue_,
     )?)
 }
 

@@ -178,6 +178,14 @@ pub struct LmState {
     pub cost_history: Vec<f64>,
     /// Set once a stopping test has fired: a run resumed from this state ends at once.
     pub termination: Option<Termination>,
+    /// Stage of a run in stages (a continuation schedule: each stage minimizes its own
+    /// objective from where the last one ended); 0 for a plain run and for older saves.
+    #[serde(default)]
+    pub stage: usize,
+    /// Parameters at the start of the current stage (empty for stage 0 of a fresh run):
+    /// the anchor a stage's objective may pull toward.
+    #[serde(default, with = "f64_bits::vec")]
+    pub stage_start: Vec<f64>,
 }
 
 /// Serde for f64 as its bit pattern: exact, and defined for NaN and infinities (which JSON
@@ -221,7 +229,23 @@ impl LmState {
             evaluations: 0,
             cost_history: Vec::new(),
             termination: None,
+            stage: 0,
+            stage_start: Vec::new(),
         }
+    }
+
+    /// Moves on to the next stage of a staged run: the current parameters become the
+    /// stage's start, `cost` (the new objective at them) its cost, and the damping, its
+    /// growth and the scaling start afresh, as a new run would; iterations, evaluations
+    /// and the cost history keep counting.
+    pub fn next_stage(&mut self, cost: f64) {
+        self.stage += 1;
+        self.stage_start = self.params.clone();
+        self.cost = cost;
+        self.lambda = 1e-3;
+        self.nu = 2.0;
+        self.diag.iter_mut().for_each(|d| *d = 0.0);
+        self.termination = None;
     }
 
     /// The stop that holds before an iteration starts: one recorded earlier, a zero cost,
@@ -536,6 +560,8 @@ mod tests {
             evaluations: 9,
             cost_history: vec![f64::NAN, 3.0],
             termination: None,
+            stage: 2,
+            stage_start: vec![f64::NEG_INFINITY],
         };
         let back: LmState = serde_json::from_str(&serde_json::to_string(&st).unwrap()).unwrap();
         let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
@@ -544,6 +570,7 @@ mod tests {
         assert_eq!(bits(&back.cost_history), bits(&st.cost_history));
         assert_eq!(back.cost_initial, f64::INFINITY);
         assert_eq!((back.iterations, back.evaluations), (4, 9));
+        assert_eq!((back.stage, back.stage_start[0]), (2, f64::NEG_INFINITY));
     }
 
     #[test]
