@@ -170,16 +170,8 @@ fn run_inner(
     if matches!(spec.init, InitSpec::Physics { .. }) {
         (net, steps) = physics::physics_start(&net, spec.physics.as_ref(), &data)?;
     }
-    let mut resume = supervisor.start(&net, spec.optimizer.max_iterations);
-    if let (None, InitSpec::Random { seed, restarts }) = (&resume, &spec.init)
-        && *restarts > 1
-    {
-        let ins = spec.instruments.as_ref();
-        let (kind, opts) = (spec.criterion, &spec.optimizer);
-        if let Some((best, st)) = best_restart(&net, *seed, *restarts, kind, ins, &data, opts)? {
-            (net, resume) = (best, Some(st));
-        }
-    }
+    let resume = supervisor.start(&net, spec.optimizer.max_iterations);
+    let (net, resume) = restarted(spec, net, resume, &data)?;
     let hook = |p: &Progress, st: &LmState| supervisor.after_iteration(p, st);
     let (trained, rep) = if net.physics.is_some() {
         physics::train_joint(
@@ -226,6 +218,26 @@ fn run_inner(
         model: trained.to_document(),
         metrics,
     })))
+}
+
+/// A random init with restarts, not resumed from a checkpoint: the best seed's network and
+/// its short run's state (`pipeline::best_restart`); otherwise `net` and `resume` as given.
+fn restarted(
+    spec: &JobSpec,
+    net: Network,
+    resume: Option<LmState>,
+    data: &TrainingData,
+) -> Result<(Network, Option<LmState>), RunError> {
+    if let (None, InitSpec::Random { seed, restarts }) = (&resume, &spec.init)
+        && *restarts > 1
+    {
+        let ins = spec.instruments.as_ref();
+        let (kind, opts) = (spec.criterion, &spec.optimizer);
+        if let Some((best, st)) = best_restart(&net, *seed, *restarts, kind, ins, data, opts)? {
+            return Ok((best, Some(st)));
+        }
+    }
+    Ok((net, resume))
 }
 
 /// The optimizer's hook for one run: counts iterations, reports progress at most every
