@@ -11,7 +11,7 @@ use crate::control::simulation::{SimulationError, SimulationSpec};
 use crate::nn::{ModelError, Network};
 use crate::pipeline::spec::{InitSpec, JobMetrics, JobResult, JobSpec};
 use crate::pipeline::{
-    Judges, PipelineError, TrainingData, experiments, metrics, physics, train_from,
+    Judges, PipelineError, TrainingData, best_restart, experiments, metrics, physics, train_from,
 };
 use crate::store::{Columns, DatasetMeta, JobProgress, Store, StoreError};
 use crate::train::CriterionKind;
@@ -117,7 +117,7 @@ pub fn run(
 /// Builds the initial network of a job (`Job` inits read the earlier job's stored model).
 pub fn initial_network(store: &dyn Store, spec: &JobSpec, ts: f64) -> Result<Network, RunError> {
     match &spec.init {
-        InitSpec::Random { seed } | InitSpec::Physics { seed } => {
+        InitSpec::Random { seed, .. } | InitSpec::Physics { seed } => {
             let mut net = Network::from_architecture(
                 ts,
                 spec.lags,
@@ -183,6 +183,7 @@ fn run_inner(
         steps.splice(0..0, pre);
     }
     let resume = supervisor.start(&net, spec.optimizer.max_iterations);
+    let (net, resume) = restarted(spec, net, resume, &data)?;
     let hook = |p: &Progress, st: &LmState| supervisor.after_iteration(p, st);
     let (trained, rep) = if net.physics.is_some() {
         physics::train_joint(
@@ -227,6 +228,26 @@ fn run_inner(
         model: trained.to_document(),
         metrics,
     })))
+}
+
+/// A random init with restarts, not resumed from a checkpoint: the best seed's network and
+/// its short run's state (`pipeline::best_restart`); otherwise `net` and `resume` as given.
+fn restarted(
+    spec: &JobSpec,
+    net: Network,
+    resume: Option<LmState>,
+    data: &TrainingData,
+) -> Result<(Network, Option<LmState>), RunError> {
+    if let (None, InitSpec::Random { seed, restarts }) = (&resume, &spec.init)
+        && *restarts > 1
+    {
+        let ins = spec.instruments.as_ref();
+        let (kind, opts) = (spec.criterion, &spec.optimizer);
+        if let Some((best, st)) = best_restart(&net, *seed, *restarts, kind, ins, data, opts)? {
+            return Ok((best, Some(st)));
+        }
+    }
+    Ok((net, resume))
 }
 
 /// The optimizer's hook for one run: counts iterations, reports progress at most every

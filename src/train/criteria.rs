@@ -1124,7 +1124,6 @@ mod tests {
         let make = |t| Objective::new(&net, &sig.u, &sig.y, Criterion::Iv(ins.clone()), t);
         let fft = path(make(1).unwrap());
         let dense = path(make(1).unwrap().dense_instruments());
-        let dense2 = path(make(2).unwrap().dense_instruments());
         let gap = |a: &[f64], b: &[f64]| {
             assert_eq!(a.len(), b.len());
             a.iter()
