@@ -162,7 +162,7 @@ impl LagCorrelation {
             ws.freq.copy_from_slice(spectrum);
             // A real signal's spectrum is real at DC and at Nyquist; rounding is not.
             ws.freq[0].im = 0.0;
-            if self.len % 2 == 0 {
+            if self.len.is_multiple_of(2) {
                 ws.freq[acc.bins - 1].im = 0.0;
             }
             self.inverse
@@ -211,7 +211,8 @@ mod tests {
         assert_eq!(smooth_len(513), 768);
         assert_eq!(smooth_len(769), 1024);
         assert_eq!(smooth_len(1), 1);
-        let smooth = |m: usize| m.is_power_of_two() || (m % 3 == 0 && (m / 3).is_power_of_two());
+        let smooth =
+            |m: usize| m.is_power_of_two() || (m.is_multiple_of(3) && (m / 3).is_power_of_two());
         for n in 1..5000 {
             let m = smooth_len(n);
             assert!(m >= n && smooth(m), "{n} -> {m}");
