@@ -2323,7 +2323,8 @@ components:
           description: Seeds tried, `seed .. seed + restarts - 1`; each is trained 100 LM iterations (at most `max_iterations`) with the job's criterion and the lowest cost is continued to `max_iterations`. Not with a physics-guided start (`auto`, `model.physics`).
     InitPhysics:
       type: object
-      description: Physics-guided start (the basis of model.physics, default [d2x, dx, sign_dx]); Glorot network from the seed with its output layer scaled by 0.01, theta in closed form. `auto` turns a random init into this. An `ls` job from this start without `regularization` runs the ridge continuation (orthogonal 1, ridge 1e-6, 1e-8, 0, 0 in four equal shares of `max_iterations`, each stage anchored where the last ended; without `optimizer` 6000 iterations): the noiseless fit of docs/estimators.md section 4.
+      description: >-
+        Physics-guided start (the basis of model.physics, default [d2x, dx, sign_dx]); Glorot network from the seed with its output layer scaled by 0.01, theta in closed form. `auto` turns a random init into this. An `ls` job from this start without `regularization` runs the ridge continuation (orthogonal 1, ridge 1e-6, 1e-8, 0, 0 in four equal shares of `max_iterations`, each stage anchored where the last ended; without `optimizer` 6000 iterations): the noiseless fit of docs/estimators.md section 4.
       additionalProperties: false
       required: [kind]
       properties:
