@@ -942,13 +942,14 @@ paths:
         `/` at once, with an HttpOnly, SameSite=Strict session cookie holding a SHA-256 of the token (never the
         token), which opens the page and the `GET` routes under `/v1` it links to (not writes:
         those still need the bearer header). A wrong token shows the form again (`401`).
-        Without a server token it just goes on to `/`.
+        Without a server token it just goes on to `/`. A form without `token` is `422`.
       requestBody:
         required: true
         content:
           application/x-www-form-urlencoded:
             schema:
               type: object
+              required: [token]
               properties:
                 token:
                   type: string

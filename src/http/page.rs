@@ -110,7 +110,7 @@ async fn login(State(app): State<AppState>, req: Request) -> Result<Response, Ap
         .iter()
         .find(|(k, _)| k == "token")
         .map(|(_, v)| v.as_str())
-        .unwrap_or("");
+        .ok_or_else(|| ApiError::field("/token", "missing: send the form field token"))?;
     let Some(token) = &app.config.api_token else {
         // No token is needed: nothing to remember.
         return Ok(see_page(None));
