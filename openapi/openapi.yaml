@@ -2596,17 +2596,21 @@ components:
                 properties:
                   step:
                     type: string
-                    enum: [eps_scan, physics_closed_form, joint_lm]
+                    enum: [average, noise_variance, eps_scan, physics_closed_form, joint_lm]
+                    description: |
+                      `average`: the repetitions averaged (`iterations` = P, `cost` 0);
+                      `noise_variance`: sigma_d^2 from their spread (`cost`, N^2); `eps_scan`;
+                      `physics_closed_form`; `joint_lm`.
                   criterion:
                     type: string
-                    description: '`ls`, `iv`, or the joint objective `ls+orthogonal+ridge` (the terms used).'
+                    description: '`ls`, `iv`, `mean`, `repetition_spread`, or the joint objective `ls+orthogonal+ridge` (the terms used).'
                   iterations:
                     type: integer
                     minimum: 0
-                    description: LM iterations; eps candidates for the scan; 0 for a closed form.
+                    description: LM iterations; eps candidates for the scan; repetitions for `average` and `noise_variance`; 0 for a closed form.
                   cost:
                     type: [number, 'null']
-                    description: The step's final cost, N^2.
+                    description: The step's final cost, N^2 (the noise variance for `noise_variance`).
             limitations:
               type: array
               items:
@@ -2616,7 +2620,8 @@ components:
       type: object
       description: |
         A Monte-Carlo consistency study; every field is optional and defaults to the paper's
-        setting. At most 10 000 runs (`sigmas` x `realizations` x `criteria`).
+        setting. At most 10 000 runs (`sigmas` x `realizations` x `criteria`) and 1e7 simulated
+        samples (datasets x samples x `repetitions`).
       additionalProperties: false
       properties:
         sigmas:
@@ -2637,10 +2642,29 @@ components:
           type: array
           minItems: 1
           default: [ls, iv]
-          description: The criteria compared; every realization is trained with each.
+          description: |
+            The estimators compared; every realization is trained with each. `ls` and `iv`
+            are the paper's (IV with `instruments`); `ls_averaged` is LS on the average of
+            the repetitions (`preprocess: average`) and `iv_cross` IV with instruments from
+            the other repetitions (`cross_experiment`), both needing `repetitions` >= 2;
+            `auto` is the service's recipe, always from its own physics start.
           items:
-            type: string
-            enum: [ls, iv]
+            $ref: '#/components/schemas/StudyEstimator'
+        start:
+          type: string
+          enum: [phi0, random]
+          default: phi0
+          description: |
+            Where each run starts: at the noiseless fit phi0 (the paper's setup), or from the
+            study's seeded random init, as a user without noiseless data starts.
+        repetitions:
+          type: integer
+          minimum: 1
+          maximum: 64
+          default: 1
+          description: |
+            Repetitions of the experiment in each realization's dataset (the same reference
+            from rest, independent noise); the noiseless test set is one experiment.
         seed:
           type: integer
           minimum: 0
@@ -2670,6 +2694,10 @@ components:
             gtol: 1.0e-12
         instruments:
           $ref: '#/components/schemas/StudyInstrumentsInput'
+    StudyEstimator:
+      type: string
+      enum: [ls, iv, ls_averaged, iv_cross, auto]
+      description: What a study run trains (see `StudyRequest.criteria`).
     StudyInstrumentsInput:
       type: object
       description: |
@@ -2734,7 +2762,7 @@ components:
           $ref: '#/components/schemas/StudyProgress'
         phi0_job_id:
           type: string
-          description: The noiseless fit every run starts from and is compared with.
+          description: The noiseless fit every run is compared with (and, with `start` phi0, starts from).
         test_dataset_id:
           type: string
           description: The noiseless dataset (phi0's training data, every run's test data).
@@ -2770,7 +2798,7 @@ components:
     StudySettings:
       type: object
       description: The study request with every default filled in.
-      required: [sigmas, realizations, criteria, seed, simulation, model, optimizer, phi0_optimizer, instruments]
+      required: [sigmas, realizations, criteria, start, repetitions, seed, simulation, model, optimizer, phi0_optimizer, instruments]
       properties:
         sigmas:
           type: array
@@ -2783,8 +2811,13 @@ components:
         criteria:
           type: array
           items:
-            type: string
-            enum: [ls, iv]
+            $ref: '#/components/schemas/StudyEstimator'
+        start:
+          type: string
+          enum: [phi0, random]
+        repetitions:
+          type: integer
+          minimum: 1
         seed:
           type: integer
           minimum: 0
@@ -2839,7 +2872,7 @@ components:
     StudyRow:
       type: object
       description: One run. The metrics are null until its job has succeeded (see `JobMetrics`).
-      required: [sigma, realization, criterion, job_id, status, w0_31, parameter_distance, test_residual_norm, tracking_error_norm, iterations]
+      required: [sigma, realization, criterion, job_id, status, w0_31, parameter_distance, test_residual_norm, tracking_error_norm, iterations, seconds]
       properties:
         sigma:
           type: number
@@ -2850,8 +2883,7 @@ components:
           minimum: 0
           description: Realization, 0-based.
         criterion:
-          type: string
-          enum: [ls, iv]
+          $ref: '#/components/schemas/StudyEstimator'
         job_id:
           type: [string, 'null']
           description: The job that runs it.
@@ -2875,6 +2907,10 @@ components:
           type: [integer, 'null']
           minimum: 0
           description: Levenberg–Marquardt iterations.
+        seconds:
+          type: [number, 'null']
+          minimum: 0
+          description: Training time of the run, s.
     StudySummary:
       type: object
       description: Statistics of one metric over the rows of one (sigma, criterion) that have a value.
@@ -2885,11 +2921,10 @@ components:
           minimum: 0
           description: Noise level, N.
         criterion:
-          type: string
-          enum: [ls, iv]
+          $ref: '#/components/schemas/StudyEstimator'
         metric:
           type: string
-          enum: [w0_31, parameter_distance, test_residual_norm, tracking_error_norm, iterations]
+          enum: [w0_31, parameter_distance, test_residual_norm, tracking_error_norm, iterations, seconds]
           description: The `StudyRow` field summarized.
         n:
           type: integer

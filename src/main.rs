@@ -38,6 +38,23 @@ enum Command {
         /// Seed all run seeds derive from (and phi0's init seed).
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// The practical question instead of the paper's: no phi0 to start from, P
+        /// repetitions of the experiment, the estimators that need no phi0 (one study per
+        /// P, written to OUT/P<p>/, and OUT/practical.md with all of them).
+        #[arg(long)]
+        practical: bool,
+        /// With --practical: the repetitions P, one study each.
+        #[arg(long, value_delimiter = ',', default_value = "1,2,8")]
+        repetitions: Vec<usize>,
+        /// Noise realizations per level (default 20, with --quick 3, with --practical 5).
+        #[arg(long, value_name = "N")]
+        realizations: Option<usize>,
+        /// Noise levels, N (default the paper's grid; with --practical 0,0.001,0.005,0.01).
+        #[arg(long, value_delimiter = ',')]
+        sigmas: Option<Vec<f64>>,
+        /// LM iterations of each run (default 100; with --practical 300).
+        #[arg(long, value_name = "N")]
+        max_iterations: Option<usize>,
     },
     /// Simulate the paper's closed loop and print the dataset size and tracking error.
     Simulate {
@@ -74,9 +91,34 @@ fn main() -> ExitCode {
             out,
             workers,
             seed,
+            practical,
+            repetitions,
+            realizations,
+            sigmas,
+            max_iterations,
         } => {
             let workers = workers.unwrap_or_else(|| cli.config.worker_count());
-            reproduce(quick, &out, workers, seed)
+            let mut spec = ivnn::study::StudySpec {
+                seed,
+                ..Default::default()
+            };
+            if quick {
+                spec.sigmas = vec![0.0, 0.005, 0.01];
+                spec.realizations = 3;
+            }
+            if practical {
+                spec = ivnn::study::practical::spec(seed);
+            }
+            spec.realizations = realizations.unwrap_or(spec.realizations);
+            spec.sigmas = sigmas.unwrap_or(spec.sigmas);
+            if let Some(n) = max_iterations {
+                spec.optimizer.max_iterations = n;
+            }
+            if practical {
+                reproduce_practical(spec, &repetitions, &out, workers)
+            } else {
+                reproduce(&spec, &out, workers)
+            }
         }
         Command::Simulate { sigma, seed } => simulate(sigma, seed),
         Command::Export { c, model, .. } => export(c, &model),
@@ -153,16 +195,13 @@ fn export(c: bool, path: &std::path::Path) -> ExitCode {
     }
 }
 
-fn reproduce(quick: bool, out: &std::path::Path, workers: usize, seed: u64) -> ExitCode {
-    use ivnn::study::{StudySpec, reproduce};
-    let mut spec = StudySpec {
-        seed,
-        ..StudySpec::default()
-    };
-    if quick {
-        spec.sigmas = vec![0.0, 0.005, 0.01];
-        spec.realizations = 3;
-    }
+/// One study in-process with a progress bar; the reproduction, or the exit code of why not.
+fn reproduce_one(
+    spec: &ivnn::study::StudySpec,
+    out: &std::path::Path,
+    workers: usize,
+) -> Result<ivnn::study::reproduce::Reproduction, ExitCode> {
+    use ivnn::study::reproduce;
     let total = spec.runs().len() as u64 + 1;
     let bar = indicatif::ProgressBar::new(total);
     bar.set_style(
@@ -171,19 +210,24 @@ fn reproduce(quick: bool, out: &std::path::Path, workers: usize, seed: u64) -> E
         )
         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
-    let result = reproduce::run(&spec, workers, |done, _| bar.set_position(done as u64));
+    let result = reproduce::run(spec, workers, |done, _| bar.set_position(done as u64));
     bar.finish();
-    let rep = match result {
-        Ok(r) => r,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return ExitCode::FAILURE;
-        }
-    };
-    if let Err(e) = reproduce::write_outputs(out, &spec, &rep) {
+    let rep = result.map_err(|e| {
         eprintln!("error: {e}");
-        return ExitCode::FAILURE;
-    }
+        ExitCode::FAILURE
+    })?;
+    reproduce::write_outputs(out, spec, &rep).map_err(|e| {
+        eprintln!("error: {e}");
+        ExitCode::FAILURE
+    })?;
+    Ok(rep)
+}
+
+fn reproduce(spec: &ivnn::study::StudySpec, out: &std::path::Path, workers: usize) -> ExitCode {
+    let rep = match reproduce_one(spec, out, workers) {
+        Ok(r) => r,
+        Err(code) => return code,
+    };
     let iters: Vec<usize> = rep.rows.iter().filter_map(|r| r.iterations).collect();
     println!(
         "{} trainings + phi0 in {:.1} s on {workers} threads (phi0: {:.1} s, rms {:.2e} N; mean {:.1} iterations per run)",
@@ -193,7 +237,7 @@ fn reproduce(quick: bool, out: &std::path::Path, workers: usize, seed: u64) -> E
         rep.phi0_rms,
         iters.iter().sum::<usize>() as f64 / iters.len().max(1) as f64
     );
-    println!("{}", ivnn::study::summary_markdown(&spec, &rep.summaries));
+    println!("{}", ivnn::study::summary_markdown(spec, &rep.summaries));
     println!(
         "wrote {}/rows.csv, summary.md, parameter.svg, test_residual.svg, tracking.svg",
         out.display()
@@ -380,6 +424,43 @@ async fn shutdown_signal() {
         _ = ctrl_c => {},
         _ = term => {},
     }
+}
+
+fn reproduce_practical(
+    base: ivnn::study::StudySpec,
+    repetitions: &[usize],
+    out: &std::path::Path,
+    workers: usize,
+) -> ExitCode {
+    use ivnn::study::practical::{PracticalStudy, for_repetitions, table};
+    let mut studies = Vec::new();
+    for &p in repetitions {
+        let spec = for_repetitions(&base, p);
+        let dir = out.join(format!("P{p}"));
+        let rep = match reproduce_one(&spec, &dir, workers) {
+            Ok(r) => r,
+            Err(code) => return code,
+        };
+        println!(
+            "P = {p}: {} trainings + phi0 in {:.1} s on {workers} threads, wrote {}",
+            rep.rows.len(),
+            rep.seconds,
+            dir.display()
+        );
+        studies.push(PracticalStudy {
+            repetitions: p,
+            spec,
+            summaries: rep.summaries,
+        });
+    }
+    let md = table(&studies);
+    let path = out.join("practical.md");
+    if let Err(e) = std::fs::write(&path, &md) {
+        eprintln!("error: {}: {e}", path.display());
+        return ExitCode::FAILURE;
+    }
+    println!("{md}\nwrote {}", path.display());
+    ExitCode::SUCCESS
 }
 
 #[cfg(test)]

@@ -370,14 +370,16 @@ fn sample_job() -> Value {
 fn sample_study() -> Value {
     let row = json!({"sigma": 0.001, "realization": 0, "criterion": "iv", "job_id": null,
         "status": "queued", "w0_31": null, "parameter_distance": null,
-        "test_residual_norm": null, "tracking_error_norm": null, "iterations": null});
+        "test_residual_norm": null, "tracking_error_norm": null, "iterations": null,
+        "seconds": null});
     let summary = json!({"sigma": 0.001, "criterion": "iv", "metric": "w0_31", "n": 0,
         "mean": null, "std": null, "median": null});
     json!({
         "id": "study_1", "status": "queued", "progress": {"done": 0, "total": 2},
         "phi0_job_id": "job_1", "test_dataset_id": "ds_1",
         "created_at": "2025-01-02T03:04:05.678Z",
-        "spec": {"sigmas": [0.001], "realizations": 1, "criteria": ["iv"], "seed": 1,
+        "spec": {"sigmas": [0.001], "realizations": 1, "criteria": ["iv"], "start": "phi0",
+            "repetitions": 1, "seed": 1,
             "simulation": {"ts": 0.001, "seed": 0, "plant": {"m": 5, "c1": 1, "c2": 20, "alpha": 2.5},
                 "controller": {"num": [1], "den": [1, -0.5]},
                 "disturbance": {"num": [1], "den": [1], "sigma": 0},
@@ -534,6 +536,9 @@ fn check_response_checks_a_studys_rows_summary_and_spec() {
         ("/rows/0/iterations", json!(1.5)),
         ("/status", json!("done")),
         ("/spec/instruments/kind", json!("dataset_output_lags")),
+        ("/spec/criteria/0", json!("physics")),
+        ("/spec/start", json!("phi1")),
+        ("/rows/0/seconds", json!(-1.0)),
     ] {
         let mut b = study.clone();
         *b.pointer_mut(pointer).unwrap() = bad;
@@ -910,12 +915,13 @@ fn a_small_study_runs_to_its_rows_summary_and_figures() {
     let done = s.wait_study(&study_id, LIMIT);
     assert_eq!(done["status"], "succeeded", "{done}");
     assert_eq!(done["rows"].as_array().unwrap().len(), 4);
-    assert_eq!(done["summary"].as_array().unwrap().len(), 2 * 2 * 5);
+    assert_eq!(done["summary"].as_array().unwrap().len(), 2 * 2 * 6);
     for k in [
         "w0_31",
         "parameter_distance",
         "test_residual_norm",
         "iterations",
+        "seconds",
     ] {
         assert!(
             done["rows"][3][k].is_number(),

@@ -126,3 +126,95 @@ fn cancelling_a_study_cancels_its_jobs() {
             .all(|r| r["status"] == "cancelled")
     );
 }
+
+/// The practical study: no phi0 to start from, two repetitions per dataset, the estimators
+/// that need no phi0.
+fn practical_study() -> Value {
+    json!({
+        "sigmas": [0.005],
+        "realizations": 1,
+        "repetitions": 2,
+        "start": "random",
+        "criteria": ["ls", "ls_averaged", "iv_cross", "auto"],
+        "seed": 3,
+        "simulation": {"reference": short_reference()},
+        "optimizer": {"max_iterations": 12},
+        "phi0_optimizer": {"max_iterations": 100}
+    })
+}
+
+#[test]
+fn a_practical_study_over_http_trains_repetitions_from_scratch_as_in_process() {
+    let s = TestApp::new().workers(2).start();
+    for (body, field) in [
+        (json!({"criteria": ["iv_cross"]}), "/criteria/0"),
+        (json!({"criteria": ["ls", "ls_averaged"]}), "/criteria/1"),
+        (json!({"repetitions": 0}), "/repetitions"),
+        (json!({"repetitions": 65}), "/repetitions"),
+        (json!({"start": "phi1"}), "/start"),
+        (json!({"criteria": ["physics"]}), "/criteria/0"),
+    ] {
+        s.post("/v1/studies", &body)
+            .assert_problem(422, Some(field));
+    }
+    let resp = s.post("/v1/studies", &practical_study());
+    assert_eq!(resp.status, 202, "{}", resp.text());
+    let id = resp.id();
+    let v = s.wait_study(&id, STUDY_LIMIT);
+    assert_eq!(v["status"], "succeeded", "{v}");
+    assert_eq!(v["spec"]["start"], "random");
+    assert_eq!(v["spec"]["repetitions"], 2);
+    let rows = v["rows"].as_array().unwrap();
+    let names: Vec<&str> = rows
+        .iter()
+        .map(|r| r["criterion"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["ls", "ls_averaged", "iv_cross", "auto"]);
+    // Each run trained on both repetitions (its start is checked by study::tests).
+    for r in rows {
+        let job = s
+            .get(&format!("/v1/jobs/{}", r["job_id"].as_str().unwrap()))
+            .json();
+        let ds = s.get(&format!(
+            "/v1/datasets/{}",
+            job["dataset_id"].as_str().unwrap()
+        ));
+        assert_eq!(ds.json()["experiments"], 2, "{}", ds.text());
+        assert!(r["seconds"].as_f64().unwrap() > 0.0, "{r}");
+    }
+    let auto = s.get(&format!(
+        "/v1/jobs/{}/result",
+        rows[3]["job_id"].as_str().unwrap()
+    ));
+    let steps: Vec<String> = auto.json()["metrics"]["method"]["steps"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|st| st["step"].as_str().unwrap().to_string())
+        .collect();
+    assert_eq!(
+        steps.first().map(String::as_str),
+        Some("average"),
+        "{steps:?}"
+    );
+
+    // In-process, the same jobs through the same pipeline: the same numbers.
+    let spec: StudySpec = serde_json::from_value(practical_study()).unwrap();
+    let local = reproduce::run(&spec, 2, |_, _| {}).unwrap();
+    for (http, mine) in rows.iter().zip(&local.rows) {
+        assert_eq!(http["criterion"].as_str().unwrap(), mine.criterion.as_str());
+        assert_eq!(
+            http["test_residual_norm"].as_f64(),
+            mine.test_residual_norm,
+            "{http}"
+        );
+        assert_eq!(
+            http["tracking_error_norm"].as_f64(),
+            mine.tracking_error_norm
+        );
+        assert_eq!(
+            http["iterations"].as_u64().map(|i| i as usize),
+            mine.iterations
+        );
+    }
+}

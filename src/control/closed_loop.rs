@@ -71,6 +71,30 @@ pub struct LoopSignals {
     pub f: Vec<f64>,
 }
 
+impl LoopSignals {
+    /// Several runs one after the other (a dataset of experiments), with each run's sample
+    /// count; an empty list gives empty signals.
+    pub fn concat(runs: Vec<LoopSignals>) -> (LoopSignals, Vec<usize>) {
+        let lengths = runs.iter().map(|r| r.u.len()).collect();
+        let mut runs = runs.into_iter();
+        let mut all = runs.next().unwrap_or(LoopSignals {
+            r: vec![],
+            u: vec![],
+            y: vec![],
+            d: vec![],
+            f: vec![],
+        });
+        for mut run in runs {
+            all.r.append(&mut run.r);
+            all.u.append(&mut run.u);
+            all.y.append(&mut run.y);
+            all.d.append(&mut run.d);
+            all.f.append(&mut run.f);
+        }
+        (all, lengths)
+    }
+}
+
 /// Bound on |y| (m) past which a run counts as unstable.
 pub const RUNAWAY_LIMIT: f64 = 1e3;
 

@@ -243,6 +243,28 @@ impl SimulationSpec {
         cl.simulate(&r, feedforward, self.disturbance.sigma, self.seed)
             .map_err(|e| err("", e))
     }
+
+    /// `p` repetitions of the experiment without feedforward, each from rest with its own
+    /// noise (seeds by [`repetition_seed`]), concatenated; with each one's sample count.
+    pub fn run_repeated(&self, p: usize) -> Result<(LoopSignals, Vec<usize>), SimulationError> {
+        let cl = self.closed_loop()?;
+        let r = self.reference()?;
+        let runs = (0..p.max(1))
+            .map(|i| {
+                let seed = repetition_seed(self.seed, i);
+                cl.simulate(&r, None, self.disturbance.sigma, seed)
+                    .map_err(|e| err("", e))
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(LoopSignals::concat(runs))
+    }
+}
+
+/// The noise seed of repetition `i` (0-based) of an experiment with seed `seed`: the seed
+/// itself for the first, then steps of the golden-ratio constant, which keeps the streams
+/// of nearby seeds and repetitions apart.
+pub fn repetition_seed(seed: u64, i: usize) -> u64 {
+    seed.wrapping_add((i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15))
 }
 
 #[cfg(test)]

@@ -53,13 +53,7 @@ pub struct SimulationRequest {
 /// Most repetitions per simulation request.
 pub const MAX_REPETITIONS: usize = 1000;
 
-/// The noise seed of repetition `i` (0-based) of a simulation with seed `seed`: the seed
-/// itself for the first (so P = 1 is the plain simulation), then `seed + i * 0x9E3779B97F4A7C15`
-/// (the 64-bit golden-ratio increment, wrapping), which keeps the streams of nearby seeds
-/// and repetitions apart.
-pub fn repetition_seed(seed: u64, i: usize) -> u64 {
-    seed.wrapping_add((i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15))
-}
+pub use crate::control::simulation::repetition_seed;
 
 impl SimulationRequest {
     /// The spec with defaults filled in.
@@ -113,15 +107,7 @@ pub fn simulate(store: &dyn Store, req: &SimulationRequest) -> Result<NewDataset
             model: InlineModel::GivenInline,
         },
     });
-    let lengths: Vec<usize> = runs.iter().map(|r| r.u.len()).collect();
-    let mut signals = runs.remove(0);
-    for mut run in runs {
-        signals.r.append(&mut run.r);
-        signals.u.append(&mut run.u);
-        signals.y.append(&mut run.y);
-        signals.d.append(&mut run.d);
-        signals.f.append(&mut run.f);
-    }
+    let (signals, lengths) = LoopSignals::concat(runs);
     let mut ds = recorded(req.name.clone(), experiment.spec, record, signals);
     if repetitions > 1 {
         ds.experiment_samples = lengths;

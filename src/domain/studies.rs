@@ -8,11 +8,10 @@ use serde::Serialize;
 use super::simulations::recorded;
 use super::{DomainError, jobs::new_job, queued_jobs};
 use crate::nn::{InputTransform, Network};
-use crate::pipeline::spec::{InitSpec, JobResult, JobSpec, StudyRun};
+use crate::pipeline::spec::{JobResult, JobSpec};
 use crate::store::{JobStatus, NewBatch, NewDataset, NewStudy, Store, StudyRecord, new_id};
 use crate::study::figures::{Figure, draw};
-use crate::study::{PlannedRun, Row, StudySpec};
-use crate::train::CriterionKind;
+use crate::study::{Estimator, PlannedRun, Row, StudySpec};
 
 /// Most samples one study may simulate over all its datasets (it is written in one
 /// transaction, so it is held in memory at once: 1e7 samples x 4 columns = 320 MB).
@@ -45,9 +44,9 @@ pub fn plan_study<E: From<DomainError>>(
     };
     // The noiseless set is also the test set.
     let clean_id = new_id("ds");
-    let clean = dataset(&spec, 0.0, 0, format!("{id} noiseless"))?;
+    let clean = dataset(&spec, 0.0, 0, 1, format!("{id} noiseless"))?;
     batch.datasets.push((clean_id.clone(), clean));
-    let phi0_spec = phi0(&spec, &clean_id);
+    let phi0_spec = spec.phi0_job(&clean_id);
     let phi0 = new_id("job");
     batch
         .jobs
@@ -63,12 +62,15 @@ pub fn plan_study<E: From<DomainError>>(
                 let seed = spec.noise_seed(run.sigma_index, run.realization);
                 let name = format!("{id} sigma={} realization={}", run.sigma, run.realization);
                 let ds_id = new_id("ds");
-                run_datasets.push((ds_id.clone(), dataset(&spec, run.sigma, seed, name)?));
+                run_datasets.push((
+                    ds_id.clone(),
+                    dataset(&spec, run.sigma, seed, spec.repetitions, name)?,
+                ));
                 current = Some((key, ds_id.clone()));
                 ds_id
             }
         };
-        let job = study_run(&spec, run, &phi0_spec, &phi0, ds_id);
+        let job = spec.job_for(run, &phi0_spec, &phi0, ds_id);
         let record = new_job(&job, Some(phi0.clone()), Some(id.clone()))?;
         batch.jobs.push((new_id("job"), record));
     }
@@ -112,82 +114,37 @@ fn check_study(spec: &StudySpec, max_queue: usize) -> Result<usize, DomainError>
         ));
     }
     let datasets = spec.sigmas.len() * spec.realizations + 1;
-    if datasets.saturating_mul(n) > MAX_STUDY_SAMPLES {
+    let each = n.saturating_mul(spec.repetitions);
+    if datasets.saturating_mul(each) > MAX_STUDY_SAMPLES {
         return Err(DomainError::field(
             "/realizations",
             format!(
-                "the study simulates {datasets} datasets of {n} samples; at most {MAX_STUDY_SAMPLES} samples in all"
+                "the study simulates {datasets} datasets of {each} samples ({} repetitions); at most {MAX_STUDY_SAMPLES} samples in all",
+                spec.repetitions
             ),
         ));
     }
     Ok(jobs)
 }
 
-/// One dataset of the study: its experiment at noise level `sigma` (N) with noise `seed`.
+/// One dataset of the study: its experiment at noise level `sigma` (N) with noise `seed`,
+/// repeated `p` times (the noiseless test set is one experiment).
 fn dataset(
     spec: &StudySpec,
     sigma: f64,
     seed: u64,
+    p: usize,
     name: String,
 ) -> Result<NewDataset, DomainError> {
     let sim = spec.simulation_for(sigma, seed);
-    let signals = sim
-        .run(None)
+    let (signals, lengths) = sim
+        .run_repeated(p)
         .map_err(|e| DomainError::from(e).under("/simulation"))?;
-    Ok(recorded(Some(name), sim, None, signals))
-}
-
-/// phi0: LS on the noiseless dataset from the best of [`crate::pipeline::PHI0_RESTARTS`]
-/// seeds starting at the study's seed.
-fn phi0(spec: &StudySpec, clean_id: &str) -> JobSpec {
-    JobSpec {
-        criterion: CriterionKind::Ls,
-        dataset_id: clean_id.to_string(),
-        instruments: None,
-        lags: spec.model.lags,
-        hidden: spec.model.hidden.clone(),
-        input_transform: None,
-        init: InitSpec::Random {
-            seed: spec.init_seed(),
-            restarts: crate::pipeline::PHI0_RESTARTS,
-        },
-        optimizer: spec.phi0_optimizer,
-        test_dataset_id: None,
-        reference_model: None,
-        reference_job_id: None,
-        study_run: None,
-        init_job_id: None,
-        physics: None,
-        regularization: None,
-        preprocess: None,
+    let mut ds = recorded(Some(name), sim, None, signals);
+    if p > 1 {
+        ds.experiment_samples = lengths;
     }
-}
-
-/// One run: starts from phi0's model, judged on the noiseless set and against phi0.
-fn study_run(
-    spec: &StudySpec,
-    run: &PlannedRun,
-    phi0_spec: &JobSpec,
-    phi0: &str,
-    dataset_id: String,
-) -> JobSpec {
-    JobSpec {
-        criterion: run.criterion,
-        dataset_id,
-        instruments: (run.criterion == CriterionKind::Iv).then(|| spec.instruments.clone()),
-        init: InitSpec::Job {
-            job_id: phi0.to_string(),
-        },
-        optimizer: spec.optimizer,
-        test_dataset_id: Some(phi0_spec.dataset_id.clone()),
-        reference_job_id: Some(phi0.to_string()),
-        study_run: Some(StudyRun {
-            sigma: run.sigma,
-            sigma_index: run.sigma_index,
-            realization: run.realization,
-        }),
-        ..phi0_spec.clone()
-    }
+    Ok(ds)
 }
 
 /// Where a study stands, from its jobs.
@@ -255,7 +212,7 @@ pub fn study_state(store: &dyn Store, study: &StudyRecord) -> Result<StudyState,
                     sigma_index: run.sigma_index,
                     sigma: run.sigma,
                     realization: run.realization,
-                    criterion: js.criterion,
+                    criterion: Estimator::of(&js),
                 };
                 let status = job.status.as_str();
                 rows.push(Row::new(

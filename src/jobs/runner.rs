@@ -9,12 +9,10 @@ use std::time::{Duration, Instant};
 use crate::control::ClosedLoop;
 use crate::control::simulation::{SimulationError, SimulationSpec};
 use crate::nn::{ModelError, Network};
-use crate::pipeline::spec::{InitSpec, JobMetrics, JobResult, JobSpec};
-use crate::pipeline::{
-    Judges, PipelineError, TrainingData, best_restart, experiments, metrics, physics, train_from,
-};
+use crate::pipeline::fit::{self, Supervision};
+use crate::pipeline::spec::{JobMetrics, JobResult, JobSpec};
+use crate::pipeline::{Judges, PipelineError, TrainingData, metrics};
 use crate::store::{Columns, DatasetMeta, JobProgress, Store, StoreError};
-use crate::train::CriterionKind;
 use crate::train::{LmReport, LmState, Progress, Termination};
 use serde::{Deserialize, Serialize};
 
@@ -116,20 +114,7 @@ pub fn run(
 
 /// Builds the initial network of a job (`Job` inits read the earlier job's stored model).
 pub fn initial_network(store: &dyn Store, spec: &JobSpec, ts: f64) -> Result<Network, RunError> {
-    match &spec.init {
-        InitSpec::Random { seed, .. } | InitSpec::Physics { seed } => {
-            let mut net = Network::from_architecture(
-                ts,
-                spec.lags,
-                spec.input_transform.as_deref(),
-                &spec.hidden,
-            )?;
-            net.randomize(*seed);
-            Ok(net)
-        }
-        InitSpec::Weights { model } => Ok(Network::from_document(model)?),
-        InitSpec::Job { job_id } => stored_model(store, job_id),
-    }
+    fit::initial_network(spec, ts, |job_id| stored_model(store, job_id))
 }
 
 /// The network a succeeded job stored.
@@ -167,87 +152,28 @@ fn run_inner(
         instrument_y: other.as_ref().and_then(|c| c.get("y")),
         experiments: &meta.experiment_samples,
     };
-    let averaged = experiments::averaged_for(spec.criterion, spec.preprocess, &raw)?;
+    let averaged = fit::prepare(spec, &raw)?;
     let data = averaged.as_ref().map_or(raw, |a| a.data());
-    let mut net = initial_network(store, spec, meta.ts)?;
-    let mut steps = Vec::new();
-    if matches!(spec.init, InitSpec::Physics { .. }) {
-        (net, steps) = physics::physics_start(&net, spec.physics.as_ref(), &data)?;
-    }
-    let mut regularization = spec.regularization;
-    let mut repeated = None;
-    if let (CriterionKind::Auto, None, Some(avg)) = (spec.criterion, regularization, &averaged) {
-        let (reg, pre) = experiments::auto_repeated(&net, &raw, avg)?;
-        repeated = Some((avg.count, pre[1].cost));
-        regularization = Some(reg);
-        steps.splice(0..0, pre);
-    }
-    let resume = supervisor.start(&net, spec.optimizer.max_iterations);
-    let (net, resume) = restarted(spec, net, resume, &data)?;
-    let hook = |p: &Progress, st: &LmState| supervisor.after_iteration(p, st);
-    let (trained, rep) = if net.physics.is_some() {
-        physics::train_joint(
-            &net,
-            resume,
-            spec.criterion,
-            regularization,
-            &data,
-            &spec.optimizer,
-            hook,
-        )?
-    } else {
-        train_from(
-            &net,
-            resume,
-            spec.criterion,
-            spec.instruments.as_ref(),
-            &data,
-            &spec.optimizer,
-            hook,
-        )?
-    };
-    let seconds = supervisor.finish(&rep, spec.optimizer.max_iterations);
-    if let Some(stopped) = supervisor.stopped(&rep) {
+    let net = initial_network(store, spec, meta.ts)?;
+    let max_iterations = spec.optimizer.max_iterations;
+    supervisor.max_iterations = max_iterations;
+    let fitted = fit::fit(spec, net, &raw, averaged.as_ref(), supervisor)?;
+    let rep = &fitted.report;
+    let seconds = supervisor.finish(rep, max_iterations);
+    if let Some(stopped) = supervisor.stopped(rep) {
         return Ok(stopped);
     }
+    let trained = &fitted.trained;
     if !rep.cost_final.is_finite() || trained.params.iter().any(|v| !v.is_finite()) {
         return Err(RunError::Diverged);
     }
     let judging = Judging::load(store, spec, &meta, raw.r)?;
-    let mut metrics = judging.metrics(spec, &net, &trained, &rep, &data, seconds)?;
-    if net.physics.is_some() {
-        let has_r = data.r.is_some();
-        let kind = spec.criterion;
-        let mut method = physics::method(steps, kind, regularization, &rep, has_r);
-        if let (Some((p, sigma_d2)), Some(reg)) = (repeated, regularization) {
-            method.limitations = experiments::repeated_limitations(reg, p, sigma_d2);
-        }
-        metrics.method = Some(method);
-    }
+    let mut metrics = judging.metrics(spec, &fitted.start, trained, rep, &data, seconds)?;
+    metrics.method = fitted.method;
     Ok(RunOutcome::Succeeded(Box::new(JobResult {
-        model: trained.to_document(),
+        model: fitted.trained.to_document(),
         metrics,
     })))
-}
-
-/// A random init with restarts, not resumed from a checkpoint: the best seed's network and
-/// its short run's state (`pipeline::best_restart`); otherwise `net` and `resume` as given.
-fn restarted(
-    spec: &JobSpec,
-    net: Network,
-    resume: Option<LmState>,
-    data: &TrainingData,
-) -> Result<(Network, Option<LmState>), RunError> {
-    if let (None, InitSpec::Random { seed, restarts }) = (&resume, &spec.init)
-        && *restarts > 1
-    {
-        let ins = spec.instruments.as_ref();
-        let (kind, opts) = (spec.criterion, &spec.optimizer);
-        if let Some((best, st)) = best_restart(&net, *seed, *restarts, kind, ins, data, opts)? {
-            return Ok((best, Some(st)));
-        }
-    }
-    Ok((net, resume))
 }
 
 /// The optimizer's hook for one run: counts iterations, reports progress at most every
@@ -269,6 +195,8 @@ struct Supervisor<'a> {
     started: Instant,
     /// The job was taken away (a write was fenced): the run stops and writes nothing more.
     fenced: bool,
+    /// The job's iteration budget, for the first progress report.
+    max_iterations: usize,
 }
 
 impl<'a> Supervisor<'a> {
@@ -293,58 +221,7 @@ impl<'a> Supervisor<'a> {
             seconds_before: 0.0,
             started: Instant::now(),
             fenced: false,
-        }
-    }
-
-    /// Starts the clock and reports where training starts; returns the saved state to
-    /// resume from, when there is one that fits `net`.
-    fn start(&mut self, net: &Network, max_iterations: usize) -> Option<LmState> {
-        let resume = self
-            .resume
-            .take()
-            .and_then(|bytes| fitting_checkpoint(&bytes, net));
-        self.seconds_before = resume.as_ref().map_or(0.0, |c| c.seconds);
-        self.started = Instant::now();
-        self.last_report = Instant::now() - self.report_every;
-        self.last_save = Instant::now();
-        (self.report)(JobProgress {
-            iteration: resume.as_ref().map_or(0, |c| c.lm.iterations),
-            max_iterations,
-            cost: resume.as_ref().map(|c| c.lm.cost),
-        });
-        resume.map(|c| c.lm)
-    }
-
-    /// The hook: called after every iteration with the optimizer's state.
-    fn after_iteration(&mut self, p: &Progress, st: &LmState) -> ControlFlow<()> {
-        crate::telemetry::METRICS
-            .lm_iterations
-            .fetch_add(1, Ordering::Relaxed);
-        if self.last_report.elapsed() >= self.report_every {
-            self.last_report = Instant::now();
-            let progress = JobProgress {
-                iteration: p.iteration,
-                max_iterations: p.max_iterations,
-                cost: Some(p.cost),
-            };
-            if !(self.report)(progress) {
-                self.fenced = true;
-                return ControlFlow::Break(());
-            }
-        }
-        let stopping = self.shutdown.load(Ordering::Relaxed);
-        // Saved periodically, and when shutdown stops the run here (it resumes exactly).
-        if (stopping || self.last_save.elapsed() >= self.save_every) && st.termination.is_none() {
-            self.last_save = Instant::now();
-            if !self.save_checkpoint(st) {
-                self.fenced = true;
-                return ControlFlow::Break(());
-            }
-        }
-        if self.cancel.load(Ordering::Relaxed) || stopping {
-            ControlFlow::Break(())
-        } else {
-            ControlFlow::Continue(())
+            max_iterations: 0,
         }
     }
 
@@ -387,6 +264,60 @@ impl<'a> Supervisor<'a> {
             Some(RunOutcome::Interrupted)
         } else {
             Some(RunOutcome::Cancelled)
+        }
+    }
+}
+
+impl Supervision for Supervisor<'_> {
+    /// Starts the clock and reports where training starts; returns the saved state to
+    /// resume from, when there is one that fits `net`.
+    fn start(&mut self, net: &Network) -> Option<LmState> {
+        let resume = self
+            .resume
+            .take()
+            .and_then(|bytes| fitting_checkpoint(&bytes, net));
+        self.seconds_before = resume.as_ref().map_or(0.0, |c| c.seconds);
+        self.started = Instant::now();
+        self.last_report = Instant::now() - self.report_every;
+        self.last_save = Instant::now();
+        (self.report)(JobProgress {
+            iteration: resume.as_ref().map_or(0, |c| c.lm.iterations),
+            max_iterations: self.max_iterations,
+            cost: resume.as_ref().map(|c| c.lm.cost),
+        });
+        resume.map(|c| c.lm)
+    }
+
+    /// The hook: called after every iteration with the optimizer's state.
+    fn after_iteration(&mut self, p: &Progress, st: &LmState) -> ControlFlow<()> {
+        crate::telemetry::METRICS
+            .lm_iterations
+            .fetch_add(1, Ordering::Relaxed);
+        if self.last_report.elapsed() >= self.report_every {
+            self.last_report = Instant::now();
+            let progress = JobProgress {
+                iteration: p.iteration,
+                max_iterations: p.max_iterations,
+                cost: Some(p.cost),
+            };
+            if !(self.report)(progress) {
+                self.fenced = true;
+                return ControlFlow::Break(());
+            }
+        }
+        let stopping = self.shutdown.load(Ordering::Relaxed);
+        // Saved periodically, and when shutdown stops the run here (it resumes exactly).
+        if (stopping || self.last_save.elapsed() >= self.save_every) && st.termination.is_none() {
+            self.last_save = Instant::now();
+            if !self.save_checkpoint(st) {
+                self.fenced = true;
+                return ControlFlow::Break(());
+            }
+        }
+        if self.cancel.load(Ordering::Relaxed) || stopping {
+            ControlFlow::Break(())
+        } else {
+            ControlFlow::Continue(())
         }
     }
 }

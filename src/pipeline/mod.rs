@@ -3,6 +3,7 @@
 //! training job it runs from.
 
 pub mod experiments;
+pub mod fit;
 pub mod physics;
 pub mod spec;
 
@@ -57,7 +58,18 @@ pub struct TrainingData<'a> {
     pub experiments: &'a [usize],
 }
 
-impl TrainingData<'_> {
+impl<'a> TrainingData<'a> {
+    /// One experiment's signals: u (N), y (m) and, when recorded, r (m).
+    pub fn single(u: &'a [f64], y: &'a [f64], r: Option<&'a [f64]>) -> Self {
+        Self {
+            u,
+            y,
+            r,
+            instrument_y: None,
+            experiments: &[],
+        }
+    }
+
     /// The experiments' sample ranges of the concatenated signals (one for one experiment).
     pub fn ranges(&self) -> Vec<std::ops::Range<usize>> {
         experiment_ranges(self.u.len(), self.experiments)

@@ -10,8 +10,7 @@ use plotters::coord::ranged1d::Ranged;
 use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 
-use super::{Row, StudySpec};
-use crate::train::CriterionKind;
+use super::{Estimator, Row, StudySpec};
 
 /// Which figure.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -72,23 +71,26 @@ pub struct FigureError(#[from] DrawingAreaErrorKind<std::io::Error>);
 /// log, `Y`).
 type Chart<'a, 'b, Y> = ChartContext<'a, SVGBackend<'b>, Cartesian2d<RangedCoordf64, Y>>;
 
-fn style(c: CriterionKind) -> (RGBColor, &'static str) {
+fn style(c: Estimator) -> (RGBColor, &'static str) {
     match c {
-        CriterionKind::Ls => (RGBColor(214, 39, 40), "LS"),
-        CriterionKind::Iv => (RGBColor(31, 119, 180), "IV"),
-        CriterionKind::Auto => (RGBColor(44, 160, 44), "auto"),
+        Estimator::Ls => (RGBColor(214, 39, 40), "LS"),
+        Estimator::Iv => (RGBColor(31, 119, 180), "IV"),
+        Estimator::LsAveraged => (RGBColor(255, 127, 14), "LS averaged"),
+        Estimator::IvCross => (RGBColor(148, 103, 189), "cross IV"),
+        Estimator::Auto => (RGBColor(44, 160, 44), "auto"),
     }
 }
 
-/// A criterion's marker at `at` (data or pixel coordinates): LS triangles, IV circles.
+/// An estimator's marker at `at` (data or pixel coordinates): the LS kinds triangles, the
+/// others circles.
 fn marker<DB: DrawingBackend, C: Clone + 'static>(
-    c: CriterionKind,
+    c: Estimator,
     at: C,
 ) -> DynElement<'static, DB, C> {
     let stroke = style(c).0.stroke_width(1);
     match c {
-        CriterionKind::Ls => TriangleMarker::new(at, 5, stroke).into_dyn(),
-        CriterionKind::Iv | CriterionKind::Auto => Circle::new(at, 4, stroke).into_dyn(),
+        Estimator::Ls | Estimator::LsAveraged => TriangleMarker::new(at, 5, stroke).into_dyn(),
+        _ => Circle::new(at, 4, stroke).into_dyn(),
     }
 }
 
@@ -171,7 +173,7 @@ pub fn draw(
     rows: &[Row],
     phi0: Option<f64>,
 ) -> Result<String, FigureError> {
-    let points: Vec<(f64, f64, CriterionKind)> = rows
+    let points: Vec<(f64, f64, Estimator)> = rows
         .iter()
         .filter_map(|r| {
             fig.value(r)
@@ -214,7 +216,7 @@ pub fn draw(
 struct Drawing<'s> {
     fig: Figure,
     spec: &'s StudySpec,
-    points: &'s [(f64, f64, CriterionKind)],
+    points: &'s [(f64, f64, Estimator)],
     refs: &'s [Reference],
     x: Range<f64>,
 }
@@ -319,8 +321,8 @@ fn y_span(values: impl Iterator<Item = f64>) -> (f64, f64) {
 /// One criterion's points (one marker per realization) and its mean per noise level.
 fn draw_criterion<'a, 'b: 'a, Y: Ranged<ValueType = f64>>(
     chart: &mut Chart<'a, 'b, Y>,
-    c: CriterionKind,
-    points: &[(f64, f64, CriterionKind)],
+    c: Estimator,
+    points: &[(f64, f64, Estimator)],
     sigmas: &[f64],
 ) -> Result<(), FigureError> {
     let (color, label) = style(c);
@@ -372,6 +374,7 @@ mod tests {
                 test_residual_norm: None,
                 tracking_error_norm: None,
                 iterations: Some(3),
+                seconds: None,
             })
             .collect();
         let svg = draw(Figure::Parameter, &spec, &rows, Some(0.5)).unwrap();
@@ -385,7 +388,7 @@ mod tests {
         assert!(!svg.contains("no feedforward"), "W0(3,1) has no such line");
     }
 
-    fn rows_with(spec: &StudySpec, value: impl Fn(CriterionKind, f64) -> f64) -> Vec<Row> {
+    fn rows_with(spec: &StudySpec, value: impl Fn(Estimator, f64) -> f64) -> Vec<Row> {
         spec.runs()
             .iter()
             .map(|run| Row {
@@ -399,6 +402,7 @@ mod tests {
                 test_residual_norm: Some(value(run.criterion, run.sigma)),
                 tracking_error_norm: Some(value(run.criterion, run.sigma)),
                 iterations: Some(3),
+                seconds: None,
             })
             .collect()
     }
@@ -421,7 +425,7 @@ mod tests {
         };
         // LS grows with sigma, IV stays four decades below: a log axis.
         let rows = rows_with(&spec, |c, s| match c {
-            CriterionKind::Ls => 1e-2 + s,
+            Estimator::Ls => 1e-2 + s,
             _ => 1e-6 * (1.0 + s),
         });
         let svg = draw(Figure::TestResidual, &spec, &rows, Some(2e-6)).unwrap();
@@ -445,13 +449,12 @@ mod tests {
         assert_eq!(refs.len(), 1);
         assert!(refs[0].value > 1e-2, "{refs:?}");
         // Values within a factor 30: linear.
-        let rows = rows_with(&spec, |c, s| {
-            if c == CriterionKind::Ls {
-                2.0 + s
-            } else {
-                1.0 + s
-            }
-        });
+        let rows = rows_with(
+            &spec,
+            |c, s| {
+                if c == Estimator::Ls { 2.0 + s } else { 1.0 + s }
+            },
+        );
         let svg = draw(Figure::Parameter, &spec, &rows, None).unwrap();
         assert!(svg.starts_with("<svg"));
     }

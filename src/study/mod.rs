@@ -3,13 +3,97 @@
 //! Shared by `POST /v1/studies` (runs as jobs on the pool) and `ivnn reproduce` (in-process).
 
 pub mod figures;
+pub mod practical;
 pub mod reproduce;
 
 use serde::{Deserialize, Serialize};
 
-use crate::pipeline::spec::InstrumentSpec;
-use crate::train::CriterionKind;
-use crate::train::LmOptions;
+use crate::pipeline::spec::{InitSpec, InstrumentSpec, JobSpec, Preprocess, StudyRun};
+use crate::train::{CriterionKind, InstrumentKind, LmOptions};
+
+/// What a study run trains: a criterion and the recipe around it (docs/estimators.md).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Estimator {
+    /// LS on the raw experiments (the paper's LS).
+    Ls,
+    /// IV with the study's instruments (the paper's IV).
+    Iv,
+    /// LS on the average of the repetitions (`preprocess: average`).
+    LsAveraged,
+    /// IV with instruments from the other experiments (`cross_experiment`).
+    IvCross,
+    /// The service's recipe (`criterion: auto`, a physics-guided model).
+    Auto,
+}
+
+impl Estimator {
+    /// Every estimator, in table order.
+    pub const ALL: [Estimator; 5] = [
+        Estimator::Ls,
+        Estimator::Iv,
+        Estimator::LsAveraged,
+        Estimator::IvCross,
+        Estimator::Auto,
+    ];
+
+    /// Its name in requests, rows and tables.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Estimator::Ls => "ls",
+            Estimator::Iv => "iv",
+            Estimator::LsAveraged => "ls_averaged",
+            Estimator::IvCross => "iv_cross",
+            Estimator::Auto => "auto",
+        }
+    }
+
+    /// The job criterion it trains with.
+    pub fn criterion(self) -> CriterionKind {
+        match self {
+            Estimator::Ls | Estimator::LsAveraged => CriterionKind::Ls,
+            Estimator::Iv | Estimator::IvCross => CriterionKind::Iv,
+            Estimator::Auto => CriterionKind::Auto,
+        }
+    }
+
+    /// The estimator a study job runs, read back from its spec.
+    pub fn of(job: &JobSpec) -> Self {
+        let cross = job
+            .instruments
+            .as_ref()
+            .is_some_and(|i| i.kind == InstrumentKind::CrossExperiment);
+        match job.criterion {
+            CriterionKind::Ls if job.preprocess == Some(Preprocess::Average) => {
+                Estimator::LsAveraged
+            }
+            CriterionKind::Ls => Estimator::Ls,
+            CriterionKind::Iv if cross => Estimator::IvCross,
+            CriterionKind::Iv => Estimator::Iv,
+            CriterionKind::Auto => Estimator::Auto,
+        }
+    }
+
+    /// Whether it needs at least two repetitions of the experiment.
+    pub fn needs_repetitions(self) -> bool {
+        matches!(self, Estimator::LsAveraged | Estimator::IvCross)
+    }
+}
+
+/// Where every run of a study starts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StudyStart {
+    /// At the noiseless fit phi0 (the paper's setup: consistency near the truth).
+    #[default]
+    Phi0,
+    /// From the study's seeded random init, as a user without noiseless data starts.
+    /// (`auto` always starts from its physics start on the study's seed.)
+    Random,
+}
+
+/// Most repetitions of the experiment per study dataset.
+pub const MAX_STUDY_REPETITIONS: usize = 64;
 
 /// Network architecture of a study.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -47,8 +131,13 @@ pub struct StudySpec {
     pub sigmas: Vec<f64>,
     /// Noise realizations per level.
     pub realizations: usize,
-    /// Criteria to compare.
-    pub criteria: Vec<CriterionKind>,
+    /// Estimators to compare.
+    pub criteria: Vec<Estimator>,
+    /// Where each run starts.
+    pub start: StudyStart,
+    /// Repetitions of the experiment (same reference, independent noise) in each
+    /// realization's dataset.
+    pub repetitions: usize,
     /// Seed all other seeds derive from.
     pub seed: u64,
     /// The experiment (its `disturbance.sigma` and `seed` are set per run).
@@ -73,7 +162,9 @@ impl Default for StudySpec {
         Self {
             sigmas: paper_sigmas(),
             realizations: 20,
-            criteria: vec![CriterionKind::Ls, CriterionKind::Iv],
+            criteria: vec![Estimator::Ls, Estimator::Iv],
+            start: StudyStart::Phi0,
+            repetitions: 1,
             seed: 1,
             simulation: Default::default(),
             model: StudyModel::default(),
@@ -102,8 +193,8 @@ pub struct PlannedRun {
     pub sigma: f64,
     /// Realization number, 0-based.
     pub realization: usize,
-    /// Criterion.
-    pub criterion: CriterionKind,
+    /// Estimator.
+    pub criterion: Estimator,
 }
 
 /// SplitMix64: decorrelates derived seeds.
@@ -137,14 +228,21 @@ impl StudySpec {
         if self.criteria.is_empty() {
             return bad("/criteria", "needs at least one criterion".into());
         }
-        if let Some(i) = self
-            .criteria
-            .iter()
-            .position(|c| *c == crate::train::CriterionKind::Auto)
+        if !(1..=MAX_STUDY_REPETITIONS).contains(&self.repetitions) {
+            return bad(
+                "/repetitions",
+                format!("must be 1 ..= {MAX_STUDY_REPETITIONS}"),
+            );
+        }
+        if let Some(i) = self.criteria.iter().position(|c| c.needs_repetitions())
+            && self.repetitions < 2
         {
             return bad(
                 &format!("/criteria/{i}"),
-                "studies compare \"ls\" and \"iv\" from phi0; \"auto\" is a job criterion".into(),
+                format!(
+                    "{} needs repetitions of the experiment: set repetitions >= 2",
+                    self.criteria[i].as_str()
+                ),
             );
         }
         let runs = self.sigmas.len() * self.realizations * self.criteria.len();
@@ -209,6 +307,77 @@ impl StudySpec {
         s.seed = seed;
         s
     }
+
+    /// phi0's job: LS on the noiseless dataset `clean_id` from the best of
+    /// [`crate::pipeline::PHI0_RESTARTS`] seeds starting at the study's seed.
+    pub fn phi0_job(&self, clean_id: &str) -> JobSpec {
+        JobSpec {
+            criterion: CriterionKind::Ls,
+            dataset_id: clean_id.to_string(),
+            instruments: None,
+            lags: self.model.lags,
+            hidden: self.model.hidden.clone(),
+            input_transform: None,
+            init: InitSpec::Random {
+                seed: self.init_seed(),
+                restarts: crate::pipeline::PHI0_RESTARTS,
+            },
+            optimizer: self.phi0_optimizer,
+            test_dataset_id: None,
+            reference_model: None,
+            reference_job_id: None,
+            study_run: None,
+            init_job_id: None,
+            physics: None,
+            regularization: None,
+            preprocess: None,
+        }
+    }
+
+    /// The job of one run: its estimator's criterion and recipe on `dataset_id`, started
+    /// where the study says (`phi0` is the phi0 job's start, the model of `phi0_job_id`),
+    /// judged on `test_dataset_id` and against phi0.
+    pub fn job_for(
+        &self,
+        run: &PlannedRun,
+        phi0: &JobSpec,
+        phi0_job_id: &str,
+        dataset_id: String,
+    ) -> JobSpec {
+        let seed = self.init_seed();
+        let init = match (self.start, run.criterion) {
+            // auto trains a physics-guided model: it starts from its own physics start.
+            (_, Estimator::Auto) => InitSpec::Physics { seed },
+            (StudyStart::Random, _) => InitSpec::Random { seed, restarts: 1 },
+            (StudyStart::Phi0, _) => InitSpec::Job {
+                job_id: phi0_job_id.to_string(),
+            },
+        };
+        let instruments = match run.criterion {
+            Estimator::Iv => Some(self.instruments.clone()),
+            Estimator::IvCross => Some(InstrumentSpec {
+                kind: InstrumentKind::CrossExperiment,
+                ..InstrumentSpec::default()
+            }),
+            _ => None,
+        };
+        JobSpec {
+            criterion: run.criterion.criterion(),
+            dataset_id,
+            instruments,
+            init,
+            optimizer: self.optimizer,
+            test_dataset_id: Some(phi0.dataset_id.clone()),
+            reference_job_id: Some(phi0_job_id.to_string()),
+            study_run: Some(StudyRun {
+                sigma: run.sigma,
+                sigma_index: run.sigma_index,
+                realization: run.realization,
+            }),
+            preprocess: (run.criterion == Estimator::LsAveraged).then_some(Preprocess::Average),
+            ..phi0.clone()
+        }
+    }
 }
 
 /// One run's outcome, as the study table and figures show it.
@@ -218,8 +387,8 @@ pub struct Row {
     pub sigma: f64,
     /// Realization, 0-based.
     pub realization: usize,
-    /// Criterion.
-    pub criterion: CriterionKind,
+    /// Estimator.
+    pub criterion: Estimator,
     /// The job that ran it (None in-process).
     pub job_id: Option<String>,
     /// Job status.
@@ -234,6 +403,9 @@ pub struct Row {
     pub tracking_error_norm: Option<f64>,
     /// LM iterations.
     pub iterations: Option<usize>,
+    /// Training time, s.
+    #[serde(default)]
+    pub seconds: Option<f64>,
 }
 
 impl Row {
@@ -255,6 +427,7 @@ impl Row {
             test_residual_norm: m.and_then(|m| m.test_residual_norm),
             tracking_error_norm: m.and_then(|m| m.tracking_error_norm),
             iterations: m.map(|m| m.iterations),
+            seconds: m.map(|m| m.training_seconds),
         }
     }
 }
@@ -264,8 +437,8 @@ impl Row {
 pub struct Summary {
     /// Noise level, N.
     pub sigma: f64,
-    /// Criterion.
-    pub criterion: CriterionKind,
+    /// Estimator.
+    pub criterion: Estimator,
     /// Metric name (a Row field).
     pub metric: String,
     /// Runs with a value.
@@ -282,12 +455,13 @@ pub struct Summary {
 pub type MetricReader = fn(&Row) -> Option<f64>;
 
 /// The metrics summarized, with how to read each from a row.
-pub const METRICS: [(&str, MetricReader); 5] = [
+pub const METRICS: [(&str, MetricReader); 6] = [
     ("w0_31", |r| r.w0_31),
     ("parameter_distance", |r| r.parameter_distance),
     ("test_residual_norm", |r| r.test_residual_norm),
     ("tracking_error_norm", |r| r.tracking_error_norm),
     ("iterations", |r| r.iterations.map(|i| i as f64)),
+    ("seconds", |r| r.seconds),
 ];
 
 /// Per (sigma, criterion, metric) statistics over the rows that have a value.
@@ -342,6 +516,7 @@ pub fn rows_csv(rows: &[Row]) -> String {
         "test_residual_norm",
         "tracking_error_norm",
         "iterations",
+        "seconds",
     ])
     .expect("in-memory write");
     let f = |v: Option<f64>| v.map(|x| format!("{x:e}")).unwrap_or_default();
@@ -356,6 +531,7 @@ pub fn rows_csv(rows: &[Row]) -> String {
             f(r.test_residual_norm),
             f(r.tracking_error_norm),
             r.iterations.map(|i| i.to_string()).unwrap_or_default(),
+            f(r.seconds),
         ])
         .expect("in-memory write");
     }
@@ -366,7 +542,7 @@ pub fn rows_csv(rows: &[Row]) -> String {
 /// metric.
 pub fn summary_markdown(spec: &StudySpec, summaries: &[Summary]) -> String {
     let mut s = String::from(
-        "| sigma [N] | criterion | n | W0(3,1) | ‖φ−φ0‖ | test residual [N] | tracking error [m] | iterations |\n| --- | --- | --- | --- | --- | --- | --- | --- |\n",
+        "| sigma [N] | criterion | n | W0(3,1) | ‖φ−φ0‖ | test residual [N] | tracking error [m] | iterations | seconds |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- |\n",
     );
     let cell = |m: &Summary| match (m.mean, m.std) {
         (Some(a), Some(b)) => format!("{a:.4e} ± {b:.1e}"),
@@ -382,8 +558,9 @@ pub fn summary_markdown(spec: &StudySpec, summaries: &[Summary]) -> String {
                     .expect("summary exists")
             };
             let it = get("iterations");
+            let secs = get("seconds");
             s.push_str(&format!(
-                "| {sigma} | {} | {} | {} | {} | {} | {} | {} |\n",
+                "| {sigma} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
                 c.as_str(),
                 get("w0_31").n,
                 cell(get("w0_31")),
@@ -391,6 +568,7 @@ pub fn summary_markdown(spec: &StudySpec, summaries: &[Summary]) -> String {
                 cell(get("test_residual_norm")),
                 cell(get("tracking_error_norm")),
                 it.mean.map_or("–".into(), |m| format!("{m:.0}")),
+                secs.mean.map_or("–".into(), |m| format!("{m:.2}")),
             ));
         }
     }
@@ -417,11 +595,47 @@ mod tests {
     }
 
     #[test]
+    fn each_estimator_becomes_its_job_and_reads_back_from_it() {
+        let mut spec = StudySpec {
+            criteria: Estimator::ALL.to_vec(),
+            repetitions: 2,
+            sigmas: vec![0.005],
+            realizations: 1,
+            ..Default::default()
+        };
+        assert!(spec.validate().is_ok());
+        let phi0 = spec.phi0_job("ds_clean");
+        for start in [StudyStart::Phi0, StudyStart::Random] {
+            spec.start = start;
+            for run in spec.runs() {
+                let job = spec.job_for(&run, &phi0, "job_phi0", "ds_run".into());
+                assert_eq!(Estimator::of(&job), run.criterion);
+                assert_eq!(job.criterion, run.criterion.criterion());
+                assert_eq!(job.test_dataset_id.as_deref(), Some("ds_clean"));
+                assert_eq!(job.reference_job_id.as_deref(), Some("job_phi0"));
+                let want = match (start, run.criterion) {
+                    (_, Estimator::Auto) => InitSpec::Physics { seed: 1 },
+                    (StudyStart::Random, _) => InitSpec::Random {
+                        seed: 1,
+                        restarts: 1,
+                    },
+                    (StudyStart::Phi0, _) => InitSpec::Job {
+                        job_id: "job_phi0".into(),
+                    },
+                };
+                assert_eq!(job.init, want, "{run:?}");
+            }
+        }
+        spec.repetitions = 0;
+        assert_eq!(spec.validate().unwrap_err().0, "/repetitions");
+    }
+
+    #[test]
     fn summary_statistics_are_right() {
         let spec = StudySpec {
             sigmas: vec![0.1],
             realizations: 4,
-            criteria: vec![CriterionKind::Ls],
+            criteria: vec![Estimator::Ls],
             ..Default::default()
         };
         let rows: Vec<Row> = [1.0, 2.0, 4.0, 9.0]
@@ -430,7 +644,7 @@ mod tests {
             .map(|(i, &v)| Row {
                 sigma: 0.1,
                 realization: i,
-                criterion: CriterionKind::Ls,
+                criterion: Estimator::Ls,
                 job_id: None,
                 status: "succeeded".into(),
                 w0_31: Some(v),
@@ -438,6 +652,7 @@ mod tests {
                 test_residual_norm: None,
                 tracking_error_norm: None,
                 iterations: Some(10),
+                seconds: Some(0.5),
             })
             .collect();
         let s = summarize(&spec, &rows);

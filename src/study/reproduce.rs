@@ -1,7 +1,6 @@
 //! `ivnn reproduce`: the study in-process, without a server, on a pool of `workers`
 //! threads; writes rows (CSV), summaries (Markdown) and the figures (SVG).
 
-use std::ops::ControlFlow;
 use std::path::Path;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
@@ -10,13 +9,11 @@ use rayon::prelude::*;
 
 use super::figures::{Figure, FigureError, draw};
 use super::{PlannedRun, Row, StudySpec, Summary, summarize};
-use crate::control::LoopSignals;
 use crate::control::simulation::SimulationError;
 use crate::nn::{ModelError, Network};
-use crate::pipeline::{
-    Judges, PHI0_RESTARTS, PipelineError, TrainingData, best_restart, metrics, train, train_from,
-};
-use crate::train::{CriterionKind, LmReport, LmState, Progress};
+use crate::pipeline::fit::{self, Unsupervised};
+use crate::pipeline::spec::JobSpec;
+use crate::pipeline::{Judges, PipelineError, TrainingData, metrics};
 
 /// What a reproduction produced.
 pub struct Reproduction {
@@ -72,6 +69,8 @@ pub enum ReproduceError {
 }
 
 /// Runs the study. `progress(done, total)` is called after each training (phi0 included).
+/// Every run is the job the study would queue on a server, trained by the same
+/// [`fit::fit`] the workers call.
 pub fn run(
     spec: &StudySpec,
     workers: usize,
@@ -85,9 +84,14 @@ pub fn run(
     let clean = clean_spec.run(None)?;
     let runs = spec.runs();
     let total = runs.len() + 1;
-    let (phi0, rep0) = fit_phi0(spec, &clean, clean_spec.ts)?;
+    let phi0_job = spec.phi0_job(PHI0);
+    let data = TrainingData::single(&clean.u, &clean.y, Some(&clean.r));
+    let none = |_: &str| -> Result<Network, ReproduceError> { unreachable_init() };
+    let start = fit::initial_network(&phi0_job, clean_spec.ts, none)?;
+    let phi0_fit = fit::fit(&phi0_job, start, &data, None, &mut Unsupervised)?;
+    let phi0 = phi0_fit.trained;
     let phi0_seconds = started.elapsed().as_secs_f64();
-    let phi0_rms = (rep0.cost_final / (clean.u.len() - spec.model.lags) as f64).sqrt();
+    let phi0_rms = (phi0_fit.report.cost_final / (clean.u.len() - spec.model.lags) as f64).sqrt();
     progress(1, total);
     let done = AtomicUsize::new(1);
     let pool = rayon::ThreadPoolBuilder::new()
@@ -102,7 +106,7 @@ pub fn run(
     let rows: Vec<Result<Row, ReproduceError>> = pool.install(|| {
         runs.par_iter()
             .map(|run| {
-                let row = train_run(spec, run, &phi0, &judges)?;
+                let row = train_run(spec, run, &phi0_job, &phi0, &judges)?;
                 progress(done.fetch_add(1, Ordering::Relaxed) + 1, total);
                 Ok(row)
             })
@@ -120,68 +124,44 @@ pub fn run(
     })
 }
 
-/// phi0: LS on the noiseless data from a seeded random init.
-fn fit_phi0(
-    spec: &StudySpec,
-    clean: &LoopSignals,
-    ts: f64,
-) -> Result<(Network, LmReport), ReproduceError> {
-    let mut start = Network::from_architecture(ts, spec.model.lags, None, &spec.model.hidden)?;
-    let data = TrainingData {
-        u: &clean.u,
-        y: &clean.y,
-        r: Some(&clean.r),
-        instrument_y: None,
-        experiments: &[],
-    };
-    let optimizer = &spec.phi0_optimizer;
-    let (seed, ls) = (spec.init_seed(), CriterionKind::Ls);
-    let best = best_restart(&start, seed, PHI0_RESTARTS, ls, None, &data, optimizer)?;
-    let resume = best.map(|(net, st)| {
-        start = net;
-        st
-    });
-    if resume.is_none() {
-        start.randomize(seed);
-    }
-    let continue_ = |_: &Progress, _: &LmState| ControlFlow::Continue(());
-    Ok(train_from(
-        &start, resume, ls, None, &data, optimizer, continue_,
-    )?)
+/// The name phi0's job and dataset go by in-process (no store, no ids).
+const PHI0: &str = "phi0";
+
+/// phi0's job starts from a seeded init; no run of a study reads a stored job but phi0.
+fn unreachable_init() -> Result<Network, ReproduceError> {
+    Err(ReproduceError::Spec {
+        field: "/init".into(),
+        reason: "an in-process study resolves no earlier job".into(),
+    })
 }
 
-/// One run of the grid: its noisy realization, trained from phi0 and judged.
+/// One run of the grid: its noisy realization (`repetitions` experiments), the study's job
+/// for it trained from phi0 or its own start, and judged.
 fn train_run(
     spec: &StudySpec,
     run: &PlannedRun,
+    phi0_job: &JobSpec,
     phi0: &Network,
     judges: &Judges,
 ) -> Result<Row, ReproduceError> {
     let sim = spec.simulation_for(run.sigma, spec.noise_seed(run.sigma_index, run.realization));
-    let sig = sim.run(None)?;
-    let data = TrainingData {
-        u: &sig.u,
-        y: &sig.y,
-        r: Some(&sig.r),
-        instrument_y: None,
-        experiments: &[],
+    let (sig, lengths) = sim.run_repeated(spec.repetitions)?;
+    let experiments: &[usize] = if lengths.len() > 1 { &lengths } else { &[] };
+    let raw = TrainingData {
+        experiments,
+        ..TrainingData::single(&sig.u, &sig.y, Some(&sig.r))
     };
+    let job = spec.job_for(run, phi0_job, PHI0, String::new());
+    let start = fit::initial_network(&job, sim.ts, |_| Ok::<_, ReproduceError>(phi0.clone()))?;
+    let averaged = fit::prepare(&job, &raw)?;
+    let data = averaged.as_ref().map_or(raw, |a| a.data());
     let t = Instant::now();
-    let ins = (run.criterion == CriterionKind::Iv).then_some(&spec.instruments);
-    let (trained, rep) = train(phi0, run.criterion, ins, &data, &spec.optimizer, |_| {
-        ControlFlow::Continue(())
-    })?;
+    let f = fit::fit(&job, start, &raw, averaged.as_ref(), &mut Unsupervised)?;
     let seconds = t.elapsed().as_secs_f64();
-    let m = metrics(
-        phi0,
-        &trained,
-        &rep,
-        run.criterion,
-        ins,
-        &data,
-        judges,
-        seconds,
-    )?;
+    let ins = job.instruments.as_ref();
+    let (kind, rep) = (job.criterion, &f.report);
+    let mut m = metrics(&f.start, &f.trained, rep, kind, ins, &data, judges, seconds)?;
+    m.method = f.method;
     Ok(Row::new(run, None, "succeeded", Some(&m)))
 }
 
