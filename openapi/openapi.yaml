@@ -1009,7 +1009,7 @@ paths:
       tags: [operations]
       operationId: readyz
       summary: Readiness probe
-      description: Ready when the store answers and the server is not shutting down; `503` with the same document otherwise.
+      description: Ready when the store answers and the server is not shutting down; otherwise `503`, an `unavailable` problem with the same members.
       security: []
       responses:
         '200':
@@ -1022,14 +1022,7 @@ paths:
               schema:
                 $ref: '#/components/schemas/Readiness'
         '503':
-          description: Not ready (store unavailable or shutting down).
-          headers:
-            x-request-id:
-              $ref: '#/components/headers/RequestId'
-          content:
-            application/json:
-              schema:
-                $ref: '#/components/schemas/Readiness'
+          $ref: '#/components/responses/NotReady'
   /metrics:
     parameters:
       - $ref: '#/components/parameters/RequestId'
@@ -1376,6 +1369,18 @@ components:
         application/problem+json:
           schema:
             $ref: '#/components/schemas/Problem'
+    NotReady:
+      description: |
+        Not ready (the store does not answer, or the server is shutting down): an
+        `unavailable` problem whose `detail` says which, with the readiness members.
+      x-problem-type: /problems/unavailable
+      headers:
+        x-request-id:
+          $ref: '#/components/headers/RequestId'
+      content:
+        application/problem+json:
+          schema:
+            $ref: '#/components/schemas/NotReadyProblem'
   schemas:
     # ---------------------------------------------------------------- errors
     Problem:
@@ -1421,6 +1426,26 @@ components:
               description: The offending fields, each by JSON pointer.
               items:
                 $ref: '#/components/schemas/FieldError'
+    NotReadyProblem:
+      description: The `unavailable` problem of `/readyz`, with what readiness found.
+      allOf:
+        - $ref: '#/components/schemas/Problem'
+        - type: object
+          required: [store, shutting_down, workers, busy_workers]
+          properties:
+            store:
+              type: boolean
+              description: Whether the store answers.
+            shutting_down:
+              type: boolean
+            workers:
+              type: integer
+              minimum: 0
+              description: Training worker threads.
+            busy_workers:
+              type: integer
+              minimum: 0
+              description: Workers training a job right now.
     FieldError:
       type: object
       description: One offending field of a request.
@@ -1449,7 +1474,7 @@ components:
       properties:
         status:
           type: string
-          enum: [ready, not ready]
+          enum: [ready]
         store:
           type: boolean
           description: Whether the store answers.

@@ -224,7 +224,9 @@ fn losing_the_database_answers_503_and_the_service_recovers_by_itself() {
             "ALTER ROLE {role} NOLOGIN; SELECT pg_terminate_backend(pid) FROM pg_stat_activity WHERE usename = '{role}'"
         ),
     );
-    assert_eq!(s.get("/readyz").status, 503);
+    let ready = s.get("/readyz");
+    ready.assert_problem(503, None);
+    assert_eq!(ready.json()["store"], false, "{}", ready.text());
     s.post("/v1/simulations", &tiny_sim(0.0, 2))
         .assert_problem(503, None);
     // The database is back: the service recovers without a restart.

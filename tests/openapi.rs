@@ -257,7 +257,8 @@ fn every_ref_resolves_and_every_schema_compiles() {
 
 #[test]
 fn every_problem_response_uses_the_shared_schemas_and_names_its_type() {
-    // One `Problem` schema (or `ValidationProblem` with the field list) for every error
+    // One `Problem` schema (or `ValidationProblem` with the field list, `NotReadyProblem`
+    // with readiness) for every error
     // answer, so that generators map them all; the type each carries is its x-problem-type.
     let spec = openapi::spec();
     let mut seen = 0;
@@ -269,9 +270,13 @@ fn every_problem_response_uses_the_shared_schemas_and_names_its_type() {
         assert!(
             matches!(
                 schema,
-                Some("#/components/schemas/Problem" | "#/components/schemas/ValidationProblem")
+                Some(
+                    "#/components/schemas/Problem"
+                        | "#/components/schemas/ValidationProblem"
+                        | "#/components/schemas/NotReadyProblem"
+                )
             ),
-            "response {name}: schema {schema:?}, want a $ref to Problem or ValidationProblem"
+            "response {name}: schema {schema:?}, want a $ref to Problem, ValidationProblem or NotReadyProblem"
         );
         let ty = openapi::problem_type(r)
             .unwrap_or_else(|| panic!("response {name}: no x-problem-type"));

@@ -203,7 +203,7 @@ impl Kind {
         remedy: "Retry later; if it persists, report it with the answer's `x-request-id`, which the server's log names.",
     };
 
-    const UNAVAILABLE: Kind = Kind {
+    pub const UNAVAILABLE: Kind = Kind {
         status: StatusCode::SERVICE_UNAVAILABLE,
         slug: "unavailable",
         title: "Service unavailable",

@@ -397,23 +397,39 @@ async fn healthz() -> Json<serde_json::Value> {
     Json(serde_json::json!({ "status": "ok" }))
 }
 
+/// Ready: 200 with the readiness document. Not ready (the store does not answer, or the
+/// server is shutting down): 503 `unavailable` problem+json carrying the same members, so a
+/// probe and an operator read the same answer as every other 503 of the service.
 async fn readyz(State(app): State<AppState>) -> Response {
     let down = *app.shutdown.borrow();
     let store = app.store.clone();
     let store_ok = blocking(move || store.count_jobs()).await.is_ok();
-    let body = serde_json::json!({
-        "status": if store_ok && !down { "ready" } else { "not ready" },
+    let mut body = serde_json::json!({
+        "status": "ready",
         "store": store_ok,
         "shutting_down": down,
         "workers": app.config.worker_count(),
         "busy_workers": app.pool.busy(),
     });
-    let code = if store_ok && !down {
-        StatusCode::OK
+    if store_ok && !down {
+        return (StatusCode::OK, Json(body)).into_response();
+    }
+    let kind = error::Kind::UNAVAILABLE;
+    body["type"] = kind.uri().into();
+    body["title"] = kind.title.into();
+    body["status"] = kind.status.as_u16().into();
+    body["detail"] = if store_ok {
+        "the server is shutting down"
     } else {
-        StatusCode::SERVICE_UNAVAILABLE
-    };
-    (code, Json(body)).into_response()
+        "the store does not answer; retry later"
+    }
+    .into();
+    (
+        kind.status,
+        [(header::CONTENT_TYPE, "application/problem+json")],
+        body.to_string(),
+    )
+        .into_response()
 }
 
 async fn metrics(State(app): State<AppState>) -> Result<Response, ApiError> {
