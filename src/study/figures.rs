@@ -352,6 +352,7 @@ fn draw_criterion<'a, 'b: 'a, Y: Ranged<ValueType = f64>>(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::study::rows_with;
 
     #[test]
     fn markers_one_per_value_plus_legend() {
@@ -360,23 +361,10 @@ mod tests {
             realizations: 3,
             ..Default::default()
         };
-        let rows: Vec<Row> = spec
-            .runs()
-            .iter()
-            .map(|run| Row {
-                sigma: run.sigma,
-                realization: run.realization,
-                criterion: run.criterion,
-                job_id: None,
-                status: "succeeded".into(),
-                w0_31: Some(run.sigma + run.realization as f64),
-                parameter_distance: None,
-                test_residual_norm: None,
-                tracking_error_norm: None,
-                iterations: Some(3),
-                seconds: None,
-            })
-            .collect();
+        let mut rows = rows_with(&spec, |_, _| 1.0);
+        for r in &mut rows {
+            r.w0_31 = Some(r.sigma + r.realization as f64);
+        }
         let svg = draw(Figure::Parameter, &spec, &rows, Some(0.5)).unwrap();
         assert!(svg.starts_with("<svg"));
         assert_eq!(svg.matches("<circle").count(), 6 + 1);
@@ -386,25 +374,6 @@ mod tests {
         assert!(svg.contains("LS mean") && svg.contains("IV mean"));
         assert!(svg.contains("noiseless fit φ0"));
         assert!(!svg.contains("no feedforward"), "W0(3,1) has no such line");
-    }
-
-    fn rows_with(spec: &StudySpec, value: impl Fn(Estimator, f64) -> f64) -> Vec<Row> {
-        spec.runs()
-            .iter()
-            .map(|run| Row {
-                sigma: run.sigma,
-                realization: run.realization,
-                criterion: run.criterion,
-                job_id: None,
-                status: "succeeded".into(),
-                w0_31: None,
-                parameter_distance: None,
-                test_residual_norm: Some(value(run.criterion, run.sigma)),
-                tracking_error_norm: Some(value(run.criterion, run.sigma)),
-                iterations: Some(3),
-                seconds: None,
-            })
-            .collect()
     }
 
     fn y_tick_labels(svg: &str) -> Vec<String> {

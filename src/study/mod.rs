@@ -432,6 +432,28 @@ impl Row {
     }
 }
 
+/// Rows of every run of `spec` whose test residual and tracking error are
+/// `value(estimator, sigma)` (synthetic results for tests of tables and figures).
+#[cfg(test)]
+pub(crate) fn rows_with(spec: &StudySpec, value: impl Fn(Estimator, f64) -> f64) -> Vec<Row> {
+    spec.runs()
+        .iter()
+        .map(|run| Row {
+            sigma: run.sigma,
+            realization: run.realization,
+            criterion: run.criterion,
+            job_id: None,
+            status: "succeeded".into(),
+            w0_31: None,
+            parameter_distance: None,
+            test_residual_norm: Some(value(run.criterion, run.sigma)),
+            tracking_error_norm: Some(value(run.criterion, run.sigma)),
+            iterations: Some(3),
+            seconds: Some(1.0),
+        })
+        .collect()
+}
+
 /// Mean, standard deviation and median of one metric at one (sigma, criterion).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Summary {

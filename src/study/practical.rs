@@ -109,9 +109,13 @@ pub fn checks(studies: &[PracticalStudy]) -> Vec<String> {
             .filter(|s| *s > 0.0)
             .collect()
     };
+    // auto's noiseless tracking: its own study's sigma = 0 runs, else the first study's
+    // that has them (the recipe on one noiseless experiment).
+    let noiseless = |st: &PracticalStudy| mean(st, 0.0, Estimator::Auto, "tracking_error_norm");
+    let first_noiseless = studies.iter().find_map(noiseless);
     for st in studies {
         let p = st.repetitions;
-        let auto0 = mean(st, 0.0, Estimator::Auto, "tracking_error_norm");
+        let auto0 = noiseless(st).or(first_noiseless);
         for sigma in noisy(st) {
             let t = |c| mean(st, sigma, c, "tracking_error_norm");
             let e = |c| mean(st, sigma, c, "test_residual_norm");
@@ -165,26 +169,7 @@ pub fn checks(studies: &[PracticalStudy]) -> Vec<String> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::study::summarize;
-
-    fn rows(spec: &StudySpec, value: impl Fn(Estimator, f64) -> f64) -> Vec<super::super::Row> {
-        spec.runs()
-            .iter()
-            .map(|run| super::super::Row {
-                sigma: run.sigma,
-                realization: run.realization,
-                criterion: run.criterion,
-                job_id: None,
-                status: "succeeded".into(),
-                w0_31: None,
-                parameter_distance: None,
-                test_residual_norm: Some(value(run.criterion, run.sigma)),
-                tracking_error_norm: Some(value(run.criterion, run.sigma)),
-                iterations: Some(1),
-                seconds: Some(1.0),
-            })
-            .collect()
-    }
+    use crate::study::{rows_with, summarize};
 
     #[test]
     fn one_repetition_drops_the_estimators_that_need_several() {
@@ -210,7 +195,7 @@ mod tests {
             .map(|&p| {
                 let spec = for_repetitions(&base, p);
                 // auto: 1e-4 noiseless, 1e-4 (1 + 100 sigma / P) noisy; LS 1e-2 always.
-                let r = rows(&spec, |c, s| match c {
+                let r = rows_with(&spec, |c, s| match c {
                     Estimator::Auto => 1e-4 * (1.0 + 100.0 * s / p as f64),
                     _ => 1e-2,
                 });
