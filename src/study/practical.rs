@@ -26,11 +26,16 @@ pub fn spec(seed: u64) -> StudySpec {
     spec
 }
 
-/// `base` with `p` repetitions; the estimators that need two or more are left out at P = 1.
+/// `base` with `p` repetitions; the estimators that need two or more are left out at P = 1,
+/// and the noiseless level at P >= 2 (noiseless repetitions are copies of one experiment:
+/// the P = 1 study has it).
 pub fn for_repetitions(base: &StudySpec, p: usize) -> StudySpec {
     let mut spec = base.clone();
     spec.repetitions = p;
     spec.criteria.retain(|c| p >= 2 || !c.needs_repetitions());
+    if p >= 2 && spec.sigmas.iter().any(|s| *s > 0.0) {
+        spec.sigmas.retain(|s| *s > 0.0);
+    }
     spec
 }
 
@@ -140,28 +145,32 @@ pub fn checks(studies: &[PracticalStudy]) -> Vec<String> {
     }
     let sigmas: Vec<f64> = studies.first().map(noisy).unwrap_or_default();
     for sigma in sigmas {
-        for c in [Estimator::Auto, Estimator::Ls] {
-            let trend: Vec<(usize, f64)> = studies
+        let trend = |c| -> Vec<(usize, f64)> {
+            studies
                 .iter()
                 .filter_map(|st| {
                     mean(st, sigma, c, "test_residual_norm").map(|v| (st.repetitions, v))
                 })
-                .collect();
-            if trend.len() < 2 {
-                continue;
-            }
-            let falls = trend.windows(2).all(|w| w[1].1 < w[0].1);
-            let text: Vec<String> = trend
-                .iter()
-                .map(|(p, v)| format!("P={p}: {v:.2e}"))
-                .collect();
-            out.push(format!(
-                "sigma = {sigma}, {}: test residual over P {} N, {} as P grows (target: auto falls, LS does not)",
-                c.as_str(),
-                text.join(", "),
-                if falls { "falls" } else { "does not fall" },
-            ));
+                .collect()
+        };
+        let (auto, ls) = (trend(Estimator::Auto), trend(Estimator::Ls));
+        if auto.len() < 2 || ls.len() < 2 {
+            continue;
         }
+        let text = |t: &[(usize, f64)]| {
+            let v: Vec<String> = t.iter().map(|(p, v)| format!("{v:.2e} (P={p})")).collect();
+            v.join(", ")
+        };
+        let factor = |t: &[(usize, f64)]| t[0].1 / t[t.len() - 1].1;
+        let monotone = auto.windows(2).all(|w| w[1].1 < w[0].1);
+        out.push(format!(
+            "sigma = {sigma}: test residual of auto {} N falls {:.1}x from the fewest to the most repetitions, LS on the raw data {} N {:.1}x (target: auto falls with every P, {}; LS levels off at its bias)",
+            text(&auto),
+            factor(&auto),
+            text(&ls),
+            factor(&ls),
+            verdict(monotone),
+        ));
     }
     out
 }
@@ -222,15 +231,19 @@ mod tests {
             "{checks:?}"
         );
         assert!(checks.iter().any(|c| c.contains("1.1x its own noiseless")));
+        // auto 2e-4 (P=1) -> 1.125e-4 (P=8): 1.8x; LS flat: 1.0x.
+        let trend = checks
+            .iter()
+            .find(|c| c.starts_with("sigma = 0.01: test residual"))
+            .expect("a consistency line");
         assert!(
-            checks
-                .iter()
-                .any(|c| c.starts_with("sigma = 0.01, auto:") && c.contains(" falls as P grows"))
+            trend.contains("falls 1.8x") && trend.contains("1.0x"),
+            "{trend}"
         );
+        assert!(trend.contains("holds"), "{trend}");
         assert!(
-            checks
-                .iter()
-                .any(|c| c.starts_with("sigma = 0.01, ls:") && c.contains("does not fall"))
+            !studies[1].spec.sigmas.contains(&0.0),
+            "P = 8 has no noiseless level"
         );
     }
 }
