@@ -99,9 +99,9 @@ fn arrays(out: &mut String, doc: &ModelDocument) {
     out.push('\n');
 }
 
-/// The service's `tanh` in C (see `super::tanh_constants`), without any library call.
+/// The service's `tanh` in C (see `crate::nn::network::tanh_constants`), without any library call.
 fn tanh_function() -> String {
-    use super::tanh_constants::{LN2_HI, LN2_LO, P, Q, TAYLOR};
+    use crate::nn::network::tanh_constants::{LN2_HI, LN2_LO, P, Q, TAYLOR};
     let horner: String = TAYLOR[1..]
         .iter()
         .map(|c| format!("    p = p * r + {};\n", lit(*c)))

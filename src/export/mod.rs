@@ -45,43 +45,6 @@ fn lit(v: f64) -> String {
     format!("{v:e}")
 }
 
-/// The constants of the service's `tanh` (`crate::nn::network::tanh`: Cephes' rational
-/// form below 0.625, `1 - 2/(e^{2|x|} + 1)` with an inlined `exp` above, 1 past 22), which
-/// the generated code reproduces operation for operation so that its hidden layers give
-/// the service's values bit for bit (libm's `tanh` differs by a few ulp, which near a zero
-/// of the output is more than 1e-12 relative). Checked against it by tests/export.rs.
-#[allow(clippy::excessive_precision)] // Cephes' and fdlibm's coefficients, as published.
-mod tanh_constants {
-    pub const P: [f64; 3] = [
-        -9.643_991_794_250_522_386_28e-1,
-        -9.928_772_310_019_185_865_64e1,
-        -1.614_687_684_417_084_479_52e3,
-    ];
-    pub const Q: [f64; 3] = [
-        1.128_116_784_916_329_314_02e2,
-        2.235_488_390_601_004_485_83e3,
-        4.844_063_053_251_254_860_48e3,
-    ];
-    pub const LN2_HI: f64 = 6.931_471_803_691_238_164_9e-1;
-    pub const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
-    /// `1/12!, 1/11!, ..., 1/2!, 1, 1`: Horner's coefficients of the Taylor polynomial.
-    pub const TAYLOR: [f64; 13] = [
-        1.0 / 479_001_600.0,
-        1.0 / 39_916_800.0,
-        1.0 / 3_628_800.0,
-        1.0 / 362_880.0,
-        1.0 / 40_320.0,
-        1.0 / 5_040.0,
-        1.0 / 720.0,
-        1.0 / 120.0,
-        1.0 / 24.0,
-        1.0 / 6.0,
-        0.5,
-        1.0,
-        1.0,
-    ];
-}
-
 /// The header lines both generators write (without comment markers): the model's format,
 /// shape, the job and its training metrics.
 fn provenance_lines(c: &Checked<'_>, about: &Provenance<'_>) -> Vec<String> {

@@ -46,9 +46,9 @@ pub fn python_source(doc: &ModelDocument, about: &Provenance<'_>) -> Result<Stri
     Ok(out)
 }
 
-/// The service's `tanh` in Python (see `super::tanh_constants`).
+/// The service's `tanh` in Python (see `crate::nn::network::tanh_constants`).
 fn tanh_function() -> String {
-    use super::tanh_constants::{LN2_HI, LN2_LO, P, Q, TAYLOR};
+    use crate::nn::network::tanh_constants::{LN2_HI, LN2_LO, P, Q, TAYLOR};
     let taylor = join(&TAYLOR[1..]);
     format!(
         r#"

@@ -430,6 +430,46 @@ impl Network {
     }
 }
 
+/// The constants of [`tanh`] and its `exp` (Cephes' rational form below 0.625, fdlibm's
+/// Cody–Waite split of ln 2, the Taylor coefficients of `e^r`), in one place: the exported
+/// C and Python feedforwards (`crate::export`) print them, so that their hidden layers
+/// compute the service's values bit for bit.
+#[allow(clippy::excessive_precision)] // Cephes' and fdlibm's coefficients, as published.
+pub mod tanh_constants {
+    /// Numerator of Cephes' `tanh` rational form in `x^2`.
+    pub const P: [f64; 3] = [
+        -9.643_991_794_250_522_386_28e-1,
+        -9.928_772_310_019_185_865_64e1,
+        -1.614_687_684_417_084_479_52e3,
+    ];
+    /// Denominator (monic) of Cephes' `tanh` rational form in `x^2`.
+    pub const Q: [f64; 3] = [
+        1.128_116_784_916_329_314_02e2,
+        2.235_488_390_601_004_485_83e3,
+        4.844_063_053_251_254_860_48e3,
+    ];
+    /// High part of ln 2 (its low mantissa bits zero, so `k * LN2_HI` is exact).
+    pub const LN2_HI: f64 = 6.931_471_803_691_238_164_9e-1;
+    /// ln 2 - `LN2_HI`.
+    pub const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+    /// `1/12!, 1/11!, ..., 1/2!, 1, 1`: Horner's coefficients of the Taylor polynomial.
+    pub const TAYLOR: [f64; 13] = [
+        1.0 / 479_001_600.0,
+        1.0 / 39_916_800.0,
+        1.0 / 3_628_800.0,
+        1.0 / 362_880.0,
+        1.0 / 40_320.0,
+        1.0 / 5_040.0,
+        1.0 / 720.0,
+        1.0 / 120.0,
+        1.0 / 24.0,
+        1.0 / 6.0,
+        0.5,
+        1.0,
+        1.0,
+    ];
+}
+
 /// Hyperbolic tangent to within a few ulps of libm's, several times faster in the hot loop
 /// (libm's `tanh` and `exp` dominated training time). Cephes' rational form
 /// `x + x^3 P(x^2)/Q(x^2)` for |x| < 0.625, `1 - 2/(e^{2|x|} + 1)` above, with an inlined
@@ -439,16 +479,7 @@ impl Network {
 pub fn tanh(x: f64) -> f64 {
     let ax = x.abs();
     if ax < 0.625 {
-        const P: [f64; 3] = [
-            -9.643_991_794_250_522_386_28e-1,
-            -9.928_772_310_019_185_865_64e1,
-            -1.614_687_684_417_084_479_52e3,
-        ];
-        const Q: [f64; 3] = [
-            1.128_116_784_916_329_314_02e2,
-            2.235_488_390_601_004_485_83e3,
-            4.844_063_053_251_254_860_48e3,
-        ];
+        use tanh_constants::{P, Q};
         let s = x * x;
         let p = (P[0] * s + P[1]) * s + P[2];
         let q = ((s + Q[0]) * s + Q[1]) * s + Q[2];
@@ -467,27 +498,13 @@ pub fn tanh(x: f64) -> f64 {
 #[inline]
 #[allow(clippy::excessive_precision)] // fdlibm's ln2 split, as published.
 fn exp_small(x: f64) -> f64 {
-    const LN2_HI: f64 = 6.931_471_803_691_238_164_9e-1;
-    const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+    use tanh_constants::{LN2_HI, LN2_LO, TAYLOR};
     // x >= 0, so truncating x log2(e) + 1/2 rounds to nearest without a libm call.
     let k = (x * std::f64::consts::LOG2_E + 0.5) as i64 as f64;
     let r = (x - k * LN2_HI) - k * LN2_LO;
     // Horner on 1 + r + r^2/2! + ... + r^12/12!.
-    let mut p = 1.0 / 479_001_600.0;
-    for c in [
-        1.0 / 39_916_800.0,
-        1.0 / 3_628_800.0,
-        1.0 / 362_880.0,
-        1.0 / 40_320.0,
-        1.0 / 5_040.0,
-        1.0 / 720.0,
-        1.0 / 120.0,
-        1.0 / 24.0,
-        1.0 / 6.0,
-        0.5,
-        1.0,
-        1.0,
-    ] {
+    let mut p = TAYLOR[0];
+    for &c in &TAYLOR[1..] {
         p = p * r + c;
     }
     let scale = f64::from_bits(((k as i64 + 1023) as u64) << 52);
@@ -509,16 +526,7 @@ pub(crate) fn tanh_select(x: f64) -> f64 {
 #[inline(always)]
 #[allow(clippy::excessive_precision)] // Cephes' coefficients, as published.
 pub(crate) fn tanh_select_with<const RATIONAL: bool, const EXP: bool>(x: f64) -> f64 {
-    const P: [f64; 3] = [
-        -9.643_991_794_250_522_386_28e-1,
-        -9.928_772_310_019_185_865_64e1,
-        -1.614_687_684_417_084_479_52e3,
-    ];
-    const Q: [f64; 3] = [
-        1.128_116_784_916_329_314_02e2,
-        2.235_488_390_601_004_485_83e3,
-        4.844_063_053_251_254_860_48e3,
-    ];
+    use tanh_constants::{P, Q};
     let ax = x.abs();
     let small = ax < 0.625;
     let saturated = ax > 22.0;
@@ -568,27 +576,13 @@ pub(crate) fn tanh_select_with<const RATIONAL: bool, const EXP: bool>(x: f64) ->
 #[inline(always)]
 #[allow(clippy::excessive_precision)] // fdlibm's ln2 split, as published.
 fn exp_small_select(x: f64) -> f64 {
-    const LN2_HI: f64 = 6.931_471_803_691_238_164_9e-1;
-    const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+    use tanh_constants::{LN2_HI, LN2_LO, TAYLOR};
     // 2^52 + 1023: adding an integer k in 0..=64 leaves k + 1023 in the low mantissa bits.
     const BIAS: f64 = 4_503_599_627_371_519.0;
     let k = (x * std::f64::consts::LOG2_E + 0.5).floor();
     let r = (x - k * LN2_HI) - k * LN2_LO;
-    let mut p = 1.0 / 479_001_600.0;
-    for c in [
-        1.0 / 39_916_800.0,
-        1.0 / 3_628_800.0,
-        1.0 / 362_880.0,
-        1.0 / 40_320.0,
-        1.0 / 5_040.0,
-        1.0 / 720.0,
-        1.0 / 120.0,
-        1.0 / 24.0,
-        1.0 / 6.0,
-        0.5,
-        1.0,
-        1.0,
-    ] {
+    let mut p = TAYLOR[0];
+    for &c in &TAYLOR[1..] {
         p = p * r + c;
     }
     let scale = f64::from_bits((k + BIAS).to_bits() << 52);
