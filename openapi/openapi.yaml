@@ -2624,11 +2624,12 @@ components:
                     enum: [average, noise_variance, eps_scan, physics_closed_form, joint_lm]
                     description: |
                       `average`: the repetitions averaged (`iterations` = P, `cost` 0);
-                      `noise_variance`: sigma_d^2 from their spread (`cost`, N^2); `eps_scan`;
+                      `noise_variance`: sigma_d^2 from their spread, or on one experiment its
+                      bound from the physics fit's residual (`cost`, N^2); `eps_scan`;
                       `physics_closed_form`; `joint_lm`.
                   criterion:
                     type: string
-                    description: '`ls`, `iv`, `mean`, `repetition_spread`, or the joint objective `ls+orthogonal+ridge` (the terms used).'
+                    description: '`ls`, `iv`, `mean`, `repetition_spread`, `physics_residual`, or the joint objective `ls+orthogonal+ridge` (the terms used).'
                   iterations:
                     type: integer
                     minimum: 0

@@ -75,8 +75,20 @@ fn auto_tracks_far_better_than_ls_on_one_noisy_experiment() {
         .iter()
         .map(|s| s["step"].as_str().unwrap())
         .collect();
-    assert_eq!(steps, ["eps_scan", "physics_closed_form", "joint_lm"]);
+    assert_eq!(
+        steps,
+        [
+            "eps_scan",
+            "physics_closed_form",
+            "noise_variance",
+            "joint_lm"
+        ]
+    );
     assert_eq!(method["steps"][1]["criterion"], "iv");
+    // The noise bound is the closed-form fit's SSE per residual row (N^2).
+    let (sse, s2) = (&method["steps"][1]["cost"], &method["steps"][2]["cost"]);
+    let rows = noisy["n"].as_f64().unwrap() - 2.0;
+    assert!((sse.as_f64().unwrap() / rows - s2.as_f64().unwrap()).abs() < 1e-15);
     assert!(!method["limitations"].as_array().unwrap().is_empty());
     assert_eq!(auto["metrics"]["criterion"], "auto");
     // Evaluate works on the v2 model, by job and by document, and adds the physics.

@@ -88,11 +88,20 @@ pub fn fit(
     }
     let mut regularization = spec.regularization;
     let mut repeated = None;
-    if let (CriterionKind::Auto, None, Some(avg)) = (spec.criterion, regularization, averaged) {
-        let (reg, pre) = experiments::auto_repeated(&net, raw, avg)?;
-        repeated = Some((avg.count, pre[1].cost));
-        regularization = Some(reg);
-        steps.splice(0..0, pre);
+    match (spec.criterion, regularization, averaged) {
+        (CriterionKind::Auto, None, Some(avg)) => {
+            let (reg, pre) = experiments::auto_repeated(&net, raw, avg)?;
+            repeated = Some((avg.count, pre[1].cost));
+            regularization = Some(reg);
+            steps.splice(0..0, pre);
+        }
+        (CriterionKind::Auto, None, None) => {
+            if let Some((reg, step)) = physics::auto_single(&steps, &data, net.lags) {
+                regularization = Some(reg);
+                steps.push(step);
+            }
+        }
+        _ => {}
     }
     let resume = supervision.start(&net);
     let (start, resume) = restarted(spec, net, resume, &data)?;

@@ -4,6 +4,7 @@
 
 use std::ops::ControlFlow;
 
+use super::experiments::ridge_for;
 use super::spec::{Method, MethodStep, PhysicsSpec, Regularization};
 use super::{PipelineError, TrainingData};
 use crate::nn::{BasisFn, Network, Physics};
@@ -27,6 +28,45 @@ pub const AUTO_REGULARIZATION: Regularization = Regularization {
     orthogonal: 1.0,
     ridge: 1e-4,
 };
+
+/// `auto` on one experiment (or on experiments that do not repeat one reference): the
+/// ridge from the per-sample variance `s^2 = SSE / rows` of the closed-form physics fit in
+/// `steps`, `mu = max(kappa s^2, AUTO_REGULARIZATION.ridge)`. `s^2` holds the disturbance
+/// and the model error the network is to learn, so it bounds sigma_d^2 from above; with
+/// the fixed mu = 1e-4, sigma = 0.01 N let the network fit the noise (tracking 0.09 m
+/// against 3.7e-4 m with mu = 3e-4, docs/estimators.md section 8). None without a
+/// closed-form step (a start from a given physics-guided model keeps auto's defaults).
+pub fn auto_single(
+    steps: &[MethodStep],
+    data: &TrainingData,
+    lags: usize,
+) -> Option<(Regularization, MethodStep)> {
+    let sse = steps
+        .iter()
+        .rev()
+        .find(|s| s.step == "physics_closed_form")?
+        .cost;
+    let rows: usize = data
+        .ranges()
+        .iter()
+        .map(|r| r.len().saturating_sub(lags))
+        .sum();
+    if !sse.is_finite() || rows == 0 {
+        return None;
+    }
+    let s2 = sse / rows as f64;
+    let reg = Regularization {
+        orthogonal: AUTO_REGULARIZATION.orthogonal,
+        ridge: ridge_for(s2, 1).max(AUTO_REGULARIZATION.ridge),
+    };
+    let step = MethodStep {
+        step: "noise_variance".into(),
+        criterion: "physics_residual".into(),
+        iterations: 0,
+        cost: s2,
+    };
+    Some((reg, step))
+}
 
 /// The penalties of a physics-guided job: the request's, else auto's defaults for `auto`,
 /// else none (plain LS on the physics-guided model).
@@ -287,6 +327,29 @@ mod tests {
     use super::*;
     use crate::control::simulation::SimulationSpec;
     use crate::nn::InputTransform;
+
+    #[test]
+    fn auto_on_one_experiment_scales_its_ridge_with_the_physics_residual() {
+        let (u, y) = (vec![0.0; 102], vec![0.0; 102]);
+        let data = TrainingData::single(&u, &y, None);
+        let closed = |cost: f64| MethodStep {
+            step: "physics_closed_form".into(),
+            criterion: "iv".into(),
+            iterations: 0,
+            cost,
+        };
+        // 100 rows (102 samples, 2 lags): s^2 = 0.05 / 100 = 5e-4, mu = 4 s^2 = 2e-3.
+        let (reg, step) = auto_single(&[closed(0.05)], &data, 2).unwrap();
+        assert!((step.cost - 5e-4).abs() < 1e-18 && step.step == "noise_variance");
+        assert!((reg.ridge - 2e-3).abs() < 1e-15, "{reg:?}");
+        assert_eq!(reg.orthogonal, AUTO_REGULARIZATION.orthogonal);
+        // A small residual keeps auto's default ridge as the floor.
+        let (reg, _) = auto_single(&[closed(1e-4)], &data, 2).unwrap();
+        assert_eq!(reg.ridge, AUTO_REGULARIZATION.ridge);
+        // Without a closed-form step (a start from a given model) nothing is chosen.
+        assert!(auto_single(&[], &data, 2).is_none());
+        assert!(auto_single(&[closed(f64::NAN)], &data, 2).is_none());
+    }
 
     /// On noiseless data of the default plant (`m d2y + friction(dy) = u + d`, m = 5 kg)
     /// the closed-form theta recovers the mass, with IV (b(r)) and with LS instruments.
