@@ -58,7 +58,7 @@ fn small_study_over_http_survives_a_restart_and_matches_in_process() {
         }
     }
     let summary = v["summary"].as_array().unwrap();
-    assert_eq!(summary.len(), 2 * 2 * 5);
+    assert_eq!(summary.len(), 2 * 2 * 6);
     assert!(summary.iter().all(|m| m["n"] == 2));
     // Figures: well-formed SVG with one marker per run (+1 in the legend).
     for (name, url) in v["figures"].as_object().unwrap() {
@@ -73,6 +73,8 @@ fn small_study_over_http_survives_a_restart_and_matches_in_process() {
         assert_eq!(svg.matches("<circle").count(), 4 + 1, "{name}: IV markers");
         assert_eq!(svg.matches("<polygon").count(), 4 + 1, "{name}: LS markers");
         assert!(svg.contains("noise standard deviation σ [N]"));
+        // phi0's value of each quantity is drawn as a reference line.
+        assert!(svg.contains("noiseless fit φ0"), "{name}");
     }
     s.get(&format!("/v1/studies/{id}/figures/nope.svg"))
         .assert_problem(404, None);
@@ -88,7 +90,17 @@ fn small_study_over_http_survives_a_restart_and_matches_in_process() {
     let spec: StudySpec = serde_json::from_value(small_study()).unwrap();
     let local = reproduce::run(&spec, 2, |_, _| {}).unwrap();
     let again = reproduce::run(&spec, 1, |_, _| {}).unwrap();
-    assert_eq!(local.rows, again.rows, "same seed, different rows");
+    // The same numbers but the wall time of each run.
+    let timeless = |rows: &[ivnn::study::Row]| -> Vec<ivnn::study::Row> {
+        let mut rows = rows.to_vec();
+        rows.iter_mut().for_each(|r| r.seconds = None);
+        rows
+    };
+    assert_eq!(
+        timeless(&local.rows),
+        timeless(&again.rows),
+        "same seed, different rows"
+    );
     for (http, mine) in rows.iter().zip(&local.rows) {
         assert_eq!(http["sigma"].as_f64().unwrap(), mine.sigma);
         assert_eq!(http["criterion"].as_str().unwrap(), mine.criterion.as_str());

@@ -8,7 +8,7 @@ use serde::Serialize;
 use super::simulations::recorded;
 use super::{DomainError, jobs::new_job, queued_jobs};
 use crate::nn::{InputTransform, Network};
-use crate::pipeline::spec::{JobResult, JobSpec};
+use crate::pipeline::spec::{JobMetrics, JobResult, JobSpec};
 use crate::store::{JobStatus, NewBatch, NewDataset, NewStudy, Store, StudyRecord, new_id};
 use crate::study::figures::{Figure, draw};
 use crate::study::{Estimator, PlannedRun, Row, StudySpec};
@@ -176,8 +176,8 @@ pub struct StudyState {
     pub done: usize,
     /// All its jobs (phi0 included).
     pub total: usize,
-    /// W0(3,1) of phi0's model, once it has succeeded.
-    pub phi0_w031: Option<f64>,
+    /// phi0's metrics, once it has succeeded.
+    pub phi0: Option<JobMetrics>,
 }
 
 /// A stored study; [`DomainError::NotFound`] when there is none.
@@ -187,14 +187,14 @@ pub fn get_study(store: &dyn Store, id: &str) -> Result<StudyRecord, DomainError
         .ok_or_else(|| DomainError::NotFound(format!("study {id}")))
 }
 
-/// Rows, status and the phi0 value of W0(3,1), from the study's jobs.
+/// Rows, status and phi0's metrics, from the study's jobs.
 pub fn study_state(store: &dyn Store, study: &StudyRecord) -> Result<StudyState, DomainError> {
     let spec: StudySpec = serde_json::from_value(study.spec.clone())?;
     let jobs = store.study_jobs(&study.id)?;
     let total = jobs.len();
     let done = jobs.iter().filter(|(j, _)| j.status.is_final()).count();
     let mut rows = Vec::new();
-    let mut phi0_w031 = None;
+    let mut phi0 = None;
     let mut phi0_status = JobStatus::Queued;
     for (job, result) in &jobs {
         let metrics = result
@@ -205,7 +205,7 @@ pub fn study_state(store: &dyn Store, study: &StudyRecord) -> Result<StudyState,
         match js.study_run {
             None => {
                 phi0_status = job.status;
-                phi0_w031 = metrics.as_ref().and_then(|m| m.w0_31);
+                phi0 = metrics.clone();
             }
             Some(run) => {
                 let planned = PlannedRun {
@@ -231,7 +231,7 @@ pub fn study_state(store: &dyn Store, study: &StudyRecord) -> Result<StudyState,
         status: status(study.cancelled, phi0_status, &statuses),
         done,
         total,
-        phi0_w031,
+        phi0,
     })
 }
 
@@ -255,14 +255,10 @@ fn status(cancelled: bool, phi0: JobStatus, jobs: &[JobStatus]) -> StudyStatus {
     }
 }
 
-/// One figure of a study as SVG (the parameter figure marks phi0's W0(3,1)).
+/// One figure of a study as SVG, with phi0's value of its quantity as a line.
 pub fn figure(store: &dyn Store, id: &str, fig: Figure) -> Result<String, DomainError> {
     let study = get_study(store, id)?;
     let state = study_state(store, &study)?;
-    let phi0 = if fig == Figure::Parameter {
-        state.phi0_w031
-    } else {
-        None
-    };
+    let phi0 = state.phi0.as_ref().and_then(|m| fig.phi0_value(m));
     draw(fig, &state.spec, &state.rows, phi0).map_err(DomainError::internal)
 }

@@ -36,6 +36,17 @@ impl Figure {
         }
     }
 
+    /// phi0's value of the plotted quantity, from its job's metrics: W0(3,1), its residual
+    /// on the noiseless set (N; phi0 is fitted on that set, so without a separate test set
+    /// it is `sqrt(J_LS)`), its tracking error (m).
+    pub fn phi0_value(self, m: &crate::pipeline::spec::JobMetrics) -> Option<f64> {
+        match self {
+            Figure::Parameter => m.w0_31,
+            Figure::TestResidual => m.test_residual_norm.or(Some(m.j_ls.sqrt())),
+            Figure::Tracking => m.tracking_error_norm,
+        }
+    }
+
     /// Parses a name.
     pub fn parse(s: &str) -> Option<Self> {
         Self::ALL.into_iter().find(|f| f.name() == s)

@@ -12,7 +12,7 @@ use super::{PlannedRun, Row, StudySpec, Summary, summarize};
 use crate::control::simulation::SimulationError;
 use crate::nn::{ModelError, Network};
 use crate::pipeline::fit::{self, Unsupervised};
-use crate::pipeline::spec::JobSpec;
+use crate::pipeline::spec::{JobMetrics, JobSpec};
 use crate::pipeline::{Judges, PipelineError, TrainingData, metrics};
 
 /// What a reproduction produced.
@@ -23,6 +23,8 @@ pub struct Reproduction {
     pub summaries: Vec<Summary>,
     /// The noiseless fit.
     pub phi0: Network,
+    /// Its metrics on the noiseless set and loop.
+    pub phi0_metrics: JobMetrics,
     /// Its train residual rms, N.
     pub phi0_rms: f64,
     /// Seconds to fit phi0.
@@ -89,8 +91,24 @@ pub fn run(
     let none = |_: &str| -> Result<Network, ReproduceError> { unreachable_init() };
     let start = fit::initial_network(&phi0_job, clean_spec.ts, none)?;
     let phi0_fit = fit::fit(&phi0_job, start, &data, None, &mut Unsupervised)?;
-    let phi0 = phi0_fit.trained;
     let phi0_seconds = started.elapsed().as_secs_f64();
+    let clean_judges = Judges {
+        test: Some((&clean.u, &clean.y, &[])),
+        reference: None,
+        closed_loop: Some((&cl, &clean.r)),
+    };
+    let (f, ls) = (&phi0_fit, phi0_job.criterion);
+    let phi0_metrics = metrics(
+        &f.start,
+        &f.trained,
+        &f.report,
+        ls,
+        None,
+        &data,
+        &clean_judges,
+        phi0_seconds,
+    )?;
+    let phi0 = phi0_fit.trained;
     let phi0_rms = (phi0_fit.report.cost_final / (clean.u.len() - spec.model.lags) as f64).sqrt();
     progress(1, total);
     let done = AtomicUsize::new(1);
@@ -118,6 +136,7 @@ pub fn run(
         rows,
         summaries,
         phi0,
+        phi0_metrics,
         phi0_rms,
         phi0_seconds,
         seconds: started.elapsed().as_secs_f64(),
@@ -184,11 +203,7 @@ pub fn write_outputs(
     write("rows.csv", &super::rows_csv(&rep.rows))?;
     write("summary.md", &super::summary_markdown(spec, &rep.summaries))?;
     for fig in Figure::ALL {
-        let phi0 = if fig == Figure::Parameter {
-            rep.phi0.w0_31()
-        } else {
-            None
-        };
+        let phi0 = fig.phi0_value(&rep.phi0_metrics);
         write(
             &format!("{}.svg", fig.name()),
             &draw(fig, spec, &rep.rows, phi0)?,
