@@ -25,14 +25,21 @@ class Instance:
                 "--max-queue", "100000", "--database-url", URL, "--database-schema", schema,
                 "--instance-name", name]
         self.p = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-        port = int(self.p.stdout.readline().strip().rsplit(":", 1)[1])
-        self.c = http.client.HTTPConnection("127.0.0.1", port, timeout=300)
+        self.port = int(self.p.stdout.readline().strip().rsplit(":", 1)[1])
+        self.c = http.client.HTTPConnection("127.0.0.1", self.port, timeout=300)
 
     def req(self, method, path, body=None):
         data = None if body is None else json.dumps(body).encode()
-        self.c.request(method, path, data, {"content-type": "application/json"})
-        r = self.c.getresponse()
-        return r.status, json.loads(r.read() or b"null")
+        for retry in (False, True):
+            try:
+                self.c.request(method, path, data, {"content-type": "application/json"})
+                r = self.c.getresponse()
+                return r.status, json.loads(r.read() or b"null")
+            except (http.client.RemoteDisconnected, ConnectionError):
+                # An idle keep-alive connection the server closed: open a new one, once.
+                if retry:
+                    raise
+                self.c = http.client.HTTPConnection("127.0.0.1", self.port, timeout=300)
 
     def close(self):
         self.p.send_signal(signal.SIGTERM)
