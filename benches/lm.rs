@@ -92,6 +92,7 @@ fn run_case(case: &str, n: usize, threads: usize) {
         ftol: 0.0,
         xtol: 0.0,
         gtol: 0.0,
+        ..LmOptions::default()
     };
     let start = Instant::now();
     let mut last = Instant::now();

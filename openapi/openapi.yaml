@@ -2385,6 +2385,18 @@ components:
           minimum: 0
           default: 1.0e-12
           description: Stop when the largest cosine between the residual and a Jacobian column is below this.
+        stall_window:
+          type: integer
+          minimum: 0
+          maximum: 100000
+          default: 0
+          description: Iterations w the stall rule looks back over; 0 (the default) turns it off.
+        stall_tolerance:
+          type: number
+          minimum: 0
+          maximum: 1
+          default: 0
+          description: 'Stall rule: stop (termination `stalled`) after the k-th iteration of a stage when the cost''s decrease over the last `stall_window` = w iterations is at most this fraction of its decrease since the stage''s first iteration, c[k-w] - c[k] <= stall_tolerance (c[1] - c[k]), tested from k = w + 1 on. Relative to the progress made, not to the cost: a steady decrease is not a stall (until k is about w / stall_tolerance). 0 (the default) turns it off; docs/mathematics.md.'
     Job:
       type: object
       required: [id, status, criterion, dataset_id, attempt, created_at, started_at, finished_at, progress, cancel_requested, links]
@@ -2542,7 +2554,7 @@ components:
           description: Levenberg–Marquardt iterations.
         termination:
           type: string
-          enum: [ftol, xtol, gtol, zero_cost, max_iterations, no_progress, cancelled]
+          enum: [ftol, xtol, gtol, zero_cost, max_iterations, no_progress, cancelled, stalled]
           description: Why the optimizer stopped.
         cost_initial:
           type: number
@@ -2654,12 +2666,14 @@ components:
           $ref: '#/components/schemas/StudyModelInput'
         optimizer:
           $ref: '#/components/schemas/OptimizerOptions'
-          description: Optimizer of each run from phi0 (default `max_iterations` 100).
+          description: Optimizer of each run from phi0 (default `max_iterations` 100, the stall rule off; `stall_window` 10 with `stall_tolerance` 0.01 ends IV's runs after about 32 iterations, at the price of a different table, docs/mathematics.md).
           default:
             max_iterations: 100
             ftol: 1.0e-12
             xtol: 1.0e-12
             gtol: 1.0e-12
+            stall_window: 0
+            stall_tolerance: 0
         phi0_optimizer:
           $ref: '#/components/schemas/OptimizerOptions'
           description: Optimizer of the noiseless fit phi0 (default `max_iterations` 3000).
@@ -2668,6 +2682,8 @@ components:
             ftol: 1.0e-12
             xtol: 1.0e-12
             gtol: 1.0e-12
+            stall_window: 0
+            stall_tolerance: 0
         instruments:
           $ref: '#/components/schemas/StudyInstrumentsInput'
     StudyInstrumentsInput:
@@ -2836,6 +2852,15 @@ components:
         gtol:
           type: number
           minimum: 0
+        stall_window:
+          type: integer
+          minimum: 0
+          description: Absent from studies stored before the stall rule existed (the rule off).
+        stall_tolerance:
+          type: number
+          minimum: 0
+          maximum: 1
+          description: Absent from studies stored before the stall rule existed (the rule off).
     StudyRow:
       type: object
       description: One run. The metrics are null until its job has succeeded (see `JobMetrics`).

@@ -336,6 +336,7 @@ mod tests {
             ftol: 0.0,
             xtol: 0.0,
             gtol: 0.0,
+            ..LmOptions::default()
         };
         let mut states = Vec::new();
         let (_, whole) = train_joint(

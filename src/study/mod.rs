@@ -55,7 +55,10 @@ pub struct StudySpec {
     pub simulation: crate::control::simulation::SimulationSpec,
     /// Network architecture.
     pub model: StudyModel,
-    /// Optimizer of each run from phi0.
+    /// Optimizer of each run from phi0: a fixed budget of 100 iterations by default. The
+    /// stall rule is off here too: IV's `|phi - phi0|` grows steadily over the whole budget
+    /// (README, the study), so any rule that ends IV runs earlier changes the table
+    /// beyond its spread (docs/mathematics.md, the stall rule, has the measured trade-off).
     pub optimizer: LmOptions,
     /// Optimizer of the noiseless fit phi0.
     pub phi0_optimizer: LmOptions,

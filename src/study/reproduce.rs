@@ -14,8 +14,9 @@ use crate::control::LoopSignals;
 use crate::control::simulation::SimulationError;
 use crate::nn::{ModelError, Network};
 use crate::pipeline::{
-    Judges, PHI0_RESTARTS, PipelineError, TrainingData, best_restart, metrics, train, train_from,
+    Judges, PHI0_RESTARTS, PipelineError, TrainingData, best_restart, metrics, train_from,
 };
+use crate::train::metrics::parameter_distance;
 use crate::train::{CriterionKind, LmReport, LmState, Progress};
 
 /// What a reproduction produced.
@@ -71,11 +72,39 @@ pub enum ReproduceError {
     Figure(#[from] FigureError),
 }
 
+/// How one run of the grid went, iteration by iteration: what `examples/study_convergence`
+/// measures the time to convergence from.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunTrace {
+    /// The criterion's value at phi0 (N² for LS).
+    pub cost_initial: f64,
+    /// The criterion's value after each iteration (N² for LS).
+    pub cost_history: Vec<f64>,
+    /// Seconds from the start of the training (the objective's setup included) to the end
+    /// of each iteration.
+    pub seconds: Vec<f64>,
+    /// `|phi - phi0|` after each iteration: how far the run has drifted from phi0.
+    pub parameter_distance: Vec<f64>,
+    /// Why the optimizer stopped.
+    pub termination: crate::train::Termination,
+}
+
 /// Runs the study. `progress(done, total)` is called after each training (phi0 included).
 pub fn run(
     spec: &StudySpec,
     workers: usize,
     progress: impl Fn(usize, usize) + Sync,
+) -> Result<Reproduction, ReproduceError> {
+    run_traced(spec, workers, progress, |_, _| {})
+}
+
+/// As [`run`], handing `trace` each run of the grid (not phi0's fit) with its iterations'
+/// costs and times, as the run ends (in completion order, from the worker threads).
+pub fn run_traced(
+    spec: &StudySpec,
+    workers: usize,
+    progress: impl Fn(usize, usize) + Sync,
+    trace: impl Fn(&PlannedRun, &RunTrace) + Sync,
 ) -> Result<Reproduction, ReproduceError> {
     spec.validate()
         .map_err(|(field, reason)| ReproduceError::Spec { field, reason })?;
@@ -102,7 +131,7 @@ pub fn run(
     let rows: Vec<Result<Row, ReproduceError>> = pool.install(|| {
         runs.par_iter()
             .map(|run| {
-                let row = train_run(spec, run, &phi0, &judges)?;
+                let row = train_run(spec, run, &phi0, &judges, &trace)?;
                 progress(done.fetch_add(1, Ordering::Relaxed) + 1, total);
                 Ok(row)
             })
@@ -156,6 +185,7 @@ fn train_run(
     run: &PlannedRun,
     phi0: &Network,
     judges: &Judges,
+    trace: &impl Fn(&PlannedRun, &RunTrace),
 ) -> Result<Row, ReproduceError> {
     let sim = spec.simulation_for(run.sigma, spec.noise_seed(run.sigma_index, run.realization));
     let sig = sim.run(None)?;
@@ -168,10 +198,25 @@ fn train_run(
     };
     let t = Instant::now();
     let ins = (run.criterion == CriterionKind::Iv).then_some(&spec.instruments);
-    let (trained, rep) = train(phi0, run.criterion, ins, &data, &spec.optimizer, |_| {
+    let (mut times, mut drift) = (Vec::new(), Vec::new());
+    let record = |_: &Progress, st: &LmState| {
+        times.push(t.elapsed().as_secs_f64());
+        drift.push(parameter_distance(&st.params, &phi0.params));
         ControlFlow::Continue(())
-    })?;
+    };
+    let (kind, opts) = (run.criterion, &spec.optimizer);
+    let (trained, rep) = train_from(phi0, None, kind, ins, &data, opts, record)?;
     let seconds = t.elapsed().as_secs_f64();
+    trace(
+        run,
+        &RunTrace {
+            cost_initial: rep.cost_initial,
+            cost_history: rep.cost_history.clone(),
+            seconds: times,
+            parameter_distance: drift,
+            termination: rep.termination,
+        },
+    );
     let m = metrics(
         phi0,
         &trained,

@@ -1112,6 +1112,7 @@ mod tests {
             ftol: 0.0,
             xtol: 0.0,
             gtol: 0.0,
+            ..LmOptions::default()
         };
         let path = |obj: Objective| {
             let mut costs = Vec::new();

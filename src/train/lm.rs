@@ -50,6 +50,16 @@ pub struct LmOptions {
     pub xtol: f64,
     /// Stop when the largest cosine between the residual and a Jacobian column is below this.
     pub gtol: f64,
+    /// Iterations the stall rule looks back over; 0 turns the rule off (the default: long
+    /// fits such as the noiseless and `auto` ones gain little per iteration for thousands
+    /// of iterations and must not be cut short; a study's runs have a fixed budget).
+    pub stall_window: usize,
+    /// Stall rule: stop (`stalled`) after an iteration when the cost's decrease over the
+    /// last `stall_window` iterations is at most this fraction of its decrease since the
+    /// stage's first iteration, `c[k-w] - c[k] <= stall_tolerance (c[1] - c[k])`; 0 turns
+    /// the rule off. Relative to the progress made, not to the cost: a run whose cost
+    /// still falls at a steady rate is not stalled (until about `k = w / stall_tolerance`).
+    pub stall_tolerance: f64,
 }
 
 /// Largest `max_iterations` a request may ask for.
@@ -62,6 +72,8 @@ impl Default for LmOptions {
             ftol: 1e-12,
             xtol: 1e-12,
             gtol: 1e-12,
+            stall_window: 0,
+            stall_tolerance: 0.0,
         }
     }
 }
@@ -72,14 +84,24 @@ impl LmOptions {
         if self.max_iterations > MAX_ITERATIONS_LIMIT {
             return Err(("max_iterations", format!("at most {MAX_ITERATIONS_LIMIT}")));
         }
+        if self.stall_window > MAX_ITERATIONS_LIMIT {
+            return Err(("stall_window", format!("at most {MAX_ITERATIONS_LIMIT}")));
+        }
         for (name, v) in [
             ("ftol", self.ftol),
             ("xtol", self.xtol),
             ("gtol", self.gtol),
+            ("stall_tolerance", self.stall_tolerance),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err((name, "must be finite and >= 0".into()));
             }
+        }
+        if self.stall_tolerance > 1.0 {
+            return Err((
+                "stall_tolerance",
+                "a fraction of the cost: at most 1".into(),
+            ));
         }
         Ok(())
     }
@@ -103,6 +125,9 @@ pub enum Termination {
     NoProgress,
     /// The progress hook asked to stop.
     Cancelled,
+    /// The stall rule: the cost fell by less than `stall_tolerance` (relative) over the
+    /// last `stall_window` iterations.
+    Stalled,
 }
 
 /// What the per-iteration hook is told.
@@ -186,6 +211,10 @@ pub struct LmState {
     /// the anchor a stage's objective may pull toward.
     #[serde(default, with = "f64_bits::vec")]
     pub stage_start: Vec<f64>,
+    /// Iterations done when the current stage began (0 for stage 0 and for older saves):
+    /// the stall rule compares costs of one stage's objective only.
+    #[serde(default)]
+    pub stage_iteration: usize,
 }
 
 /// Serde for f64 as its bit pattern: exact, and defined for NaN and infinities (which JSON
@@ -231,6 +260,7 @@ impl LmState {
             termination: None,
             stage: 0,
             stage_start: Vec::new(),
+            stage_iteration: 0,
         }
     }
 
@@ -241,6 +271,7 @@ impl LmState {
     pub fn next_stage(&mut self, cost: f64) {
         self.stage += 1;
         self.stage_start = self.params.clone();
+        self.stage_iteration = self.iterations;
         self.cost = cost;
         self.lambda = 1e-3;
         self.nu = 2.0;
@@ -260,6 +291,22 @@ impl LmState {
         } else {
             None
         }
+    }
+
+    /// The stall rule after an iteration: with `c[k]` the cost after the stage's k-th
+    /// iteration and `w = stall_window`, `Stalled` when the last `w` iterations gained at
+    /// most `stall_tolerance` of what the stage gained since its first iteration,
+    /// `c[k-w] - c[k] <= stall_tolerance (c[1] - c[k])`, tested from `k = w + 1` on (all
+    /// costs of the stage's objective).
+    fn stalled(&self, opts: &LmOptions) -> Option<Termination> {
+        let (w, tol) = (opts.stall_window, opts.stall_tolerance);
+        let stage = &self.cost_history[self.stage_iteration.min(self.cost_history.len())..];
+        let k = stage.len();
+        if w == 0 || tol == 0.0 || k <= w {
+            return None;
+        }
+        let (first, old, now) = (stage[0], stage[k - 1 - w], stage[k - 1]);
+        (old - now <= tol * (first - now)).then_some(Termination::Stalled)
     }
 
     /// One iteration's search: tries damped steps, growing the damping after each one that
@@ -408,6 +455,7 @@ pub fn minimize(
         }
         let stop = st.search(obj, &lin, opts);
         st.cost_history.push(st.cost);
+        let stop = stop.or_else(|| st.stalled(opts));
         st.termination = stop;
         let flow = hook(&st.progress(opts), &st);
         if let Some(t) = stop {
@@ -562,6 +610,7 @@ mod tests {
             termination: None,
             stage: 2,
             stage_start: vec![f64::NEG_INFINITY],
+            stage_iteration: 3,
         };
         let back: LmState = serde_json::from_str(&serde_json::to_string(&st).unwrap()).unwrap();
         let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
@@ -571,6 +620,7 @@ mod tests {
         assert_eq!(back.cost_initial, f64::INFINITY);
         assert_eq!((back.iterations, back.evaluations), (4, 9));
         assert_eq!((back.stage, back.stage_start[0]), (2, f64::NEG_INFINITY));
+        assert_eq!(back.stage_iteration, 3);
     }
 
     #[test]
@@ -593,6 +643,7 @@ mod tests {
             ftol: 0.0,
             xtol: 0.0,
             gtol: 0.0,
+            ..LmOptions::default()
         };
         let rep = levenberg_marquardt(&Rosenbrock, vec![-1.2, 1.0], &opts, |_| {
             ControlFlow::Continue(())
@@ -665,5 +716,140 @@ mod tests {
         assert!(rep.params.iter().all(|v| v.is_finite()));
         assert!(rep.cost_final <= rep.cost_initial);
         assert!(rep.cost_history.windows(2).all(|w| w[1] <= w[0]));
+    }
+
+    /// `cost = x^2 + floor` with a Gauss-Newton matrix `stiffness` times the true one: LM's
+    /// step is `1 / stiffness` of Newton's, so the excess over the floor falls by the factor
+    /// `(1 - 1 / stiffness)^2` per iteration, a geometric tail toward the floor.
+    struct Stiff {
+        stiffness: f64,
+        floor: f64,
+    }
+    impl LeastSquares for Stiff {
+        fn n_params(&self) -> usize {
+            1
+        }
+        fn cost(&self, x: &[f64]) -> f64 {
+            x[0] * x[0] + self.floor
+        }
+        fn linearize(&self, x: &[f64]) -> Linearization {
+            Linearization {
+                cost: self.cost(x),
+                gradient: vec![x[0]],
+                normal: Mat::from_fn(1, 1, |_, _| self.stiffness),
+            }
+        }
+    }
+
+    fn stall_opts(window: usize, tolerance: f64) -> LmOptions {
+        LmOptions {
+            max_iterations: 100,
+            stall_window: window,
+            stall_tolerance: tolerance,
+            ..LmOptions::default()
+        }
+    }
+
+    fn run(obj: &Stiff, opts: &LmOptions) -> LmReport {
+        levenberg_marquardt(obj, vec![1.0], opts, |_| ControlFlow::Continue(()))
+    }
+
+    /// The first k > w at which the last w iterations gained at most `tol` of the gain
+    /// since the first iteration (the rule, restated on a history).
+    fn first_stall(h: &[f64], w: usize, tol: f64) -> Option<usize> {
+        (w + 1..=h.len()).find(|&k| h[k - 1 - w] - h[k - 1] <= tol * (h[0] - h[k - 1]))
+    }
+
+    #[test]
+    fn a_geometric_tail_stalls_at_the_first_iteration_the_rule_holds() {
+        let obj = Stiff {
+            stiffness: 4.0,
+            floor: 1.0,
+        };
+        // Without the rule the run goes on until ftol (the excess at ~1e-12 of the cost).
+        let free = run(&obj, &stall_opts(0, 0.0));
+        assert_eq!(free.termination, Termination::Ftol);
+        // The excess falls by (3/4)^2 per iteration (to 1e-3 of that relatively).
+        let excess: Vec<f64> = free.cost_history.iter().map(|c| c - 1.0).collect();
+        for w in excess[1..12].windows(2) {
+            assert!((w[1] / w[0] - 0.5625).abs() < 1e-3, "{excess:?}");
+        }
+        let (w, tol) = (5, 1e-3);
+        let expected = first_stall(&free.cost_history, w, tol).unwrap();
+        // (3/4)^(2(k - w - 1)) ~ tol: about w + 1 + 12.
+        assert!((15..=21).contains(&expected), "{expected}");
+        assert!(free.iterations > expected + 10, "{}", free.iterations);
+        let rep = run(&obj, &stall_opts(w, tol));
+        assert_eq!(rep.termination, Termination::Stalled);
+        assert_eq!(rep.iterations, expected);
+        assert_eq!(rep.cost_history, free.cost_history[..expected]);
+    }
+
+    #[test]
+    fn a_steady_decrease_does_not_stall_however_small_relative_to_the_cost() {
+        // The excess (1 at the start) falls by ~0.2 % per iteration on a cost of ~101:
+        // 2e-4 of the cost per 10 iterations, but a steady tenth of the gain so far.
+        let obj = Stiff {
+            stiffness: 1000.0,
+            floor: 100.0,
+        };
+        let rep = run(&obj, &stall_opts(10, 0.05));
+        assert_eq!(rep.termination, Termination::MaxIterations);
+        assert_eq!(rep.iterations, 100);
+        let h = &rep.cost_history;
+        assert!(h.windows(2).all(|w| w[1] < w[0]));
+        assert!((h[89] - h[99]) / h[89] < 3e-4, "{} {}", h[89], h[99]);
+        // The rule off (either field 0) runs the same path.
+        for off in [stall_opts(0, 0.05), stall_opts(10, 0.0)] {
+            assert_eq!(run(&obj, &off).cost_history, *h);
+        }
+    }
+
+    #[test]
+    fn the_stall_rule_compares_costs_of_the_current_stage_only() {
+        let opts = stall_opts(2, 0.5);
+        let mut st = LmState::start(vec![0.0], 20.0);
+        st.cost_history = vec![10.0, 5.0];
+        assert_eq!(st.stalled(&opts), None, "k = w: too early");
+        st.cost_history.push(4.9);
+        // 10 - 4.9 = 5.1 > 0.5 (10 - 4.9): the window still holds most of the gain.
+        assert_eq!(st.stalled(&opts), None);
+        st.cost_history.push(4.85);
+        // 5 - 4.85 = 0.15 <= 0.5 (10 - 4.85).
+        assert_eq!(st.stalled(&opts), Some(Termination::Stalled));
+        st.iterations = 4;
+        st.next_stage(100.0);
+        assert_eq!(st.stage_iteration, 4);
+        // A new objective: its costs are not compared with the last stage's.
+        st.cost_history.extend([90.0, 80.0]);
+        assert_eq!(st.stalled(&opts), None, "two iterations into the stage");
+        st.cost_history.push(79.0);
+        assert_eq!(st.stalled(&opts), None, "11 > 0.5 (90 - 79)");
+        st.cost_history.push(78.9);
+        assert_eq!(st.stalled(&opts), Some(Termination::Stalled), "1.1 <= 5.55");
+    }
+
+    #[test]
+    fn stall_options_are_validated_by_name_and_default_off() {
+        let name = |o: LmOptions| o.validate().err().map(|e| e.0);
+        assert_eq!(name(stall_opts(10, 0.05)), None);
+        assert_eq!(name(stall_opts(10, 1.0)), None);
+        for tol in [-0.1, 1.5, f64::NAN, f64::INFINITY] {
+            assert_eq!(name(stall_opts(10, tol)), Some("stall_tolerance"), "{tol}");
+        }
+        let huge = stall_opts(MAX_ITERATIONS_LIMIT + 1, 0.1);
+        assert_eq!(name(huge), Some("stall_window"));
+        // A stored spec or checkpoint from before the rule parses, with the rule off.
+        let old: LmOptions =
+            serde_json::from_str(r#"{"max_iterations":5,"ftol":0,"xtol":0,"gtol":0}"#).unwrap();
+        assert_eq!((old.stall_window, old.stall_tolerance), (0, 0.0));
+        let mut st = serde_json::to_value(LmState::start(vec![1.0], 2.0)).unwrap();
+        st.as_object_mut().unwrap().remove("stage_iteration");
+        let back: LmState = serde_json::from_value(st).unwrap();
+        assert_eq!(back.stage_iteration, 0);
+        assert_eq!(
+            serde_json::to_value(Termination::Stalled).unwrap(),
+            serde_json::json!("stalled")
+        );
     }
 }
