@@ -1,6 +1,7 @@
 //! `ivnn reproduce`: the study in-process, without a server, on a pool of `workers`
 //! threads; writes rows (CSV), summaries (Markdown) and the figures (SVG).
 
+use std::ops::ControlFlow;
 use std::path::Path;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
@@ -11,9 +12,11 @@ use super::figures::{Figure, FigureError, draw};
 use super::{PlannedRun, Row, StudySpec, Summary, summarize};
 use crate::control::simulation::SimulationError;
 use crate::nn::{ModelError, Network};
-use crate::pipeline::fit::{self, Unsupervised};
+use crate::pipeline::fit::{self, Supervision, Unsupervised};
 use crate::pipeline::spec::{JobMetrics, JobSpec};
 use crate::pipeline::{Judges, PipelineError, TrainingData, metrics};
+use crate::train::metrics::parameter_distance;
+use crate::train::{LmState, Progress};
 
 /// What a reproduction produced.
 pub struct Reproduction {
@@ -70,6 +73,23 @@ pub enum ReproduceError {
     Figure(#[from] FigureError),
 }
 
+/// How one run of the grid went, iteration by iteration: what `examples/study_convergence`
+/// measures the time to convergence from.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunTrace {
+    /// The criterion's value at the run's start (N² for LS).
+    pub cost_initial: f64,
+    /// The criterion's value after each iteration (N² for LS).
+    pub cost_history: Vec<f64>,
+    /// Seconds from the start of the training (the objective's setup included) to the end
+    /// of each iteration.
+    pub seconds: Vec<f64>,
+    /// `|phi - phi0|` after each iteration: how far the run has drifted from phi0.
+    pub parameter_distance: Vec<f64>,
+    /// Why the optimizer stopped.
+    pub termination: crate::train::Termination,
+}
+
 /// Runs the study. `progress(done, total)` is called after each training (phi0 included).
 /// Every run is the job the study would queue on a server, trained by the same
 /// [`fit::fit`] the workers call.
@@ -77,6 +97,17 @@ pub fn run(
     spec: &StudySpec,
     workers: usize,
     progress: impl Fn(usize, usize) + Sync,
+) -> Result<Reproduction, ReproduceError> {
+    run_traced(spec, workers, progress, |_, _| {})
+}
+
+/// As [`run`], handing `trace` each run of the grid (not phi0's fit) with its iterations'
+/// costs and times, as the run ends (in completion order, from the worker threads).
+pub fn run_traced(
+    spec: &StudySpec,
+    workers: usize,
+    progress: impl Fn(usize, usize) + Sync,
+    trace: impl Fn(&PlannedRun, &RunTrace) + Sync,
 ) -> Result<Reproduction, ReproduceError> {
     spec.validate()
         .map_err(|(field, reason)| ReproduceError::Spec { field, reason })?;
@@ -124,7 +155,7 @@ pub fn run(
     let rows: Vec<Result<Row, ReproduceError>> = pool.install(|| {
         runs.par_iter()
             .map(|run| {
-                let row = train_run(spec, run, &phi0_job, &phi0, &judges)?;
+                let row = train_run(spec, run, &phi0_job, &phi0, &judges, &trace)?;
                 progress(done.fetch_add(1, Ordering::Relaxed) + 1, total);
                 Ok(row)
             })
@@ -162,6 +193,7 @@ fn train_run(
     phi0_job: &JobSpec,
     phi0: &Network,
     judges: &Judges,
+    trace: &impl Fn(&PlannedRun, &RunTrace),
 ) -> Result<Row, ReproduceError> {
     let sim = spec.simulation_for(run.sigma, spec.noise_seed(run.sigma_index, run.realization));
     let (sig, lengths) = sim.run_repeated(spec.repetitions)?;
@@ -174,14 +206,51 @@ fn train_run(
     let start = fit::initial_network(&job, sim.ts, |_| Ok::<_, ReproduceError>(phi0.clone()))?;
     let averaged = fit::prepare(&job, &raw)?;
     let data = averaged.as_ref().map_or(raw, |a| a.data());
-    let t = Instant::now();
-    let f = fit::fit(&job, start, &raw, averaged.as_ref(), &mut Unsupervised)?;
-    let seconds = t.elapsed().as_secs_f64();
+    let mut tracer = Tracer {
+        started: Instant::now(),
+        phi0,
+        seconds: Vec::new(),
+        parameter_distance: Vec::new(),
+    };
+    let f = fit::fit(&job, start, &raw, averaged.as_ref(), &mut tracer)?;
+    let seconds = tracer.started.elapsed().as_secs_f64();
+    trace(
+        run,
+        &RunTrace {
+            cost_initial: f.report.cost_initial,
+            cost_history: f.report.cost_history.clone(),
+            seconds: tracer.seconds,
+            parameter_distance: tracer.parameter_distance,
+            termination: f.report.termination,
+        },
+    );
     let ins = job.instruments.as_ref();
     let (kind, rep) = (job.criterion, &f.report);
     let mut m = metrics(&f.start, &f.trained, rep, kind, ins, &data, judges, seconds)?;
     m.method = f.method;
     Ok(Row::new(run, None, "succeeded", Some(&m)))
+}
+
+/// The supervision of an in-process run: never resumes or stops it, and records the time
+/// and the distance from phi0 after each iteration.
+struct Tracer<'a> {
+    started: Instant,
+    phi0: &'a Network,
+    seconds: Vec<f64>,
+    parameter_distance: Vec<f64>,
+}
+
+impl Supervision for Tracer<'_> {
+    fn start(&mut self, _: &Network) -> Option<LmState> {
+        None
+    }
+    fn after_iteration(&mut self, _: &Progress, st: &LmState) -> ControlFlow<()> {
+        self.seconds.push(self.started.elapsed().as_secs_f64());
+        let n = self.phi0.params.len().min(st.params.len());
+        let d = parameter_distance(&st.params[..n], &self.phi0.params[..n]);
+        self.parameter_distance.push(d);
+        ControlFlow::Continue(())
+    }
 }
 
 /// Writes `rows.csv`, `summary.md` and the three SVG figures into `dir`.
