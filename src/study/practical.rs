@@ -135,10 +135,15 @@ pub fn checks(studies: &[PracticalStudy]) -> Vec<String> {
                 ));
             }
             if let (Some(auto), Some(a0)) = (t(Estimator::Auto), auto0) {
+                // The 3x target is the at P = 8; fewer repetitions are only reported.
+                let target = if p >= 8 {
+                    format!("target <= 3x: {}", verdict(auto <= 3.0 * a0))
+                } else {
+                    "the 3x target applies at P = 8".to_string()
+                };
                 out.push(format!(
-                    "P = {p}, sigma = {sigma}: auto is {:.1}x its own noiseless tracking ({auto:.2e} vs {a0:.2e} m; target <= 3x at P = 8: {})",
+                    "P = {p}, sigma = {sigma}: auto is {:.1}x its own noiseless tracking ({auto:.2e} vs {a0:.2e} m; {target})",
                     auto / a0,
-                    verdict(p < 8 || auto <= 3.0 * a0),
                 ));
             }
         }
@@ -230,7 +235,15 @@ mod tests {
                     && c.contains("holds")),
             "{checks:?}"
         );
-        assert!(checks.iter().any(|c| c.contains("1.1x its own noiseless")));
+        assert!(
+            checks
+                .iter()
+                .any(|c| c.contains("1.1x its own noiseless") && c.contains("target <= 3x: holds"))
+        );
+        // Below P = 8 the 3x target is reported, not judged.
+        assert!(checks.iter().any(
+            |c| c.starts_with("P = 1, sigma = 0.01: auto is") && c.contains("applies at P = 8")
+        ));
         // auto 2e-4 (P=1) -> 1.125e-4 (P=8): 1.8x; LS flat: 1.0x.
         let trend = checks
             .iter()
