@@ -2289,6 +2289,14 @@ components:
               type: number
               exclusiveMinimum: 0
               description: Smoothing of sign_dx = tanh(dx/eps), m/s; chosen by a scan of the closed-form residual when absent. Only with sign_dx.
+            closed_form:
+              type: string
+              enum: [ls, iv]
+              description: How theta is fitted in closed form at the physics start. `ls` is linear LS on b(y), biased by the noise in y under feedback. `iv` is linear IV with instruments b(r), which is consistent in closed loop and needs r in the dataset. When absent, `iv` is used where the dataset records r and `ls` otherwise.
+            network:
+              type: boolean
+              default: true
+              description: Whether a network is trained beside the physics. `false` keeps the closed-form physical model alone, with the network's output layer zero and no LM run; it needs criterion `ls`.
     PhysicsBasis:
       type: array
       minItems: 1
@@ -2633,12 +2641,15 @@ components:
                 properties:
                   step:
                     type: string
-                    enum: [average, noise_variance, eps_scan, physics_closed_form, joint_lm]
+                    enum: [average, noise_variance, eps_scan, physics_closed_form, joint_lm, continuation_lm]
                     description: |
                       `average`: the repetitions averaged (`iterations` = P, `cost` 0);
                       `noise_variance`: sigma_d^2 from their spread, or on one experiment its
                       bound from the physics fit's residual (`cost`, N^2); `eps_scan`;
-                      `physics_closed_form`; `joint_lm`.
+                      `physics_closed_form` (criterion `ls` or `iv`; a physics-only job,
+                      `model.physics.network: false`, ends here); `joint_lm`; `continuation_lm`
+                      (an `ls` job from a physics start without `regularization`: the ridge
+                      continuation).
                   criterion:
                     type: string
                     description: '`ls`, `iv`, `mean`, `repetition_spread`, `physics_residual`, or the joint objective `ls+orthogonal+ridge` (the terms used).'
@@ -2685,7 +2696,9 @@ components:
             are the paper's (IV with `instruments`); `ls_averaged` is LS on the average of
             the repetitions (`preprocess: average`) and `iv_cross` IV with instruments from
             the other repetitions (`cross_experiment`), both needing `repetitions` >= 2;
-            `auto` is the service's recipe, always from its own physics start.
+            `auto` is the service's recipe, always from its own physics start;
+            `physics_ls` and `physics_iv` are the closed-form physical model alone (basis
+            [d2x, dx, sign_dx], eps by scan), theta by LS on b(y) or by IV with b(r).
           items:
             $ref: '#/components/schemas/StudyEstimator'
         start:
@@ -2738,7 +2751,7 @@ components:
           $ref: '#/components/schemas/StudyInstrumentsInput'
     StudyEstimator:
       type: string
-      enum: [ls, iv, ls_averaged, iv_cross, auto]
+      enum: [ls, iv, ls_averaged, iv_cross, auto, physics_ls, physics_iv]
       description: What a study run trains (see `StudyRequest.criteria`).
     StudyInstrumentsInput:
       type: object

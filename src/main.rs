@@ -55,6 +55,10 @@ enum Command {
         /// LM iterations of each run (default 100; with --practical 300).
         #[arg(long, value_name = "N")]
         max_iterations: Option<usize>,
+        /// The estimators to run (default ls,iv; with --practical ls, ls_averaged,
+        /// iv_cross, physics_ls, physics_iv, auto).
+        #[arg(long, value_delimiter = ',')]
+        criteria: Option<Vec<ivnn::study::Estimator>>,
     },
     /// Simulate the paper's closed loop and print the dataset size and tracking error.
     Simulate {
@@ -96,6 +100,7 @@ fn main() -> ExitCode {
             realizations,
             sigmas,
             max_iterations,
+            criteria,
         } => {
             let workers = workers.unwrap_or_else(|| cli.config.worker_count());
             let mut spec = ivnn::study::StudySpec {
@@ -111,6 +116,7 @@ fn main() -> ExitCode {
             }
             spec.realizations = realizations.unwrap_or(spec.realizations);
             spec.sigmas = sigmas.unwrap_or(spec.sigmas);
+            spec.criteria = criteria.unwrap_or(spec.criteria);
             if let Some(n) = max_iterations {
                 spec.optimizer.max_iterations = n;
             }

@@ -114,3 +114,72 @@ fn auto_tracks_far_better_than_ls_on_one_noisy_experiment() {
     assert_eq!(next["model"]["format"], "ivnn.feedforward.v2");
     assert_eq!(next["metrics"]["method"]["steps"][0]["step"], "joint_lm");
 }
+
+/// The closed-form physical model alone (`model.physics.network: false`) through the API:
+/// no LM iteration, a v2 document whose network output layer is zero, theta by the closed
+/// form asked for; and the field errors of the two new physics fields.
+#[test]
+fn the_closed_form_physical_model_alone_is_a_job() {
+    let s = TestApp::new().workers(1).start();
+    let noisy = s
+        .post(
+            "/v1/simulations",
+            &json!({"name": "noisy", "seed": 2, "disturbance": {"sigma": 0.005}}),
+        )
+        .json();
+    let job = |closed_form: &str, criterion: &str| {
+        json!({
+            "dataset_id": noisy["id"], "criterion": criterion,
+            "model": {"physics": {"basis": ["d2x", "dx", "sign_dx"],
+                                  "closed_form": closed_form, "network": false}},
+        })
+    };
+    let iv = result(&s, &job("iv", "ls"));
+    assert_eq!(iv["metrics"]["iterations"], 0);
+    let model = &iv["model"];
+    assert_eq!(model["format"], "ivnn.feedforward.v2");
+    let mass = model["physics"]["weights"][0].as_f64().unwrap();
+    assert!((mass - 5.0).abs() < 0.05, "mass {mass}");
+    let last = model["layers"].as_array().unwrap().last().unwrap().clone();
+    let zero = |v: &Value| {
+        v.as_array()
+            .unwrap()
+            .iter()
+            .all(|w| w.as_f64() == Some(0.0))
+    };
+    assert!(
+        last["weights"].as_array().unwrap().iter().all(zero),
+        "{last}"
+    );
+    assert!(zero(&last["bias"]), "{last}");
+    let steps = &iv["metrics"]["method"]["steps"];
+    assert_eq!(steps[1]["step"], "physics_closed_form");
+    assert_eq!(steps[1]["criterion"], "iv");
+    let ls = result(&s, &job("ls", "ls"));
+    assert_eq!(ls["metrics"]["method"]["steps"][1]["criterion"], "ls");
+    assert_ne!(
+        ls["model"]["physics"]["weights"],
+        model["physics"]["weights"]
+    );
+
+    // network: false trains no network: only criterion ls describes it.
+    s.post("/v1/jobs", &job("iv", "auto"))
+        .assert_problem(422, Some("/model/physics/network"));
+    // iv needs r: a dataset uploaded without it is refused at the field.
+    let n = 400;
+    let y: Vec<f64> = (0..n).map(|k| 1e-3 * (k as f64 * 0.02).sin()).collect();
+    let u: Vec<f64> = (0..n).map(|k| (k as f64 * 0.02).cos()).collect();
+    let bare = s
+        .post(
+            "/v1/datasets",
+            &json!({"ts": 0.001, "u": u, "y": y, "name": "bare"}),
+        )
+        .json();
+    let mut body = job("iv", "ls");
+    body["dataset_id"] = bare["id"].clone();
+    s.post("/v1/jobs", &body)
+        .assert_problem(422, Some("/model/physics/closed_form"));
+    body["model"]["physics"]["closed_form"] = "ls".into();
+    let fine = s.post("/v1/jobs", &body);
+    assert_eq!(fine.status, 202, "{}", fine.text());
+}

@@ -11,7 +11,7 @@ use crate::nn::{BasisFn, Physics};
 use crate::nn::{InputTransform, ModelDocument, Network};
 use crate::pipeline::experiments::{ExperimentsError, check_repetitions};
 use crate::pipeline::spec::{
-    InitSpec, InstrumentSpec, JobSpec, PhysicsSpec, Preprocess, Regularization,
+    ClosedForm, InitSpec, InstrumentSpec, JobSpec, PhysicsSpec, Preprocess, Regularization,
 };
 use crate::store::{NewBatch, NewDataset, NewJob, Store, new_id};
 use crate::train::{CriterionKind, InstrumentKind, LmOptions};
@@ -266,7 +266,7 @@ pub fn resolve_job(store: &dyn Store, req: JobRequest) -> Result<ResolvedJob, Do
         check_test_dataset(store, id, &net, &mut errors)?;
     }
     let reference_model = reference_model(store, req.reference_model.as_ref(), &net, &mut errors)?;
-    let init = physics_init(&req, &model, start.init, &net, &mut errors);
+    let init = physics_init(&req, &model, start.init, &net, data.has_r, &mut errors);
     errors.finish()?;
     let optimizer = continuation_budget(&req, &init, optimizer);
     let spec = JobSpec {
@@ -313,6 +313,7 @@ fn physics_init(
     model: &ModelRequest,
     init: InitSpec,
     net: &Network,
+    has_r: bool,
     errors: &mut FieldErrors,
 ) -> InitSpec {
     let auto = req.criterion == CriterionKind::Auto;
@@ -341,6 +342,18 @@ fn physics_init(
         let eps = p.eps.or(p.basis.contains(&BasisFn::SignDx).then_some(1.0));
         if let Err(e) = Physics::new(p.basis.clone(), eps, net.lags) {
             errors.push(format!("/model{}", e.path), e.reason);
+        }
+        if p.closed_form == Some(ClosedForm::Iv) && !has_r {
+            errors.push(
+                "/model/physics/closed_form",
+                "iv uses instruments b(r): it needs the reference r in the dataset; upload it with an r column",
+            );
+        }
+        if !p.network && req.criterion != CriterionKind::Ls {
+            errors.push(
+                "/model/physics/network",
+                "false keeps the closed-form physical model alone, which only criterion ls describes",
+            );
         }
     }
     if auto && !guided {

@@ -105,7 +105,8 @@ pub fn run(
     checkpoints: Checkpoints<'_>,
     mut report: impl FnMut(JobProgress) -> bool,
 ) -> RunOutcome {
-    let mut supervisor = Supervisor::new(cancel, shutdown, every, checkpoints, &mut report);
+    let budget = spec.optimizer.max_iterations;
+    let mut supervisor = Supervisor::new(cancel, shutdown, every, checkpoints, &mut report, budget);
     match run_inner(store, spec, &mut supervisor) {
         Ok(outcome) => outcome,
         Err(reason) => RunOutcome::Failed(reason.to_string()),
@@ -155,11 +156,9 @@ fn run_inner(
     let averaged = fit::prepare(spec, &raw)?;
     let data = averaged.as_ref().map_or(raw, |a| a.data());
     let net = initial_network(store, spec, meta.ts)?;
-    let max_iterations = spec.optimizer.max_iterations;
-    supervisor.max_iterations = max_iterations;
     let fitted = fit::fit(spec, net, &raw, averaged.as_ref(), supervisor)?;
     let rep = &fitted.report;
-    let seconds = supervisor.finish(rep, max_iterations);
+    let seconds = supervisor.finish(rep);
     if let Some(stopped) = supervisor.stopped(rep) {
         return Ok(stopped);
     }
@@ -195,7 +194,7 @@ struct Supervisor<'a> {
     started: Instant,
     /// The job was taken away (a write was fenced): the run stops and writes nothing more.
     fenced: bool,
-    /// The job's iteration budget, for the first progress report.
+    /// The job's iteration budget (`optimizer.max_iterations`), for the progress reports.
     max_iterations: usize,
 }
 
@@ -206,6 +205,7 @@ impl<'a> Supervisor<'a> {
         report_every: Duration,
         checkpoints: Checkpoints<'c>,
         report: &'a mut (dyn FnMut(JobProgress) -> bool + 'a),
+        max_iterations: usize,
     ) -> Self {
         Self {
             cancel,
@@ -221,7 +221,7 @@ impl<'a> Supervisor<'a> {
             seconds_before: 0.0,
             started: Instant::now(),
             fenced: false,
-            max_iterations: 0,
+            max_iterations,
         }
     }
 
@@ -242,11 +242,11 @@ impl<'a> Supervisor<'a> {
 
     /// After training: reports the final progress of a run that was not stopped, and books
     /// the training time. Returns the job's training seconds, earlier attempts included.
-    fn finish(&mut self, rep: &LmReport, max_iterations: usize) -> f64 {
+    fn finish(&mut self, rep: &LmReport) -> f64 {
         if !self.fenced && rep.termination != Termination::Cancelled {
             self.fenced = !(self.report)(JobProgress {
                 iteration: rep.iterations,
-                max_iterations,
+                max_iterations: self.max_iterations,
                 cost: Some(rep.cost_final),
             });
         }

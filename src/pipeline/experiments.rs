@@ -373,6 +373,77 @@ mod tests {
         assert!((3.5..4.5).contains(&(e1 / e16)), "{}", e1 / e16);
     }
 
+    /// `sum_k dF/dphi(s(k)) d(k)` over the samples of one experiment: the correlation of
+    /// the instruments taken on signal `s` with the true disturbance d of that experiment.
+    fn instrument_noise_moment(net: &Network, s: &[f64], d: &[f64]) -> Vec<f64> {
+        let (p, np) = (net.lags, net.n_params());
+        let (mut ws, mut window, mut grad) = (net.workspace(), vec![0.0; p + 1], vec![0.0; np]);
+        let mut m = vec![0.0; np];
+        for (k, dk) in d.iter().enumerate().skip(p) {
+            crate::nn::network::fill_window(s, k, &mut window);
+            net.forward_with(&net.params, &window, &mut ws);
+            net.backprop(&net.params, &mut ws, &mut grad);
+            for (mi, g) in m.iter_mut().zip(&grad) {
+                *mi += g * dk;
+            }
+        }
+        m
+    }
+
+    /// What makes cross-experiment IV consistent where LS on the raw data is not: its
+    /// instruments, dF/dphi on the *other* repetition's y, are uncorrelated with this
+    /// experiment's disturbance d (`E[Z_i^T d_i] = 0`), while LS's regressors dF/dphi(y_i)
+    /// respond to d_i in the same sample. Over K realizations of P = 2 repetitions the
+    /// per-parameter t statistics of the moment's mean give T = sum t^2, about
+    /// N_phi (K-1)/(K-3) = 176 for a zero mean if the parameters' moments were independent
+    /// (they are not: Jacobian columns are nearly collinear, so T scatters more widely).
+    /// Measured at sigma = 0.005, K = 24, four seed bases: cross IV T = 18-217, LS
+    /// 0.94e6-1.24e6.
+    #[test]
+    fn cross_experiment_instruments_are_uncorrelated_with_the_noise() {
+        let k_real = 24;
+        let mut net = Network::new(1e-3, 2, &InputTransform::Derivative, &[10, 10]).unwrap();
+        net.randomize(1);
+        let np = net.n_params();
+        let mut sim = SimulationSpec::default();
+        sim.disturbance.sigma = 0.005;
+        let (mut ls, mut iv) = (Vec::new(), Vec::new());
+        for k in 0..k_real as u64 {
+            let runs: Vec<_> = (0..2)
+                .map(|i| {
+                    sim.seed = repetition_seed(1000 + k, i);
+                    sim.run(None).unwrap()
+                })
+                .collect();
+            let add = |a: Vec<f64>, b: Vec<f64>| a.iter().zip(&b).map(|(x, y)| x + y).collect();
+            ls.push(add(
+                instrument_noise_moment(&net, &runs[0].y, &runs[0].d),
+                instrument_noise_moment(&net, &runs[1].y, &runs[1].d),
+            ));
+            iv.push(add(
+                instrument_noise_moment(&net, &runs[1].y, &runs[0].d),
+                instrument_noise_moment(&net, &runs[0].y, &runs[1].d),
+            ));
+        }
+        let t2 = |ms: &[Vec<f64>]| -> f64 {
+            let n = ms.len() as f64;
+            (0..np)
+                .map(|j| {
+                    let mean = ms.iter().map(|m| m[j]).sum::<f64>() / n;
+                    let var = ms.iter().map(|m| (m[j] - mean).powi(2)).sum::<f64>() / (n - 1.0);
+                    mean * mean / (var / n)
+                })
+                .sum()
+        };
+        let (t_ls, t_iv) = (t2(&ls), t2(&iv));
+        let null = np as f64 * (k_real as f64 - 1.0) / (k_real as f64 - 3.0);
+        eprintln!(
+            "T = sum t^2 over {np} parameters: LS {t_ls:.0}, cross IV {t_iv:.0} (zero mean: {null:.0})"
+        );
+        assert!(t_iv < 2.0 * null, "cross IV {t_iv} vs {null}");
+        assert!(t_ls > 1e3 * null, "LS {t_ls} vs {null}");
+    }
+
     /// The noise variance from the spread of the repetitions around the physics start
     /// matches the variance of the true disturbance d the simulation recorded.
     #[test]

@@ -6,10 +6,10 @@
 use std::ops::ControlFlow;
 
 use super::experiments::{self, Averaged};
-use super::spec::{InitSpec, JobSpec, Method};
+use super::spec::{InitSpec, JobSpec, Method, Regularization};
 use super::{PipelineError, TrainingData, best_restart, physics, train_from};
 use crate::nn::{ModelError, Network};
-use crate::train::{CriterionKind, LmReport, LmState, Progress};
+use crate::train::{CriterionKind, LmOptions, LmReport, LmState, Progress};
 
 /// What a training run asks of its caller: where to resume, and what to do after each
 /// iteration (report progress, save checkpoints, stop).
@@ -106,7 +106,20 @@ pub fn fit(
     let resume = supervision.start(&net);
     let (start, resume) = restarted(spec, net, resume, &data)?;
     let hook = |p: &Progress, st: &LmState| supervision.after_iteration(p, st);
-    let (trained, report) = if start.physics.is_some() {
+    let physics_only = spec.physics.as_ref().is_some_and(|p| !p.network);
+    let (trained, report) = if physics_only && start.physics.is_some() {
+        // The closed-form physical model alone: no LM; the report holds its LS cost.
+        let opts = LmOptions {
+            max_iterations: 0,
+            ..spec.optimizer
+        };
+        let none = Regularization {
+            orthogonal: 0.0,
+            ridge: 0.0,
+        };
+        let kind = CriterionKind::Ls;
+        physics::train_joint(&start, None, kind, Some(none), &data, &opts, hook)?
+    } else if start.physics.is_some() {
         let (kind, opts) = (spec.criterion, &spec.optimizer);
         physics::train_joint(&start, resume, kind, regularization, &data, opts, hook)?
     } else {
@@ -123,6 +136,9 @@ pub fn fit(
     };
     let method = start.physics.is_some().then(|| {
         let has_r = data.r.is_some();
+        if physics_only {
+            return physics::physics_only_method(steps, has_r);
+        }
         let mut method = physics::method(steps, spec.criterion, regularization, &report, has_r);
         if let (Some((p, sigma_d2)), Some(reg)) = (repeated, regularization) {
             method.limitations = experiments::repeated_limitations(reg, p, sigma_d2);
@@ -155,4 +171,72 @@ fn restarted(
         }
     }
     Ok((net, resume))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::control::simulation::SimulationSpec;
+    use crate::study::{Estimator, StudySpec};
+
+    /// A physics-only job (`model.physics.network: false`, the studies' `physics_ls` and
+    /// `physics_iv`) is the closed-form physical model and nothing else: no LM iteration,
+    /// the feedforward equal to `m d2y + c dy + f tanh(dy / eps)` computed by hand from the
+    /// recorded eps and theta, theta by the closed form asked for, and IV without r
+    /// refused.
+    #[test]
+    fn a_physics_only_job_is_the_closed_form_model() {
+        let mut sim = SimulationSpec::default();
+        sim.disturbance.sigma = 0.005;
+        sim.seed = 3;
+        let sig = sim.run(None).unwrap();
+        let ts = sim.ts;
+        let data = TrainingData::single(&sig.u, &sig.y, Some(&sig.r));
+        let mut thetas = Vec::new();
+        for (est, criterion) in [(Estimator::PhysicsLs, "ls"), (Estimator::PhysicsIv, "iv")] {
+            let mut spec = StudySpec::default().phi0_job("d");
+            spec.init = InitSpec::Physics { seed: 1 };
+            spec.physics = est.physics();
+            let net = initial_network::<PipelineError>(&spec, ts, |_| unreachable!()).unwrap();
+            let fitted = fit(&spec, net, &data, None, &mut Unsupervised).unwrap();
+            assert_eq!(fitted.report.iterations, 0);
+            let method = fitted.method.unwrap();
+            let closed = method
+                .steps
+                .iter()
+                .find(|s| s.step == "physics_closed_form")
+                .unwrap();
+            assert_eq!(closed.criterion, criterion);
+            let names: Vec<&str> = method.steps.iter().map(|s| s.step.as_str()).collect();
+            assert_eq!(names, ["eps_scan", "physics_closed_form"]);
+            let trained = &fitted.trained;
+            let ph = trained.physics.as_ref().unwrap();
+            let (eps, theta) = (ph.eps.unwrap(), ph.weights.clone());
+            let f = trained.evaluate(&sig.y);
+            let y = &sig.y;
+            for k in 2..y.len() {
+                let dx = (y[k] - y[k - 1]) / ts;
+                let d2x = (y[k] - 2.0 * y[k - 1] + y[k - 2]) / (ts * ts);
+                let want = theta[0] * d2x + theta[1] * dx + theta[2] * (dx / eps).tanh();
+                assert!(
+                    (f[k] - want).abs() <= 1e-9 * (1.0 + want.abs()),
+                    "{est:?} k={k}: {} vs {want}",
+                    f[k]
+                );
+            }
+            thetas.push(theta);
+        }
+        // Both closed forms see the 5 kg mass; their instruments differ, so theta does.
+        for t in &thetas {
+            assert!((t[0] - 5.0).abs() < 0.01 * 5.0, "{t:?}");
+        }
+        assert_ne!(thetas[0], thetas[1]);
+        let mut spec = StudySpec::default().phi0_job("d");
+        spec.init = InitSpec::Physics { seed: 1 };
+        spec.physics = Estimator::PhysicsIv.physics();
+        let net = initial_network::<PipelineError>(&spec, ts, |_| unreachable!()).unwrap();
+        let no_r = TrainingData::single(&sig.u, &sig.y, None);
+        let err = fit(&spec, net, &no_r, None, &mut Unsupervised).err();
+        assert_eq!(err, Some(PipelineError::NoReference));
+    }
 }

@@ -5,7 +5,7 @@
 use std::ops::ControlFlow;
 
 use super::experiments::ridge_for;
-use super::spec::{Method, MethodStep, PhysicsSpec, Regularization};
+use super::spec::{ClosedForm, Method, MethodStep, PhysicsSpec, Regularization};
 use super::{PipelineError, TrainingData};
 use crate::nn::{BasisFn, Network, Physics};
 use crate::train::physics::{Joint, eps_candidates_in, fit_theta_in, physics_sse_in};
@@ -81,8 +81,9 @@ pub fn regularization(kind: CriterionKind, given: Option<Regularization>) -> Reg
 }
 
 /// The physics start from a randomized network `net`: eps by the scan when the basis has
-/// `sign_dx` and none is given, theta in closed form (IV with instruments b(r) when the
-/// data have r, LS otherwise), the network's output layer scaled by [`OUTPUT_SCALE`].
+/// `sign_dx` and none is given, theta in closed form (as `closed_form` says; by default IV
+/// with instruments b(r) when the data have r, LS otherwise), the network's output layer
+/// scaled by [`OUTPUT_SCALE`] (by 0 when the spec has no network).
 /// Returns the network with its physical part and the steps taken.
 pub fn physics_start(
     net: &Network,
@@ -118,18 +119,29 @@ pub fn physics_start(
         (_, e) => e,
     };
     let mut physics = Physics::new(basis, eps, lags)?;
-    let z = data.r.unwrap_or(data.y);
+    let closed_form = spec.and_then(|s| s.closed_form);
+    let (z, criterion) = match (closed_form, data.r) {
+        (Some(ClosedForm::Iv), None) => return Err(PipelineError::NoReference),
+        (Some(ClosedForm::Ls), _) | (None, None) => (data.y, "ls"),
+        (_, Some(r)) => (r, "iv"),
+    };
     physics.weights = fit_theta_in(&physics, ts, lags, data.u, data.y, z, &ranges);
     steps.push(MethodStep {
         step: "physics_closed_form".into(),
-        criterion: if data.r.is_some() { "iv" } else { "ls" }.into(),
+        criterion: criterion.into(),
         iterations: 0,
         cost: physics_sse_in(&physics, ts, lags, data.u, data.y, &ranges),
     });
+    // Without a network the output layer is zero: F = theta^T b exactly.
+    let scale = if spec.is_none_or(|s| s.network) {
+        OUTPUT_SCALE
+    } else {
+        0.0
+    };
     let mut start = net.clone();
     if let Some(last) = start.layers.last().copied() {
         for w in &mut start.params[last.offset..last.offset + last.n_params()] {
-            *w *= OUTPUT_SCALE;
+            *w *= scale;
         }
     }
     start.physics = Some(physics);
@@ -299,6 +311,31 @@ pub fn limitations(reg: Regularization, has_r: bool) -> Vec<String> {
         );
     }
     v
+}
+
+/// The record of a physics-only job (`model.physics.network: false`): the start's steps,
+/// no optimizer step, and what the closed-form model alone leaves uncorrected.
+pub fn physics_only_method(steps: Vec<MethodStep>, has_r: bool) -> Method {
+    let ls = steps
+        .iter()
+        .rev()
+        .find(|s| s.step == "physics_closed_form")
+        .is_some_and(|s| s.criterion == "ls");
+    let mut limitations = vec![
+        "no network is trained (model.physics.network false): the feedforward is the          closed-form physical model theta^T b alone, and what the basis cannot express          stays in the tracking error"
+            .to_string(),
+    ];
+    if ls {
+        limitations.push(
+            if has_r {
+                "theta is the LS estimate: the noise in y enters b(y) (errors in variables);                  closed_form iv (instruments b(r)) is consistent in closed loop"
+            } else {
+                "no reference r: theta is the LS estimate, not the closed-loop-consistent IV one"
+            }
+            .to_string(),
+        );
+    }
+    Method { steps, limitations }
 }
 
 /// The record of a physics-guided job: the start's steps, the joint step, the limits.

@@ -234,6 +234,37 @@ pub struct PhysicsSpec {
     /// Smoothing of `sign_dx`, m/s.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub eps: Option<f64>,
+    /// How theta is fitted in closed form (absent: `iv` where the dataset records r,
+    /// `ls` otherwise).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub closed_form: Option<ClosedForm>,
+    /// Whether a network is trained beside the physics. `false` keeps the closed-form
+    /// physical model alone: the network's output layer is zero (F = theta^T b) and no LM
+    /// runs, the baseline a physics-only feedforward gives (docs/estimators.md, section 2).
+    #[serde(
+        default = "network_default",
+        skip_serializing_if = "is_network_default"
+    )]
+    pub network: bool,
+}
+
+fn network_default() -> bool {
+    true
+}
+
+fn is_network_default(v: &bool) -> bool {
+    *v
+}
+
+/// The closed-form estimator of the physical part theta (docs/estimators.md, section 1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ClosedForm {
+    /// Linear LS on the basis of the measured y: biased in closed loop by the noise in y,
+    /// but with a handful of parameters the bias is small.
+    Ls,
+    /// Linear IV with instruments b(r): consistent in closed loop, globally; needs r.
+    Iv,
 }
 
 /// Penalties of the physics-guided objective (docs/mathematics.md).

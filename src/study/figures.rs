@@ -89,6 +89,8 @@ fn style(c: Estimator) -> (RGBColor, &'static str) {
         Estimator::LsAveraged => (RGBColor(255, 127, 14), "LS averaged"),
         Estimator::IvCross => (RGBColor(148, 103, 189), "cross IV"),
         Estimator::Auto => (RGBColor(44, 160, 44), "auto"),
+        Estimator::PhysicsLs => (RGBColor(140, 86, 75), "physics LS"),
+        Estimator::PhysicsIv => (RGBColor(23, 190, 207), "physics IV"),
     }
 }
 
@@ -100,7 +102,9 @@ fn marker<DB: DrawingBackend, C: Clone + 'static>(
 ) -> DynElement<'static, DB, C> {
     let stroke = style(c).0.stroke_width(1);
     match c {
-        Estimator::Ls | Estimator::LsAveraged => TriangleMarker::new(at, 5, stroke).into_dyn(),
+        Estimator::Ls | Estimator::LsAveraged | Estimator::PhysicsLs => {
+            TriangleMarker::new(at, 5, stroke).into_dyn()
+        }
         _ => Circle::new(at, 4, stroke).into_dyn(),
     }
 }

@@ -8,7 +8,9 @@ pub mod reproduce;
 
 use serde::{Deserialize, Serialize};
 
-use crate::pipeline::spec::{InitSpec, InstrumentSpec, JobSpec, Preprocess, StudyRun};
+use crate::pipeline::spec::{
+    ClosedForm, InitSpec, InstrumentSpec, JobSpec, PhysicsSpec, Preprocess, StudyRun,
+};
 use crate::train::{CriterionKind, InstrumentKind, LmOptions};
 
 /// What a study run trains: a criterion and the recipe around it (docs/estimators.md).
@@ -25,16 +27,22 @@ pub enum Estimator {
     IvCross,
     /// The service's recipe (`criterion: auto`, a physics-guided model).
     Auto,
+    /// The closed-form physical model alone, theta by linear LS on b(y) (no network).
+    PhysicsLs,
+    /// The closed-form physical model alone, theta by linear IV with instruments b(r).
+    PhysicsIv,
 }
 
 impl Estimator {
     /// Every estimator, in table order.
-    pub const ALL: [Estimator; 5] = [
+    pub const ALL: [Estimator; 7] = [
         Estimator::Ls,
         Estimator::Iv,
         Estimator::LsAveraged,
         Estimator::IvCross,
         Estimator::Auto,
+        Estimator::PhysicsLs,
+        Estimator::PhysicsIv,
     ];
 
     /// Its name in requests, rows and tables.
@@ -45,6 +53,8 @@ impl Estimator {
             Estimator::LsAveraged => "ls_averaged",
             Estimator::IvCross => "iv_cross",
             Estimator::Auto => "auto",
+            Estimator::PhysicsLs => "physics_ls",
+            Estimator::PhysicsIv => "physics_iv",
         }
     }
 
@@ -52,6 +62,7 @@ impl Estimator {
     pub fn criterion(self) -> CriterionKind {
         match self {
             Estimator::Ls | Estimator::LsAveraged => CriterionKind::Ls,
+            Estimator::PhysicsLs | Estimator::PhysicsIv => CriterionKind::Ls,
             Estimator::Iv | Estimator::IvCross => CriterionKind::Iv,
             Estimator::Auto => CriterionKind::Auto,
         }
@@ -63,7 +74,12 @@ impl Estimator {
             .instruments
             .as_ref()
             .is_some_and(|i| i.kind == InstrumentKind::CrossExperiment);
+        let physics_only = job.physics.as_ref().filter(|p| !p.network);
         match job.criterion {
+            CriterionKind::Ls if let Some(p) = physics_only => match p.closed_form {
+                Some(ClosedForm::Iv) => Estimator::PhysicsIv,
+                _ => Estimator::PhysicsLs,
+            },
             CriterionKind::Ls if job.preprocess == Some(Preprocess::Average) => {
                 Estimator::LsAveraged
             }
@@ -74,9 +90,39 @@ impl Estimator {
         }
     }
 
+    /// The physical part of a closed-form physics estimator's job (None for the others).
+    pub fn physics(self) -> Option<PhysicsSpec> {
+        let closed_form = match self {
+            Estimator::PhysicsLs => ClosedForm::Ls,
+            Estimator::PhysicsIv => ClosedForm::Iv,
+            _ => return None,
+        };
+        Some(PhysicsSpec {
+            basis: crate::pipeline::physics::DEFAULT_BASIS.to_vec(),
+            eps: None,
+            closed_form: Some(closed_form),
+            network: false,
+        })
+    }
+
     /// Whether it needs at least two repetitions of the experiment.
     pub fn needs_repetitions(self) -> bool {
         matches!(self, Estimator::LsAveraged | Estimator::IvCross)
+    }
+}
+
+impl std::str::FromStr for Estimator {
+    type Err = String;
+
+    /// Its name in requests (`ls`, `physics_iv`, ...), as the `--criteria` flag takes it.
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Estimator::ALL
+            .into_iter()
+            .find(|e| e.as_str() == s)
+            .ok_or_else(|| {
+                let names: Vec<_> = Estimator::ALL.iter().map(|e| e.as_str()).collect();
+                format!("unknown estimator {s:?}; one of {}", names.join(", "))
+            })
     }
 }
 
@@ -349,8 +395,10 @@ impl StudySpec {
     ) -> JobSpec {
         let seed = self.init_seed();
         let init = match (self.start, run.criterion) {
-            // auto trains a physics-guided model: it starts from its own physics start.
-            (_, Estimator::Auto) => InitSpec::Physics { seed },
+            // auto and the physical models start from their own physics start.
+            (_, Estimator::Auto | Estimator::PhysicsLs | Estimator::PhysicsIv) => {
+                InitSpec::Physics { seed }
+            }
             (StudyStart::Random, _) => InitSpec::Random { seed, restarts: 1 },
             (StudyStart::Phi0, _) => InitSpec::Job {
                 job_id: phi0_job_id.to_string(),
@@ -378,6 +426,7 @@ impl StudySpec {
                 realization: run.realization,
             }),
             preprocess: (run.criterion == Estimator::LsAveraged).then_some(Preprocess::Average),
+            physics: run.criterion.physics(),
             ..phi0.clone()
         }
     }
@@ -638,8 +687,13 @@ mod tests {
                 assert_eq!(job.criterion, run.criterion.criterion());
                 assert_eq!(job.test_dataset_id.as_deref(), Some("ds_clean"));
                 assert_eq!(job.reference_job_id.as_deref(), Some("job_phi0"));
+                let physics = matches!(run.criterion, Estimator::PhysicsLs | Estimator::PhysicsIv);
+                assert_eq!(job.physics.is_some(), physics, "{run:?}");
+                assert!(!job.physics.as_ref().is_some_and(|p| p.network));
                 let want = match (start, run.criterion) {
-                    (_, Estimator::Auto) => InitSpec::Physics { seed: 1 },
+                    (_, Estimator::Auto | Estimator::PhysicsLs | Estimator::PhysicsIv) => {
+                        InitSpec::Physics { seed: 1 }
+                    }
                     (StudyStart::Random, _) => InitSpec::Random {
                         seed: 1,
                         restarts: 1,

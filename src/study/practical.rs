@@ -18,6 +18,8 @@ pub fn spec(seed: u64) -> StudySpec {
             Estimator::Ls,
             Estimator::LsAveraged,
             Estimator::IvCross,
+            Estimator::PhysicsLs,
+            Estimator::PhysicsIv,
             Estimator::Auto,
         ],
         ..StudySpec::default()
@@ -54,6 +56,16 @@ fn cell(v: Option<(f64, Option<f64>)>) -> String {
     }
 }
 
+/// Training seconds with the digits that matter: a closed-form fit takes milliseconds, an
+/// LM run minutes.
+fn seconds(s: f64) -> String {
+    if s < 10.0 {
+        format!("{s:.2}")
+    } else {
+        format!("{s:.1}")
+    }
+}
+
 /// One study's results: its P, its spec and its summaries.
 pub struct PracticalStudy {
     /// Repetitions of the experiment.
@@ -87,7 +99,7 @@ pub fn table(studies: &[PracticalStudy]) -> String {
                     c.as_str(),
                     cell(get("tracking_error_norm")),
                     cell(get("test_residual_norm")),
-                    get("seconds").map_or("–".into(), |(m, _)| format!("{m:.1}")),
+                    get("seconds").map_or("–".into(), |(m, _)| seconds(m)),
                 ));
             }
         }
@@ -190,15 +202,21 @@ mod tests {
         let base = spec(1);
 
         let one = for_repetitions(&base, 1);
-        assert_eq!(one.criteria, vec![Estimator::Ls, Estimator::Auto]);
+        let one_expected = [
+            Estimator::Ls,
+            Estimator::PhysicsLs,
+            Estimator::PhysicsIv,
+            Estimator::Auto,
+        ];
+        assert_eq!(one.criteria, one_expected);
         assert!(one.validate().is_ok());
         let eight = for_repetitions(&base, 8);
-        assert_eq!(eight.criteria.len(), 4);
+        assert_eq!(eight.criteria.len(), 6);
         assert!(eight.validate().is_ok());
         // Asked for without repetitions, they are refused with the field named.
         let mut bad = one.clone();
         bad.criteria.push(Estimator::IvCross);
-        assert_eq!(bad.validate().unwrap_err().0, "/criteria/2");
+        assert_eq!(bad.validate().unwrap_err().0, "/criteria/4");
     }
 
     #[test]
