@@ -147,7 +147,7 @@ fn practical_study() -> Value {
         "realizations": 1,
         "repetitions": 2,
         "start": "random",
-        "criteria": ["ls", "ls_averaged", "iv_cross", "auto"],
+        "criteria": ["ls", "ls_averaged", "iv_cross", "auto", "physics_iv"],
         "seed": 3,
         "simulation": {"reference": short_reference()},
         "optimizer": {"max_iterations": 12},
@@ -181,7 +181,10 @@ fn a_practical_study_over_http_trains_repetitions_from_scratch_as_in_process() {
         .iter()
         .map(|r| r["criterion"].as_str().unwrap())
         .collect();
-    assert_eq!(names, ["ls", "ls_averaged", "iv_cross", "auto"]);
+    assert_eq!(
+        names,
+        ["ls", "ls_averaged", "iv_cross", "auto", "physics_iv"]
+    );
     // Each run trained on both repetitions (its start is checked by study::tests).
     for r in rows {
         let job = s
@@ -209,6 +212,8 @@ fn a_practical_study_over_http_trains_repetitions_from_scratch_as_in_process() {
         Some("average"),
         "{steps:?}"
     );
+    // The physical model alone: closed form by IV, no LM iteration.
+    assert_eq!(rows[4]["iterations"], 0, "{}", rows[4]);
 
     // In-process, the same jobs through the same pipeline: the same numbers.
     let spec: StudySpec = serde_json::from_value(practical_study()).unwrap();
