@@ -1344,6 +1344,45 @@ mod tests {
 
     /// With 2SLS whitening the IV cost is `s^T (Z^T Z)^{-1} s`, checked densely, and its
     /// gradient is half the cost's derivative.
+    /// The optimizer takes an accepted trial's cost from the trial's linearization and a
+    /// rejected one's from the cost pass, so the two must agree to the last bit (else a run
+    /// resumed from a checkpoint would part from the uninterrupted one): for LS, IV with
+    /// few and with FFT-many lags, whitened IV, on 1 and 2 threads.
+    #[test]
+    fn the_cost_pass_and_the_linearization_agree_bit_for_bit() {
+        let (net, u, y, r) = setup();
+        let lags = |count| Instruments {
+            source: InstrumentSource::Lags {
+                signal: r.clone(),
+                count,
+            },
+            constant: true,
+        };
+        let mut params = net.params.clone();
+        for (i, p) in params.iter_mut().enumerate() {
+            *p += 1e-3 * ((i * 37) % 11) as f64;
+        }
+        for threads in [1, 2] {
+            let objectives = [
+                Objective::new(&net, &u, &y, Criterion::Ls, threads).unwrap(),
+                Objective::new(&net, &u, &y, Criterion::Iv(lags(8)), threads).unwrap(),
+                Objective::new(&net, &u, &y, Criterion::Iv(lags(40)), threads).unwrap(),
+                Objective::new(&net, &u, &y, Criterion::Iv(lags(8)), threads)
+                    .unwrap()
+                    .whitened(),
+            ];
+            for (i, obj) in objectives.iter().enumerate() {
+                let (cost, lin) = (obj.cost(&params), obj.linearize(&params));
+                assert_eq!(
+                    cost.to_bits(),
+                    lin.cost.to_bits(),
+                    "objective {i}: {cost} vs {}",
+                    lin.cost
+                );
+            }
+        }
+    }
+
     #[test]
     fn whitened_iv_is_the_projected_cost() {
         let (net, u, y, _) = setup();

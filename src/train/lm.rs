@@ -311,47 +311,58 @@ impl LmState {
 
     /// One iteration's search: tries damped steps, growing the damping after each one that
     /// fails (no factorization) or is rejected, until a step is accepted or a stopping test
-    /// fires. Returns the test that fired.
+    /// fires. Returns the test that fired; when the accepted trial was evaluated with its
+    /// linearization (`linearize_first`: the first trial of the iteration is), that
+    /// linearization, which the next iteration then need not recompute; and whether the
+    /// first trial was the one taken.
     fn search(
         &mut self,
         obj: &impl LeastSquares,
         lin: &Linearization,
         opts: &LmOptions,
-    ) -> Option<Termination> {
+        linearize_first: bool,
+    ) -> (Option<Termination>, Option<Linearization>, bool) {
         let mut rejects = 0;
         loop {
-            let (accepted, stop) = match damped_step(lin, &self.diag, self.lambda) {
-                Some(step) => self.try_step(obj, lin, &step, opts),
-                None => (false, None),
+            let first = rejects == 0 && linearize_first;
+            let (accepted, stop, trial_lin) = match damped_step(lin, &self.diag, self.lambda) {
+                Some(step) => self.try_step(obj, lin, &step, opts, first),
+                None => (false, None, None),
             };
             if accepted {
-                return stop;
+                return (stop, trial_lin, rejects == 0);
             }
             self.lambda *= self.nu;
             self.nu *= 2.0;
             rejects += 1;
             if stop.is_some() {
-                return stop;
+                return (stop, None, false);
             }
             if self.lambda > LAMBDA_MAX || rejects > MAX_REJECTS {
-                return Some(Termination::NoProgress);
+                return (Some(Termination::NoProgress), None, false);
             }
         }
     }
 
-    /// Evaluates the trial point `params + step`, takes it when the gain ratio says so
-    /// (shrinking the damping), and runs MINPACK's tests on this trial whether or not it was
-    /// taken. Returns (accepted, the test that fired). A rejected trial leaves the damping
-    /// to the caller.
+    /// Evaluates the trial point `params + step` (with its linearization when `linearize`
+    /// is set: the pass that the next iteration would make if the trial is taken), takes it
+    /// when the gain ratio says so (shrinking the damping), and runs MINPACK's tests on this
+    /// trial whether or not it was taken. Returns (accepted, the test that fired, the
+    /// trial's linearization when it was taken). A rejected trial leaves the damping to the
+    /// caller.
     fn try_step(
         &mut self,
         obj: &impl LeastSquares,
         lin: &Linearization,
         step: &[f64],
         opts: &LmOptions,
-    ) -> (bool, Option<Termination>) {
+        linearize: bool,
+    ) -> (bool, Option<Termination>, Option<Linearization>) {
         let trial: Vec<f64> = self.params.iter().zip(step).map(|(a, b)| a + b).collect();
-        let trial_cost = obj.cost(&trial);
+        let trial_lin = linearize.then(|| obj.linearize(&trial));
+        let trial_cost = trial_lin
+            .as_ref()
+            .map_or_else(|| obj.cost(&trial), |l| l.cost);
         self.evaluations += 1;
         let dg: f64 = step.iter().zip(&lin.gradient).map(|(s, g)| s * g).sum();
         let dd = scaled_square(step, &self.diag);
@@ -383,7 +394,7 @@ impl LmState {
         } else {
             None
         };
-        (accepted, stop)
+        (accepted, stop, trial_lin.filter(|_| accepted))
     }
 
     /// What the hook is told after an iteration.
@@ -440,6 +451,7 @@ pub fn minimize(
     let p = st.params.len();
     assert_eq!(p, obj.n_params(), "parameters have the wrong length");
     assert_eq!(st.diag.len(), p, "scaling has the wrong length");
+    let mut linearize_trials = true;
     let termination = loop {
         if let Some(t) = st.stop_before_iteration(opts) {
             break t;
@@ -453,7 +465,11 @@ pub fn minimize(
             st.cost_history.push(st.cost);
             break Termination::Gtol;
         }
-        let stop = st.search(obj, &lin, opts);
+        // The first trial is linearized while the previous iteration's first trial was
+        // taken (nearly always): an accepted step then costs one pass instead of two.
+        let (stop, next, first_taken) = st.search(obj, &lin, opts, linearize_trials);
+        linearize_trials = first_taken;
+        fresh_lin = next;
         st.cost_history.push(st.cost);
         let stop = stop.or_else(|| st.stalled(opts));
         st.termination = stop;

@@ -429,13 +429,13 @@ impl LeastSquares for Joint<'_> {
             .iter()
             .map(|x| x * x)
             .sum::<f64>();
+        // Summed as `linearize` sums it, term by term: the optimizer takes a trial's cost
+        // from either, and a resumed run must match an uninterrupted one bit for bit.
         if let Some((mu, r)) = &self.ridge {
-            c += mu
-                * params
-                    .iter()
-                    .zip(r)
-                    .map(|(a, b)| (a - b).powi(2))
-                    .sum::<f64>();
+            for (a, b) in params.iter().zip(r) {
+                let d = a - b;
+                c += mu * d * d;
+            }
         }
         c
     }
@@ -597,6 +597,9 @@ mod tests {
         let cost: f64 = r0.iter().map(|v| v * v).sum();
         assert!((lin.cost - cost).abs() <= 1e-9 * cost);
         assert!((obj.cost(&params) - cost).abs() <= 1e-9 * cost);
+        // The optimizer takes an accepted trial's cost from its linearization and other
+        // trials' from the cost pass: the two must agree to the last bit.
+        assert_eq!(obj.cost(&params).to_bits(), lin.cost.to_bits());
         let p = params.len();
         let jcols: Vec<Vec<f64>> = (0..p)
             .map(|c| {
