@@ -23,9 +23,11 @@ use crate::nn::network::fill_window;
 use crate::nn::{BatchWorkspace, Network};
 
 /// Samples per chunk: large enough for the matrix product to run near peak, small enough
-/// that the chunk's Jacobian (N_phi x CHUNK doubles, 1.3 MB for 161 parameters) stays in
-/// cache.
-pub const CHUNK: usize = 512;
+/// that the chunk's Jacobian (N_phi x CHUNK doubles, 0.8 MB for 161 parameters) stays in
+/// cache. 608 = 768 - 160: with the paper's 161 reference lags a chunk's correlation
+/// fills the 768-point transform it needs anyway (512 samples paid for the same
+/// transform; IV 7 % faster per iteration, LS unchanged, docs/side-by-side.md).
+pub const CHUNK: usize = 608;
 
 /// Lag instruments from this many on form `Z^T J` by FFT correlation ([`LagCorrelation`])
 /// instead of the dense product: below it the dense product is cheaper.
