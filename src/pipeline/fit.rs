@@ -6,10 +6,10 @@
 use std::ops::ControlFlow;
 
 use super::experiments::{self, Averaged};
-use super::spec::{InitSpec, JobSpec, Method, Regularization};
+use super::spec::{InitSpec, JobSpec, Method};
 use super::{PipelineError, TrainingData, best_restart, physics, train_from};
 use crate::nn::{ModelError, Network};
-use crate::train::{CriterionKind, LmOptions, LmReport, LmState, Progress};
+use crate::train::{CriterionKind, LmReport, LmState, Progress};
 
 /// What a training run asks of its caller: where to resume, and what to do after each
 /// iteration (report progress, save checkpoints, stop).
@@ -108,17 +108,8 @@ pub fn fit(
     let hook = |p: &Progress, st: &LmState| supervision.after_iteration(p, st);
     let physics_only = spec.physics.as_ref().is_some_and(|p| !p.network);
     let (trained, report) = if physics_only && start.physics.is_some() {
-        // The closed-form physical model alone: no LM; the report holds its LS cost.
-        let opts = LmOptions {
-            max_iterations: 0,
-            ..spec.optimizer
-        };
-        let none = Regularization {
-            orthogonal: 0.0,
-            ridge: 0.0,
-        };
-        let kind = CriterionKind::Ls;
-        physics::train_joint(&start, None, kind, Some(none), &data, &opts, hook)?
+        // The closed-form physical model alone: nothing to optimize.
+        (start.clone(), physics::closed_form_report(&start, &data)?)
     } else if start.physics.is_some() {
         let (kind, opts) = (spec.criterion, &spec.optimizer);
         physics::train_joint(&start, resume, kind, regularization, &data, opts, hook)?

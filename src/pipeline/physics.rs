@@ -9,7 +9,9 @@ use super::spec::{ClosedForm, Method, MethodStep, PhysicsSpec, Regularization};
 use super::{PipelineError, TrainingData};
 use crate::nn::{BasisFn, Network, Physics};
 use crate::train::physics::{Joint, eps_candidates_in, fit_theta_in, physics_sse_in};
-use crate::train::{CriterionKind, LeastSquares, LmOptions, LmReport, LmState, Progress, minimize};
+use crate::train::{
+    CriterionKind, LeastSquares, LmOptions, LmReport, LmState, Progress, Termination, minimize,
+};
 
 /// Basis of `auto` and of a physics init without one: mass, viscous and smoothed Coulomb
 /// friction (docs/estimators.md, section 2: `x` and `one` add nothing on the default plant).
@@ -185,6 +187,26 @@ pub fn train_joint(
         ph.weights = rep.params[pn..].to_vec();
     }
     Ok((trained, rep))
+}
+
+/// The report of a physics-guided model that is not trained (`model.physics.network:
+/// false`): its parameters, no iteration, and its LS cost on `data` (N^2) as the first and
+/// the last cost. One cost pass: no Jacobian, no LM.
+pub fn closed_form_report(net: &Network, data: &TrainingData) -> Result<LmReport, PipelineError> {
+    let mut params = net.params.clone();
+    if let Some(ph) = &net.physics {
+        params.extend_from_slice(&ph.weights);
+    }
+    let cost = joint(net, data, 0.0, None)?.cost(&params);
+    Ok(LmReport {
+        params,
+        iterations: 0,
+        termination: Termination::MaxIterations,
+        cost_initial: cost,
+        cost_final: cost,
+        cost_history: Vec::new(),
+        evaluations: 0,
+    })
 }
 
 /// The ridge schedule of an LS job from a physics start without a `regularization`:
