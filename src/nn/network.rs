@@ -51,9 +51,11 @@ pub struct LayerShape {
 }
 
 impl LayerShape {
-    /// Number of parameters (weights and biases).
+    /// Number of parameters (weights and biases); saturates, so that a requested
+    /// architecture too large to count is refused by the [`MAX_PARAMS`] check instead of
+    /// overflowing.
     pub fn n_params(&self) -> usize {
-        self.n_out * (self.n_in + 1)
+        self.n_out.saturating_mul(self.n_in.saturating_add(1))
     }
 }
 
@@ -605,6 +607,15 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Layer sizes whose product overflows usize are a field error, not a panic (found by
+    /// the fuzzer through `POST /v1/studies`).
+    #[test]
+    fn an_architecture_too_large_to_count_is_refused() {
+        let hidden = [7_798_449_812_216_901, 143_504, 75_624_887, 1307];
+        let err = Network::from_architecture(1e-3, 2, None, &hidden).unwrap_err();
+        assert_eq!(err.path, "/hidden");
+    }
 
     fn paper_net(seed: u64) -> Network {
         let mut net = Network::new(1e-3, 2, &InputTransform::Derivative, &[10, 10]).unwrap();
