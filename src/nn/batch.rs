@@ -19,13 +19,13 @@ const SUB: usize = 64;
 /// sensitivities of up to `capacity` samples, neuron-major.
 #[derive(Debug, Clone)]
 pub struct BatchWorkspace {
-    cap: usize,
+    pub(super) cap: usize,
     /// Samples of the last forward batch.
-    len: usize,
+    pub(super) len: usize,
     /// Per layer (index 0 = transformed input): row i holds neuron i, `cap` entries.
-    acts: Vec<Vec<f64>>,
+    pub(super) acts: Vec<Vec<f64>>,
     /// Backpropagated sensitivities, same shapes as `acts`.
-    deltas: Vec<Vec<f64>>,
+    pub(super) deltas: Vec<Vec<f64>>,
 }
 
 impl BatchWorkspace {
@@ -38,7 +38,7 @@ impl BatchWorkspace {
 /// Instruction set the kernels run with, detected once per call (the detection is cached
 /// by std).
 #[derive(Clone, Copy)]
-enum Isa {
+pub(super) enum Isa {
     #[cfg(target_arch = "x86_64")]
     Avx512,
     #[cfg(target_arch = "x86_64")]
@@ -46,7 +46,7 @@ enum Isa {
     Baseline,
 }
 
-fn isa() -> Isa {
+pub(super) fn isa() -> Isa {
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx512f") {

@@ -170,9 +170,15 @@ fn layer_shapes(n_in: usize, hidden: &[usize]) -> Result<(Vec<LayerShape>, usize
         layers.push(shape);
     }
     if offset > MAX_PARAMS {
+        // A count that saturated is no number to quote back.
+        let count = if offset == usize::MAX {
+            "too many".to_string()
+        } else {
+            offset.to_string()
+        };
         return Err(ModelError::new(
             "/hidden",
-            format!("network has {offset} parameters, at most {MAX_PARAMS} allowed"),
+            format!("network has {count} parameters, at most {MAX_PARAMS} allowed"),
         ));
     }
     Ok((layers, offset))
@@ -615,6 +621,17 @@ mod tests {
         let hidden = [7_798_449_812_216_901, 143_504, 75_624_887, 1307];
         let err = Network::from_architecture(1e-3, 2, None, &hidden).unwrap_err();
         assert_eq!(err.path, "/hidden");
+        assert!(
+            err.reason.contains("too many parameters, at most 100000"),
+            "{}",
+            err.reason
+        );
+        let err = Network::from_architecture(1e-3, 2, None, &[400, 400]).unwrap_err();
+        assert!(
+            err.reason.contains("has 162401 parameters"),
+            "{}",
+            err.reason
+        );
     }
 
     fn paper_net(seed: u64) -> Network {

@@ -20,7 +20,7 @@ use super::correlate::{CorrelationScratch, LagCorrelation, Spectra};
 use super::lm::{LeastSquares, Linearization};
 #[cfg(test)]
 use crate::nn::network::fill_window;
-use crate::nn::{BatchWorkspace, Network};
+use crate::nn::{BatchWorkspace, GramAccumulator, Network};
 
 /// Samples per chunk: large enough for the matrix product to run near peak, small enough
 /// that the chunk's Jacobian (N_phi x CHUNK doubles, 0.8 MB for 161 parameters) stays in
@@ -372,11 +372,20 @@ impl Partial {
     }
 
     /// Adds one chunk of LS: `sum e^2`, and with the chunk's Jacobian `jt` (N_phi x b) the
-    /// lower triangle of `J_F^T J_F` and `J_F^T e`.
-    fn add_ls(&mut self, e: &[f64], jt: Option<MatRef<'_, f64>>) {
+    /// lower triangle of `J_F^T J_F` (from the layer structure, [`Network::add_gram_batch`]:
+    /// `gram` holds its diagonal blocks until the block of samples ends) and `J_F^T e`.
+    fn add_ls(
+        &mut self,
+        e: &[f64],
+        jt: Option<MatRef<'_, f64>>,
+        net: &Network,
+        ws: &BatchWorkspace,
+        gram: &mut GramAccumulator,
+    ) {
         self.sse += e.iter().map(|v| v * v).sum::<f64>();
         if let Some(j) = jt {
-            add_normal_equations(self.mat.as_mut(), &mut self.vec, j, e);
+            net.add_gram_batch(ws, j, gram, self.mat.as_mut());
+            matmul(col_mut(&mut self.vec), Accum::Add, j, col(e), 1.0, Par::Seq);
         }
     }
 
@@ -431,6 +440,8 @@ struct Scratch {
     e: Vec<f64>,
     /// Transposed Jacobian of a chunk, row-major: row m = dF/dphi_m over the samples.
     jt: Vec<f64>,
+    /// LS's structured `J_F^T J_F` blocks and their pair products (empty for IV).
+    gram: GramAccumulator,
     /// Instruments of a chunk, row-major (IV only).
     zt: Vec<f64>,
     /// `CHUNK` ones (IV only), the constant instrument.
@@ -453,6 +464,11 @@ impl Scratch {
             f: vec![0.0; CHUNK],
             e: vec![0.0; CHUNK],
             jt: vec![0.0; net.n_params() * STRIDE],
+            gram: if l == 0 {
+                net.gram_accumulator(STRIDE)
+            } else {
+                GramAccumulator::default()
+            },
             zt: vec![0.0; l * STRIDE],
             ones: if l > 0 { vec![1.0; CHUNK] } else { Vec::new() },
         }
@@ -821,6 +837,7 @@ impl Objective<'_> {
             f,
             e,
             jt,
+            gram,
             zt,
             ones,
             fft,
@@ -842,7 +859,7 @@ impl Objective<'_> {
                 MatRef::from_row_major_slice_with_stride(&jt[..(p - 1) * STRIDE + b], p, b, STRIDE)
             });
             match &self.criterion {
-                Criterion::Ls => part.add_ls(&e[..b], j),
+                Criterion::Ls => part.add_ls(&e[..b], j, net, ws, gram),
                 Criterion::Iv(ins) => {
                     if let (Some((spectra, cws, window)), Some(c), Some(j)) =
                         (fft.as_deref_mut(), &self.correlation, j)
@@ -862,6 +879,9 @@ impl Objective<'_> {
                 }
             }
             start = end;
+        }
+        if jacobian && matches!(self.criterion, Criterion::Ls) {
+            net.finish_gram(gram, part.mat.as_mut());
         }
         if let (Some((spectra, cws, _)), Some(c)) = (fft, &self.correlation) {
             let mut lags = Mat::<f64>::zeros(c.lags(), p);
@@ -1136,9 +1156,14 @@ mod tests {
         };
         // The IV criterion is a small difference of large sums and its Gauss-Newton matrix
         // has the condition of J^T J squared, so rounding alone moves the path: the dense
-        // product summed by one thread or two differs by 2.1e-6 (measured) after 30 steps.
-        // The FFT path must agree as closely in the first steps and stay within that spread.
-        assert!(gap(&fft[..2], &dense[..2]) <= 1e-9);
+        // product summed by one thread or two differs by 8.8e-11 after the first step and
+        // 3.3e-6 after 30 (measured). The FFT's rounding (1e-12 of Z^T J's entries, not
+        // 1e-16) moves the first step's criterion by 2.1e-9 from this start, and by 6.2e-10
+        // from the start that LS's plain J^T J product gave (the start moves at rounding
+        // level with the structured product, src/nn/gram.rs). The FFT path must agree that
+        // closely in the first step and stay within the rounding spread after 30.
+        let first = gap(&fft[..2], &dense[..2]);
+        assert!(first <= 5e-9, "{first:e}");
         assert!(gap(&fft, &dense) <= 1e-5, "{:e}", gap(&fft, &dense));
     }
 
