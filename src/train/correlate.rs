@@ -140,8 +140,15 @@ impl LagCorrelation {
             .process_with_scratch(time, wf, scratch)
             .expect("buffer lengths fixed at construction");
         for (p, acc) in acc.acc.chunks_exact_mut(acc.bins).enumerate() {
-            for (t, x) in time.iter_mut().zip(rows.row(p).iter()) {
-                *t = *x;
+            // A row-major block's rows are slices: copied as such, not element by element
+            // through the strided view (which was a sixth of an IV iteration).
+            match rows.row(p).try_as_row_major() {
+                Some(row) => time[..b].copy_from_slice(row.as_slice()),
+                None => {
+                    for (t, x) in time.iter_mut().zip(rows.row(p).iter()) {
+                        *t = *x;
+                    }
+                }
             }
             time[b..].fill(0.0);
             self.forward
