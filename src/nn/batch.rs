@@ -38,7 +38,7 @@ impl BatchWorkspace {
 /// Instruction set the kernels run with, detected once per call (the detection is cached
 /// by std).
 #[derive(Clone, Copy)]
-pub(super) enum Isa {
+enum Isa {
     #[cfg(target_arch = "x86_64")]
     Avx512,
     #[cfg(target_arch = "x86_64")]
@@ -46,7 +46,7 @@ pub(super) enum Isa {
     Baseline,
 }
 
-pub(super) fn isa() -> Isa {
+fn isa() -> Isa {
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx512f") {

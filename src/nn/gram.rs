@@ -19,7 +19,7 @@ use faer::linalg::matmul::matmul;
 use faer::linalg::matmul::triangular::{BlockStructure, matmul as tri_matmul};
 use faer::{Accum, Mat, MatMut, MatRef, Par};
 
-use super::batch::{BatchWorkspace, Isa, isa};
+use super::batch::BatchWorkspace;
 use super::network::{LayerShape, Network};
 
 /// A layer's diagonal block is formed from packed pair products when that costs at most
@@ -124,15 +124,22 @@ impl Network {
                 );
                 continue;
             };
-            match isa() {
-                #[cfg(target_arch = "x86_64")]
-                // SAFETY: the CPU has AVX-512F (checked at run time).
-                Isa::Avx512 => unsafe { pair_products_avx512(ws, l, layer, b, dbuf, xbuf, st) },
-                #[cfg(target_arch = "x86_64")]
+            let out = PairRows {
+                d: &mut dbuf[..],
+                x: &mut xbuf[..],
+                stride: st,
+                len: b,
+            };
+            // Element-wise products gain nothing from AVX-512 over AVX2.
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx2") {
                 // SAFETY: the CPU has AVX2 (checked at run time).
-                Isa::Avx2 => unsafe { pair_products_avx2(ws, l, layer, b, dbuf, xbuf, st) },
-                Isa::Baseline => pair_products(ws, l, layer, b, dbuf, xbuf, st),
+                unsafe { pair_products_avx2(ws, l, layer, out) };
+            } else {
+                pair_products(ws, l, layer, out);
             }
+            #[cfg(not(target_arch = "x86_64"))]
+            pair_products(ws, l, layer, out);
             let (nd, nx) = (sum.nrows(), sum.ncols());
             let d = MatRef::from_row_major_slice_with_stride(&dbuf[..(nd - 1) * st + b], nd, b, st);
             let x = MatRef::from_row_major_slice_with_stride(&xbuf[..(nx - 1) * st + b], nx, b, st);
@@ -167,45 +174,29 @@ impl Network {
 }
 
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-fn pair_products_avx512(
-    ws: &BatchWorkspace,
-    l: usize,
-    layer: &LayerShape,
-    b: usize,
-    dbuf: &mut [f64],
-    xbuf: &mut [f64],
-    st: usize,
-) {
-    pair_products(ws, l, layer, b, dbuf, xbuf, st)
-}
-
-#[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn pair_products_avx2(
-    ws: &BatchWorkspace,
-    l: usize,
-    layer: &LayerShape,
-    b: usize,
-    dbuf: &mut [f64],
-    xbuf: &mut [f64],
-    st: usize,
-) {
-    pair_products(ws, l, layer, b, dbuf, xbuf, st)
+fn pair_products_avx2(ws: &BatchWorkspace, l: usize, layer: &LayerShape, out: PairRows<'_>) {
+    pair_products(ws, l, layer, out)
 }
 
-/// Fills `dbuf` with the pair products of layer `l`'s sensitivities and `xbuf` with those
-/// of its inputs (the bias's constant 1 included), `b` samples each, rows `st` apart.
+/// Where [`pair_products`] writes: rows of `stride`, `len` samples each.
+struct PairRows<'a> {
+    d: &'a mut [f64],
+    x: &'a mut [f64],
+    stride: usize,
+    len: usize,
+}
+
+/// Fills `out.d` with the pair products of layer `l`'s sensitivities and `out.x` with those
+/// of its inputs (the bias's constant 1 included).
 #[inline(always)]
-fn pair_products(
-    ws: &BatchWorkspace,
-    l: usize,
-    layer: &LayerShape,
-    b: usize,
-    dbuf: &mut [f64],
-    xbuf: &mut [f64],
-    st: usize,
-) {
+fn pair_products(ws: &BatchWorkspace, l: usize, layer: &LayerShape, out: PairRows<'_>) {
+    let PairRows {
+        d: dbuf,
+        x: xbuf,
+        stride: st,
+        len: b,
+    } = out;
     let cap = ws.cap;
     let delta = &ws.deltas[l + 1];
     for i in 0..layer.n_out {
