@@ -236,8 +236,9 @@ fn reproduce(spec: &ivnn::study::StudySpec, out: &std::path::Path, workers: usiz
     };
     let iters: Vec<usize> = rep.rows.iter().filter_map(|r| r.iterations).collect();
     println!(
-        "{} trainings + phi0 in {:.1} s on {workers} threads (phi0: {:.1} s, rms {:.2e} N; mean {:.1} iterations per run)",
+        "{} runs ({} trained, the others repeat a noiseless run bit for bit) + phi0 in {:.1} s on {workers} threads (phi0: {:.1} s, rms {:.2e} N; mean {:.1} iterations per run)",
         rep.rows.len(),
+        rep.trained,
         rep.seconds,
         rep.phi0_seconds,
         rep.phi0_rms,
@@ -448,8 +449,9 @@ fn reproduce_practical(
             Err(code) => return code,
         };
         println!(
-            "P = {p}: {} trainings + phi0 in {:.1} s on {workers} threads, wrote {}",
+            "P = {p}: {} runs ({} trained) + phi0 in {:.1} s on {workers} threads, wrote {}",
             rep.rows.len(),
+            rep.trained,
             rep.seconds,
             dir.display()
         );

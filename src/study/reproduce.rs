@@ -34,6 +34,9 @@ pub struct Reproduction {
     pub phi0_seconds: f64,
     /// Seconds for everything.
     pub seconds: f64,
+    /// Runs trained (phi0 not counted); the others repeat a noiseless run bit for bit and
+    /// took its results ([`twins`]).
+    pub trained: usize,
 }
 
 /// Why the study cannot be reproduced or its outputs written.
@@ -102,7 +105,9 @@ pub fn run(
 }
 
 /// As [`run`], handing `trace` each run of the grid (not phi0's fit) with its iterations'
-/// costs and times, as the run ends (in completion order, from the worker threads).
+/// costs and times, as the run ends (in completion order, from the worker threads; a run
+/// that repeats an earlier one bit for bit, see [`twins`], after all trainings, with
+/// that one's trace).
 pub fn run_traced(
     spec: &StudySpec,
     workers: usize,
@@ -152,16 +157,35 @@ pub fn run_traced(
         reference: Some(&phi0),
         closed_loop: Some((&cl, &clean.r)),
     };
-    let rows: Vec<Result<Row, ReproduceError>> = pool.install(|| {
+    let twin_of = twins(spec, &runs, &phi0_job)?;
+    let trained: Vec<Option<Result<Trained, ReproduceError>>> = pool.install(|| {
         runs.par_iter()
-            .map(|run| {
-                let row = train_run(spec, run, &phi0_job, &phi0, &judges, &trace)?;
-                progress(done.fetch_add(1, Ordering::Relaxed) + 1, total);
-                Ok(row)
+            .zip(&twin_of)
+            .map(|(run, twin)| {
+                twin.is_none().then(|| {
+                    let t = train_run(spec, run, &phi0_job, &phi0, &judges)?;
+                    trace(run, &t.trace);
+                    progress(done.fetch_add(1, Ordering::Relaxed) + 1, total);
+                    Ok(t)
+                })
             })
             .collect()
     });
-    let rows: Vec<Row> = rows.into_iter().collect::<Result<_, _>>()?;
+    let trained: Vec<Option<Trained>> = trained
+        .into_iter()
+        .map(Option::transpose)
+        .collect::<Result<_, _>>()?;
+    let mut rows = Vec::with_capacity(runs.len());
+    for (i, run) in runs.iter().enumerate() {
+        let t = trained[twin_of[i].unwrap_or(i)]
+            .as_ref()
+            .expect("a run without a twin was trained");
+        if twin_of[i].is_some() {
+            trace(run, &t.trace);
+            progress(done.fetch_add(1, Ordering::Relaxed) + 1, total);
+        }
+        rows.push(Row::new(run, None, "succeeded", Some(&t.metrics)));
+    }
     let summaries = summarize(spec, &rows);
     Ok(Reproduction {
         rows,
@@ -171,6 +195,7 @@ pub fn run_traced(
         phi0_rms,
         phi0_seconds,
         seconds: started.elapsed().as_secs_f64(),
+        trained: twin_of.iter().filter(|t| t.is_none()).count(),
     })
 }
 
@@ -185,6 +210,48 @@ fn unreachable_init() -> Result<Network, ReproduceError> {
     })
 }
 
+/// For each run, the earlier run whose job and training data it repeats bit for bit (its
+/// training would repeat that one's to the bit: the pipeline is deterministic), or `None`.
+/// Only noiseless runs can repeat one another: at sigma = 0 every realization draws the
+/// same zero noise, so the noiseless level's realizations are one training per estimator.
+/// Noisy runs are not compared (their seeds differ by construction).
+fn twins(
+    spec: &StudySpec,
+    runs: &[PlannedRun],
+    phi0_job: &JobSpec,
+) -> Result<Vec<Option<usize>>, ReproduceError> {
+    // The noiseless runs trained so far: index, job (its study label cleared), data.
+    let mut originals: Vec<(usize, JobSpec, Vec<u64>)> = Vec::new();
+    let mut out = vec![None; runs.len()];
+    for (i, run) in runs.iter().enumerate() {
+        if run.sigma != 0.0 {
+            continue;
+        }
+        let job = JobSpec {
+            study_run: None,
+            ..spec.job_for(run, phi0_job, PHI0, String::new())
+        };
+        let sim = spec.simulation_for(run.sigma, spec.noise_seed(run.sigma_index, run.realization));
+        let (sig, lengths) = sim.run_repeated(spec.repetitions)?;
+        let bits: Vec<u64> = [&sig.u, &sig.y, &sig.r]
+            .into_iter()
+            .flat_map(|v| v.iter().map(|x| x.to_bits()))
+            .chain(lengths.iter().map(|&n| n as u64))
+            .collect();
+        match originals.iter().find(|(_, j, b)| *j == job && *b == bits) {
+            Some((first, _, _)) => out[i] = Some(*first),
+            None => originals.push((i, job, bits)),
+        }
+    }
+    Ok(out)
+}
+
+/// A trained run: its metrics and how it went.
+struct Trained {
+    metrics: JobMetrics,
+    trace: RunTrace,
+}
+
 /// One run of the grid: its noisy realization (`repetitions` experiments), the study's job
 /// for it trained from phi0 or its own start, and judged.
 fn train_run(
@@ -193,8 +260,7 @@ fn train_run(
     phi0_job: &JobSpec,
     phi0: &Network,
     judges: &Judges,
-    trace: &impl Fn(&PlannedRun, &RunTrace),
-) -> Result<Row, ReproduceError> {
+) -> Result<Trained, ReproduceError> {
     let sim = spec.simulation_for(run.sigma, spec.noise_seed(run.sigma_index, run.realization));
     let (sig, lengths) = sim.run_repeated(spec.repetitions)?;
     let experiments: &[usize] = if lengths.len() > 1 { &lengths } else { &[] };
@@ -214,21 +280,18 @@ fn train_run(
     };
     let f = fit::fit(&job, start, &raw, averaged.as_ref(), &mut tracer)?;
     let seconds = tracer.started.elapsed().as_secs_f64();
-    trace(
-        run,
-        &RunTrace {
-            cost_initial: f.report.cost_initial,
-            cost_history: f.report.cost_history.clone(),
-            seconds: tracer.seconds,
-            parameter_distance: tracer.parameter_distance,
-            termination: f.report.termination,
-        },
-    );
+    let trace = RunTrace {
+        cost_initial: f.report.cost_initial,
+        cost_history: f.report.cost_history.clone(),
+        seconds: tracer.seconds,
+        parameter_distance: tracer.parameter_distance,
+        termination: f.report.termination,
+    };
     let ins = job.instruments.as_ref();
     let (kind, rep) = (job.criterion, &f.report);
-    let mut m = metrics(&f.start, &f.trained, rep, kind, ins, &data, judges, seconds)?;
-    m.method = f.method;
-    Ok(Row::new(run, None, "succeeded", Some(&m)))
+    let mut metrics = metrics(&f.start, &f.trained, rep, kind, ins, &data, judges, seconds)?;
+    metrics.method = f.method;
+    Ok(Trained { metrics, trace })
 }
 
 /// The supervision of an in-process run: never resumes or stops it, and records the time
@@ -279,4 +342,36 @@ pub fn write_outputs(
         )?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The noiseless level's realizations of one estimator are one training; noisy runs and
+    /// other estimators are never twins. (tests/studies.rs checks the copied rows against
+    /// the same runs trained one by one on a server.)
+    #[test]
+    fn only_the_noiseless_realizations_of_one_estimator_are_twins() {
+        let spec: StudySpec = serde_json::from_value(serde_json::json!({
+            "sigmas": [0.0, 0.005],
+            "realizations": 3,
+            "criteria": ["ls", "iv"],
+        }))
+        .unwrap();
+        let runs = spec.runs();
+        let phi0_job = spec.phi0_job(PHI0);
+        let twin_of = twins(&spec, &runs, &phi0_job).unwrap();
+        for (run, twin) in runs.iter().zip(&twin_of) {
+            let expected = (run.sigma == 0.0 && run.realization > 0).then(|| {
+                runs.iter()
+                    .position(|r| {
+                        r.sigma == 0.0 && r.realization == 0 && r.criterion == run.criterion
+                    })
+                    .unwrap()
+            });
+            assert_eq!(*twin, expected, "{run:?}");
+        }
+        assert_eq!(twin_of.iter().filter(|t| t.is_some()).count(), 4);
+    }
 }
