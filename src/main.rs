@@ -206,6 +206,7 @@ fn reproduce_one(
     spec: &ivnn::study::StudySpec,
     out: &std::path::Path,
     workers: usize,
+    phi0: &mut Option<ivnn::study::reproduce::Phi0>,
 ) -> Result<ivnn::study::reproduce::Reproduction, ExitCode> {
     use ivnn::study::reproduce;
     let total = spec.runs().len() as u64 + 1;
@@ -216,7 +217,13 @@ fn reproduce_one(
         )
         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
-    let result = reproduce::run(spec, workers, |done, _| bar.set_position(done as u64));
+    let result = reproduce::run_sharing_phi0(
+        spec,
+        workers,
+        phi0,
+        |done, _| bar.set_position(done as u64),
+        |_, _| {},
+    );
     bar.finish();
     let rep = result.map_err(|e| {
         eprintln!("error: {e}");
@@ -230,7 +237,7 @@ fn reproduce_one(
 }
 
 fn reproduce(spec: &ivnn::study::StudySpec, out: &std::path::Path, workers: usize) -> ExitCode {
-    let rep = match reproduce_one(spec, out, workers) {
+    let rep = match reproduce_one(spec, out, workers, &mut None) {
         Ok(r) => r,
         Err(code) => return code,
     };
@@ -441,17 +448,24 @@ fn reproduce_practical(
 ) -> ExitCode {
     use ivnn::study::practical::{PracticalStudy, for_repetitions, table};
     let mut studies = Vec::new();
+    // The studies differ in P only: phi0 (the judges' reference) is fitted once.
+    let mut phi0 = None;
     for &p in repetitions {
         let spec = for_repetitions(&base, p);
         let dir = out.join(format!("P{p}"));
-        let rep = match reproduce_one(&spec, &dir, workers) {
+        let rep = match reproduce_one(&spec, &dir, workers, &mut phi0) {
             Ok(r) => r,
             Err(code) => return code,
         };
         println!(
-            "P = {p}: {} runs ({} trained) + phi0 in {:.1} s on {workers} threads, wrote {}",
+            "P = {p}: {} runs ({} trained) + phi0 ({}) in {:.1} s on {workers} threads, wrote {}",
             rep.rows.len(),
             rep.trained,
+            if rep.phi0_reused {
+                "the first study's"
+            } else {
+                "fitted"
+            },
             rep.seconds,
             dir.display()
         );

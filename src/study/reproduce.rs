@@ -30,8 +30,10 @@ pub struct Reproduction {
     pub phi0_metrics: JobMetrics,
     /// Its train residual rms, N.
     pub phi0_rms: f64,
-    /// Seconds to fit phi0.
+    /// Seconds to fit phi0 (where it was fitted, when it was shared).
     pub phi0_seconds: f64,
+    /// phi0 was taken from an earlier study ([`run_sharing_phi0`]), not fitted here.
+    pub phi0_reused: bool,
     /// Seconds for everything.
     pub seconds: f64,
     /// Runs trained (phi0 not counted); the others repeat a noiseless run bit for bit and
@@ -114,6 +116,71 @@ pub fn run_traced(
     progress: impl Fn(usize, usize) + Sync,
     trace: impl Fn(&PlannedRun, &RunTrace) + Sync,
 ) -> Result<Reproduction, ReproduceError> {
+    run_sharing_phi0(spec, workers, &mut None, progress, trace)
+}
+
+/// The noiseless fit of a study, with the job and the experiment it was fitted from, so
+/// that a study with the same two (the practical question's studies, one per P) takes it
+/// instead of fitting it again: the fit is deterministic, so it would be the same to the
+/// bit.
+#[derive(Debug, Clone)]
+pub struct Phi0 {
+    job: JobSpec,
+    experiment: crate::control::simulation::SimulationSpec,
+    network: Network,
+    metrics: JobMetrics,
+    rms: f64,
+    seconds: f64,
+}
+
+/// Fits phi0 on the study's noiseless experiment, as a server's phi0 job would.
+fn fit_phi0(spec: &StudySpec) -> Result<Phi0, ReproduceError> {
+    let started = Instant::now();
+    let experiment = spec.simulation_for(0.0, 0);
+    let cl = experiment.closed_loop()?;
+    let clean = experiment.run(None)?;
+    let job = spec.phi0_job(PHI0);
+    let data = TrainingData::single(&clean.u, &clean.y, Some(&clean.r));
+    let none = |_: &str| -> Result<Network, ReproduceError> { unreachable_init() };
+    let start = fit::initial_network(&job, experiment.ts, none)?;
+    let f = fit::fit(&job, start, &data, None, &mut Unsupervised)?;
+    let seconds = started.elapsed().as_secs_f64();
+    let clean_judges = Judges {
+        test: Some((&clean.u, &clean.y, &[])),
+        reference: None,
+        closed_loop: Some((&cl, &clean.r)),
+    };
+    let (rep, ls) = (&f.report, job.criterion);
+    let metrics = metrics(
+        &f.start,
+        &f.trained,
+        rep,
+        ls,
+        None,
+        &data,
+        &clean_judges,
+        seconds,
+    )?;
+    let rms = (rep.cost_final / (clean.u.len() - spec.model.lags) as f64).sqrt();
+    Ok(Phi0 {
+        job,
+        experiment,
+        network: f.trained,
+        metrics,
+        rms,
+        seconds,
+    })
+}
+
+/// As [`run_traced`], taking phi0 from `shared` when it was fitted from the same job and
+/// noiseless experiment as this study's, and leaving this study's phi0 there otherwise.
+pub fn run_sharing_phi0(
+    spec: &StudySpec,
+    workers: usize,
+    shared: &mut Option<Phi0>,
+    progress: impl Fn(usize, usize) + Sync,
+    trace: impl Fn(&PlannedRun, &RunTrace) + Sync,
+) -> Result<Reproduction, ReproduceError> {
     spec.validate()
         .map_err(|(field, reason)| ReproduceError::Spec { field, reason })?;
     let started = Instant::now();
@@ -123,29 +190,19 @@ pub fn run_traced(
     let runs = spec.runs();
     let total = runs.len() + 1;
     let phi0_job = spec.phi0_job(PHI0);
-    let data = TrainingData::single(&clean.u, &clean.y, Some(&clean.r));
-    let none = |_: &str| -> Result<Network, ReproduceError> { unreachable_init() };
-    let start = fit::initial_network(&phi0_job, clean_spec.ts, none)?;
-    let phi0_fit = fit::fit(&phi0_job, start, &data, None, &mut Unsupervised)?;
-    let phi0_seconds = started.elapsed().as_secs_f64();
-    let clean_judges = Judges {
-        test: Some((&clean.u, &clean.y, &[])),
-        reference: None,
-        closed_loop: Some((&cl, &clean.r)),
-    };
-    let (f, ls) = (&phi0_fit, phi0_job.criterion);
-    let phi0_metrics = metrics(
-        &f.start,
-        &f.trained,
-        &f.report,
-        ls,
-        None,
-        &data,
-        &clean_judges,
-        phi0_seconds,
-    )?;
-    let phi0 = phi0_fit.trained;
-    let phi0_rms = (phi0_fit.report.cost_final / (clean.u.len() - spec.model.lags) as f64).sqrt();
+    let reused = shared
+        .as_ref()
+        .is_some_and(|p| p.job == phi0_job && p.experiment == clean_spec);
+    if !reused {
+        *shared = Some(fit_phi0(spec)?);
+    }
+    let Phi0 {
+        network: phi0,
+        metrics: phi0_metrics,
+        rms: phi0_rms,
+        seconds: phi0_seconds,
+        ..
+    } = shared.clone().expect("phi0 was fitted or shared");
     progress(1, total);
     let done = AtomicUsize::new(1);
     let pool = rayon::ThreadPoolBuilder::new()
@@ -194,6 +251,7 @@ pub fn run_traced(
         phi0_metrics,
         phi0_rms,
         phi0_seconds,
+        phi0_reused: reused,
         seconds: started.elapsed().as_secs_f64(),
         trained: twin_of.iter().filter(|t| t.is_none()).count(),
     })
@@ -373,5 +431,44 @@ mod tests {
             assert_eq!(*twin, expected, "{run:?}");
         }
         assert_eq!(twin_of.iter().filter(|t| t.is_some()).count(), 4);
+    }
+
+    /// A study of the same phi0 job and noiseless experiment takes the shared phi0 and
+    /// gives the rows it gives with its own fit; another phi0 job fits anew.
+    #[test]
+    fn a_shared_phi0_is_taken_only_by_a_study_of_the_same_phi0() {
+        let small = |p: usize, phi0_iterations: usize| -> StudySpec {
+            serde_json::from_value(serde_json::json!({
+                "sigmas": [0.005],
+                "realizations": 1,
+                "repetitions": p,
+                "criteria": ["ls"],
+                "optimizer": {"max_iterations": 3},
+                "phi0_optimizer": {"max_iterations": phi0_iterations},
+            }))
+            .unwrap()
+        };
+        let timeless = |rows: &[Row]| -> Vec<Row> {
+            let mut rows = rows.to_vec();
+            rows.iter_mut().for_each(|r| r.seconds = None);
+            rows
+        };
+        let mut shared = None;
+        let first = run_sharing_phi0(&small(1, 20), 1, &mut shared, |_, _| {}, |_, _| {}).unwrap();
+        assert!(!first.phi0_reused && shared.is_some());
+        let spec = small(2, 20);
+        let taken = run_sharing_phi0(&spec, 1, &mut shared, |_, _| {}, |_, _| {}).unwrap();
+        assert!(taken.phi0_reused);
+        assert_eq!(taken.phi0.params, first.phi0.params);
+        let own = run(&spec, 1, |_, _| {}).unwrap();
+        assert!(!own.phi0_reused);
+        assert_eq!(
+            own.phi0.params, taken.phi0.params,
+            "the fit is deterministic"
+        );
+        assert_eq!(timeless(&own.rows), timeless(&taken.rows));
+        let other = run_sharing_phi0(&small(2, 21), 1, &mut shared, |_, _| {}, |_, _| {}).unwrap();
+        assert!(!other.phi0_reused);
+        assert_ne!(other.phi0.params, first.phi0.params);
     }
 }
