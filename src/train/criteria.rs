@@ -384,8 +384,7 @@ impl Partial {
     ) {
         self.sse += e.iter().map(|v| v * v).sum::<f64>();
         if let Some(j) = jt {
-            net.add_gram_batch(ws, j, gram, self.mat.as_mut());
-            matmul(col_mut(&mut self.vec), Accum::Add, j, col(e), 1.0, Par::Seq);
+            add_layered_normal_equations(net, ws, gram, self.mat.as_mut(), &mut self.vec, j, e);
         }
     }
 
@@ -914,6 +913,49 @@ pub(crate) fn add_normal_equations(
         1.0,
         Par::Seq,
     );
+    matmul(col_mut(vec), Accum::Add, jt, col(e), 1.0, Par::Seq);
+}
+
+/// As [`add_normal_equations`] for a Jacobian whose first rows are `net`'s parameters (the
+/// batch last passed to [`Network::jacobian_batch`] with `ws`) and whose remaining rows, if
+/// any, are other parameters (the physical part's theta): the network's block from its layer
+/// structure ([`Network::add_gram_batch`], finished by [`Network::finish_gram`] on the
+/// network's block when the pass ends), the rest as plain products. Shared by the LS
+/// criterion and the physics-guided objective.
+pub(crate) fn add_layered_normal_equations(
+    net: &Network,
+    ws: &BatchWorkspace,
+    gram: &mut GramAccumulator,
+    mut mat: MatMut<'_, f64>,
+    vec: &mut [f64],
+    jt: MatRef<'_, f64>,
+    e: &[f64],
+) {
+    let (pn, p) = (net.n_params(), jt.nrows());
+    let nn = jt.subrows(0, pn);
+    net.add_gram_batch(ws, nn, gram, mat.as_mut().submatrix_mut(0, 0, pn, pn));
+    if p > pn {
+        let extra = jt.subrows(pn, p - pn);
+        matmul(
+            mat.as_mut().submatrix_mut(pn, 0, p - pn, pn),
+            Accum::Add,
+            extra,
+            nn.transpose(),
+            1.0,
+            Par::Seq,
+        );
+        tri_matmul(
+            mat.as_mut().submatrix_mut(pn, pn, p - pn, p - pn),
+            BlockStructure::TriangularLower,
+            Accum::Add,
+            extra,
+            BlockStructure::Rectangular,
+            extra.transpose(),
+            BlockStructure::Rectangular,
+            1.0,
+            Par::Seq,
+        );
+    }
     matmul(col_mut(vec), Accum::Add, jt, col(e), 1.0, Par::Seq);
 }
 

@@ -14,9 +14,9 @@ use std::sync::Mutex;
 
 use faer::{Mat, MatRef};
 
-use super::criteria::{CHUNK, add_normal_equations};
+use super::criteria::{CHUNK, add_layered_normal_equations};
 use super::lm::{LeastSquares, Linearization};
-use crate::nn::{BatchWorkspace, Network, Physics};
+use crate::nn::{BatchWorkspace, GramAccumulator, Network, Physics};
 
 const STRIDE: usize = CHUNK + 8;
 
@@ -226,6 +226,8 @@ struct Scratch {
     nn: Vec<f64>,
     e: Vec<f64>,
     jt: Vec<f64>,
+    /// The network block's structured `J^T J` sums (`Network::add_gram_batch`).
+    gram: GramAccumulator,
 }
 
 /// What one pass over the samples accumulates.
@@ -293,6 +295,7 @@ impl<'a> Joint<'a> {
                 nn: vec![0.0; CHUNK],
                 e: vec![0.0; CHUNK],
                 jt: vec![0.0; p * STRIDE],
+                gram: net.gram_accumulator(STRIDE),
             }),
             experiments,
         })
@@ -319,6 +322,10 @@ impl<'a> Joint<'a> {
         for range in &self.experiments {
             self.pass_range(range.clone(), params, jac, &mut sums, &mut guard, &mut bv);
         }
+        if jac {
+            let block = sums.m.as_mut().submatrix_mut(0, 0, pn, pn);
+            net.finish_gram(&mut guard.gram, block);
+        }
         sums
     }
 
@@ -336,7 +343,13 @@ impl<'a> Joint<'a> {
         let pn = net.n_params();
         let p = pn + self.physics.len();
         let (phi, theta) = params.split_at(pn);
-        let Scratch { ws, nn, e, jt } = scratch;
+        let Scratch {
+            ws,
+            nn,
+            e,
+            jt,
+            gram,
+        } = scratch;
         let n = range.end;
         let mut start = range.start + net.lags;
         while start < n {
@@ -376,7 +389,15 @@ impl<'a> Joint<'a> {
                     b,
                     STRIDE,
                 );
-                add_normal_equations(sums.m.as_mut(), &mut sums.v, j, &e[..b]);
+                add_layered_normal_equations(
+                    net,
+                    ws,
+                    gram,
+                    sums.m.as_mut(),
+                    &mut sums.v,
+                    j,
+                    &e[..b],
+                );
             }
             start = end;
         }
