@@ -12,7 +12,8 @@
 use std::ops::Range;
 use std::sync::Mutex;
 
-use faer::{Mat, MatRef};
+use faer::linalg::matmul::matmul;
+use faer::{Accum, Mat, MatMut, MatRef, Par};
 
 use super::criteria::{CHUNK, add_layered_normal_equations};
 use super::lm::{LeastSquares, Linearization};
@@ -372,12 +373,6 @@ impl<'a> Joint<'a> {
                 if self.ortho.is_some() {
                     for (a, &ba) in bv.iter().enumerate() {
                         sums.bnn[a] += ba * nn[s];
-                        if jac {
-                            let row = &mut sums.bj[a * p..a * p + pn];
-                            for (m, r) in row.iter_mut().enumerate() {
-                                *r += ba * jt[m * STRIDE + s];
-                            }
-                        }
                     }
                 }
             }
@@ -398,6 +393,20 @@ impl<'a> Joint<'a> {
                     j,
                     &e[..b],
                 );
+                if self.ortho.is_some() {
+                    // B^T J_NN over the chunk: the basis rows of `jt` against the network's,
+                    // one product (per sample and row it was a strided walk down `jt`).
+                    let nb = p - pn;
+                    let bj = MatMut::from_row_major_slice_mut(&mut sums.bj, nb, p);
+                    matmul(
+                        bj.submatrix_mut(0, 0, nb, pn),
+                        Accum::Add,
+                        j.subrows(pn, nb),
+                        j.subrows(0, pn).transpose(),
+                        1.0,
+                        Par::Seq,
+                    );
+                }
             }
             start = end;
         }
