@@ -133,12 +133,15 @@ pub struct Phi0 {
     seconds: f64,
 }
 
-/// Fits phi0 on the study's noiseless experiment, as a server's phi0 job would.
-fn fit_phi0(spec: &StudySpec) -> Result<Phi0, ReproduceError> {
+/// Fits phi0 on the study's noiseless experiment (`experiment`, its loop `cl` and its
+/// signals `clean`, simulated once by the caller), as a server's phi0 job would.
+fn fit_phi0(
+    spec: &StudySpec,
+    experiment: &crate::control::simulation::SimulationSpec,
+    cl: &crate::control::ClosedLoop,
+    clean: &crate::control::LoopSignals,
+) -> Result<Phi0, ReproduceError> {
     let started = Instant::now();
-    let experiment = spec.simulation_for(0.0, 0);
-    let cl = experiment.closed_loop()?;
-    let clean = experiment.run(None)?;
     let job = spec.phi0_job(PHI0);
     let data = TrainingData::single(&clean.u, &clean.y, Some(&clean.r));
     let none = |_: &str| -> Result<Network, ReproduceError> { unreachable_init() };
@@ -148,7 +151,7 @@ fn fit_phi0(spec: &StudySpec) -> Result<Phi0, ReproduceError> {
     let clean_judges = Judges {
         test: Some((&clean.u, &clean.y, &[])),
         reference: None,
-        closed_loop: Some((&cl, &clean.r)),
+        closed_loop: Some((cl, &clean.r)),
     };
     let (rep, ls) = (&f.report, job.criterion);
     let metrics = metrics(
@@ -164,7 +167,7 @@ fn fit_phi0(spec: &StudySpec) -> Result<Phi0, ReproduceError> {
     let rms = (rep.cost_final / (clean.u.len() - spec.model.lags) as f64).sqrt();
     Ok(Phi0 {
         job,
-        experiment,
+        experiment: experiment.clone(),
         network: f.trained,
         metrics,
         rms,
@@ -194,7 +197,7 @@ pub fn run_sharing_phi0(
         .as_ref()
         .is_some_and(|p| p.job == phi0_job && p.experiment == clean_spec);
     if !reused {
-        *shared = Some(fit_phi0(spec)?);
+        *shared = Some(fit_phi0(spec, &clean_spec, &cl, &clean)?);
     }
     let Phi0 {
         network: phi0,
@@ -232,17 +235,11 @@ pub fn run_sharing_phi0(
         .into_iter()
         .map(Option::transpose)
         .collect::<Result<_, _>>()?;
-    let mut rows = Vec::with_capacity(runs.len());
-    for (i, run) in runs.iter().enumerate() {
-        let t = trained[twin_of[i].unwrap_or(i)]
-            .as_ref()
-            .expect("a run without a twin was trained");
-        if twin_of[i].is_some() {
-            trace(run, &t.trace);
-            progress(done.fetch_add(1, Ordering::Relaxed) + 1, total);
-        }
-        rows.push(Row::new(run, None, "succeeded", Some(&t.metrics)));
-    }
+    let twin_done = |run: &PlannedRun, t: &Trained| {
+        trace(run, &t.trace);
+        progress(done.fetch_add(1, Ordering::Relaxed) + 1, total);
+    };
+    let rows = rows_in_plan_order(&runs, &twin_of, &trained, twin_done);
     let summaries = summarize(spec, &rows);
     Ok(Reproduction {
         rows,
@@ -302,6 +299,29 @@ fn twins(
         }
     }
     Ok(out)
+}
+
+/// The rows of `runs` in plan order: a trained run's from its own training, a twin's from
+/// its original's, after `twin_done` is told of it (its trace and progress).
+fn rows_in_plan_order(
+    runs: &[PlannedRun],
+    twin_of: &[Option<usize>],
+    trained: &[Option<Trained>],
+    twin_done: impl Fn(&PlannedRun, &Trained),
+) -> Vec<Row> {
+    runs.iter()
+        .zip(twin_of)
+        .enumerate()
+        .map(|(i, (run, twin))| {
+            let t = trained[twin.unwrap_or(i)]
+                .as_ref()
+                .expect("a run without a twin was trained");
+            if twin.is_some() {
+                twin_done(run, t);
+            }
+            Row::new(run, None, "succeeded", Some(&t.metrics))
+        })
+        .collect()
 }
 
 /// A trained run: its metrics and how it went.
