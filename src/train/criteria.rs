@@ -894,8 +894,9 @@ impl Objective<'_> {
 }
 
 /// Adds one chunk's Gauss–Newton terms: the lower triangle of `J^T J` to `mat` and `J^T e`
-/// to `vec`, with `jt` the chunk's Jacobian (N_phi x b) and `e` its residuals (b). Shared by
-/// the LS criterion and the physics-guided objective so both fold chunks the same way.
+/// to `vec`, with `jt` the chunk's Jacobian (N_phi x b) and `e` its residuals (b): the plain
+/// product, for matrices without the network's layer structure (the instruments' `Z^T Z`);
+/// the network's Jacobian goes through [`add_layered_normal_equations`].
 pub(crate) fn add_normal_equations(
     mat: MatMut<'_, f64>,
     vec: &mut [f64],
