@@ -168,67 +168,11 @@ pub fn make4(p: f64, bounds: &Bounds, ts: f64) -> Result<Timing, ReferenceError>
             distance,
         });
     }
-    let Bounds {
-        vmax: v,
-        amax: a,
-        jmax: j,
-        smax,
-    } = *bounds;
-
-    // Stage 1: t1. Tests use dd, recomputations the original d.
-    let d = smax;
-    let mut t1 = round_up_t1((p / (8.0 * d)).powf(0.25), ts);
-    let mut dd = p / (8.0 * t1.powi(4));
-    if v < 2.0 * dd * t1.powi(3) {
-        t1 = round_up_t1((v / (2.0 * d)).cbrt(), ts);
-        dd = v / (2.0 * t1.powi(3));
-    }
-    if a < dd * t1 * t1 {
-        t1 = round_up_t1((a / d).sqrt(), ts);
-        dd = a / (t1 * t1);
-    }
-    if j < dd * t1 {
-        t1 = round_up_t1(j / d, ts);
-        dd = j / t1;
-    }
-    let d = dd;
-
-    // Stage 2: t2, from p = d c3(t2) by Cardano.
-    let pp = -t1 * t1 / 9.0;
-    let q = -t1.powi(3) / 27.0 - p / (4.0 * d * t1);
-    let disc = pp.powi(3) + q * q;
-    let r = (-q + disc.sqrt()).cbrt();
-    let mut t2 = round_up(r - pp / r - 5.0 / 3.0 * t1, ts);
-    dd = p / coefficients(t1, t2).2;
-    if v < dd * velocity_base(t1, t2) {
-        t2 = round_up((t1 * t1 / 4.0 + v / d / t1).sqrt() - 1.5 * t1, ts);
-        dd = v / velocity_base(t1, t2);
-    }
-    if a < dd * (t1 * t1 + t1 * t2) {
-        t2 = round_up(a / (d * t1) - t1, ts);
-        dd = a / (t1 * t1 + t1 * t2);
-    }
-    let d = dd;
-
-    // Stage 3: t3, from p = d (c1 t3² + c2 t3 + c3).
-    let (c1, c2, c3) = coefficients(t1, t2);
-    let k = velocity_base(t1, t2);
-    let mut t3 = round_up(
-        (-c2 + (c2 * c2 - 4.0 * c1 * (c3 - p / d)).sqrt()) / (2.0 * c1),
-        ts,
-    );
-    dd = p / (c1 * t3 * t3 + c2 * t3 + c3);
-    if v < dd * (k + c1 * t3) {
-        t3 = round_up((v / d - k) / c1, ts);
-        dd = v / (k + c1 * t3);
-    }
-    let d = dd;
-
-    // Stage 4: t4, the constant-velocity remainder; dd makes the distance exact.
-    let accel_part = c1 * t3 * t3 + c2 * t3 + c3;
-    let vel = k + c1 * t3;
-    let t4 = round_up((p - d * accel_part) / v, ts);
-    dd = p / (accel_part + t4 * vel);
+    let (v, a) = (bounds.vmax, bounds.amax);
+    let (t1, d) = stage_t1(p, bounds, ts);
+    let (t2, d) = stage_t2(p, v, a, t1, d, ts);
+    let (t3, d) = stage_t3(p, v, t1, t2, d, ts);
+    let (t4, dd) = stage_t4(p, v, t1, t2, t3, d, ts);
 
     let timing = Timing {
         t: [t1, t2, t3, t4],
@@ -244,6 +188,81 @@ pub fn make4(p: f64, bounds: &Bounds, ts: f64) -> Result<Timing, ReferenceError>
     } else {
         Err(ReferenceError::Unplannable { distance })
     }
+}
+
+/// Stage 1 of [`make4`]: t1 (s) and the snap it leaves (m/s^4), from the snap bound and
+/// then each of the velocity, acceleration and jerk bounds it would break. The tests use
+/// the current snap `dd`, the recomputations the stage's starting snap `d` (`smax`).
+fn stage_t1(p: f64, bounds: &Bounds, ts: f64) -> (f64, f64) {
+    let Bounds {
+        vmax: v,
+        amax: a,
+        jmax: j,
+        smax: d,
+    } = *bounds;
+    let mut t1 = round_up_t1((p / (8.0 * d)).powf(0.25), ts);
+    let mut dd = p / (8.0 * t1.powi(4));
+    if v < 2.0 * dd * t1.powi(3) {
+        t1 = round_up_t1((v / (2.0 * d)).cbrt(), ts);
+        dd = v / (2.0 * t1.powi(3));
+    }
+    if a < dd * t1 * t1 {
+        t1 = round_up_t1((a / d).sqrt(), ts);
+        dd = a / (t1 * t1);
+    }
+    if j < dd * t1 {
+        t1 = round_up_t1(j / d, ts);
+        dd = j / t1;
+    }
+    (t1, dd)
+}
+
+/// Stage 2 of [`make4`]: t2 (s) from `p = d c3(t2)` by Cardano, then the velocity and
+/// acceleration bounds; returns it with the snap it leaves. `d` is stage 1's snap.
+fn stage_t2(p: f64, v: f64, a: f64, t1: f64, d: f64, ts: f64) -> (f64, f64) {
+    let pp = -t1 * t1 / 9.0;
+    let q = -t1.powi(3) / 27.0 - p / (4.0 * d * t1);
+    let disc = pp.powi(3) + q * q;
+    let r = (-q + disc.sqrt()).cbrt();
+    let mut t2 = round_up(r - pp / r - 5.0 / 3.0 * t1, ts);
+    let mut dd = p / coefficients(t1, t2).2;
+    if v < dd * velocity_base(t1, t2) {
+        t2 = round_up((t1 * t1 / 4.0 + v / d / t1).sqrt() - 1.5 * t1, ts);
+        dd = v / velocity_base(t1, t2);
+    }
+    if a < dd * (t1 * t1 + t1 * t2) {
+        t2 = round_up(a / (d * t1) - t1, ts);
+        dd = a / (t1 * t1 + t1 * t2);
+    }
+    (t2, dd)
+}
+
+/// Stage 3 of [`make4`]: t3 (s) from `p = d (c1 t3^2 + c2 t3 + c3)`, then the velocity
+/// bound; returns it with the snap it leaves. `d` is stage 2's snap.
+fn stage_t3(p: f64, v: f64, t1: f64, t2: f64, d: f64, ts: f64) -> (f64, f64) {
+    let (c1, c2, c3) = coefficients(t1, t2);
+    let k = velocity_base(t1, t2);
+    let mut t3 = round_up(
+        (-c2 + (c2 * c2 - 4.0 * c1 * (c3 - p / d)).sqrt()) / (2.0 * c1),
+        ts,
+    );
+    let mut dd = p / (c1 * t3 * t3 + c2 * t3 + c3);
+    if v < dd * (k + c1 * t3) {
+        t3 = round_up((v / d - k) / c1, ts);
+        dd = v / (k + c1 * t3);
+    }
+    (t3, dd)
+}
+
+/// Stage 4 of [`make4`]: t4 (s), the constant-velocity remainder, and the snap that makes
+/// the distance exact. `d` is stage 3's snap.
+fn stage_t4(p: f64, v: f64, t1: f64, t2: f64, t3: f64, d: f64, ts: f64) -> (f64, f64) {
+    let (c1, c2, c3) = coefficients(t1, t2);
+    let k = velocity_base(t1, t2);
+    let accel_part = c1 * t3 * t3 + c2 * t3 + c3;
+    let vel = k + c1 * t3;
+    let t4 = round_up((p - d * accel_part) / v, ts);
+    (t4, p / (accel_part + t4 * vel))
 }
 
 /// Samples of one move: position, velocity, acceleration, jerk, snap at t = ts, 2ts, ..., T
@@ -897,7 +916,11 @@ mod tests {
             make4(1e308, &good, TS),
             Err(ReferenceError::Unplannable { distance: 1e308 })
         );
+    }
 
+    #[test]
+    fn invalid_segments_give_specific_errors() {
+        let good = Bounds::default();
         let segs = |bad: Segment| [Segment::Dwell(0.5), Segment::Move(0.1), bad];
         assert_eq!(
             build_reference(&segs(Segment::Dwell(-0.1)), &good, TS),

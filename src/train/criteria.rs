@@ -1308,12 +1308,11 @@ mod tests {
     }
 
     /// The criterion of two concatenated experiments is the sum of the criteria of the two
-    /// parts (no delay line or lag instrument crosses the boundary): LS cost, gradient and
-    /// `J^T J` to 1e-12; IV `s = s1 + s2` and `A = A1 + A2`, the instruments padded with each
-    /// experiment's own first sample.
+    /// parts (no delay line crosses the boundary): LS cost, gradient and `J^T J` to 1e-12,
+    /// on 1 and 2 threads. The IV sums: the next test.
     #[test]
     fn two_experiments_sum_their_parts() {
-        let (net, u, y, r) = setup();
+        let (net, u, y, _) = setup();
         let n1 = 1100;
         let rel = |a: f64, b: f64, scale: f64| (a - b).abs() <= 1e-12 * scale.max(1e-300);
         for threads in [1, 2] {
@@ -1348,6 +1347,16 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// The IV sums of two experiments, `s = s1 + s2` and `A = A1 + A2` to 1e-12, the lag
+    /// instruments padded with each experiment's own first sample; experiments too short or
+    /// not adding up to N are refused.
+    #[test]
+    fn two_experiments_sum_their_iv_parts() {
+        let (net, u, y, r) = setup();
+        let n1 = 1100;
+        let rel = |a: f64, b: f64, scale: f64| (a - b).abs() <= 1e-12 * scale.max(1e-300);
         let lags = |signal: Vec<f64>| Instruments {
             source: InstrumentSource::Lags { signal, count: 40 },
             constant: true,
