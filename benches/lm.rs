@@ -1,7 +1,9 @@
 //! Levenberg–Marquardt benchmark: milliseconds per iteration of LS, IV with the paper's
 //! reference-lag instruments (`Z^T J` by FFT) and IV with `reference_jacobian` instruments,
 //! on the default dataset (N = 5435, 161 parameters) and on its reference repeated to
-//! N = 1e5 and 1e6, each on 1 and 2 threads; the peak resident memory of each case; and the
+//! N = 1e5 and 1e6, each on 1 and 2 threads; the reference-lag IV with the dense product
+//! instead of the FFT (`ivdense`, N <= 1e5, 1 thread: which of the two is faster depends on
+//! the machine, docs/side-by-side.md); the peak resident memory of each case; and the
 //! machine's dense GEMM rate (a faer 1000 x 1000 matmul) to read the times against.
 //!
 //! `cargo bench --bench lm` prints the table (a few minutes on 2 cores). Each case runs in a
@@ -11,9 +13,9 @@
 //! evaluations included). faer's global parallelism is `Par::Seq`, as in the service
 //! (`ivnn::init_numerics`): the threads are those of the objective's passes.
 //!
-//! `IVNN_BENCH_EXTRA=1` adds the dense IV product (`ivdense`, N <= 1e5) and a noiseless
-//! fit from random init (`fit`, minutes). `cargo bench --bench lm -- CASE N THREADS` runs
-//! one case: CASE is `ls`, `iv`, `ivdense`, `ivjac`, `fit` or `gemm` (N = matrix size).
+//! `IVNN_BENCH_EXTRA=1` adds a noiseless fit from random init (`fit`, minutes).
+//! `cargo bench --bench lm -- CASE N THREADS` runs one case: CASE is `ls`, `iv`, `ivdense`,
+//! `ivjac`, `fit` or `gemm` (N = matrix size).
 
 use std::ops::ControlFlow;
 use std::process::Command;
@@ -197,7 +199,7 @@ fn cases(extra: bool) -> Vec<(&'static str, usize, usize)> {
                 out.push((case, n, threads));
             }
         }
-        if extra && n <= 100_000 {
+        if n <= 100_000 {
             out.push(("ivdense", n, 1));
         }
     }
