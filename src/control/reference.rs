@@ -171,8 +171,10 @@ pub fn make4(p: f64, bounds: &Bounds, ts: f64) -> Result<Timing, ReferenceError>
     let (v, a) = (bounds.vmax, bounds.amax);
     let (t1, d) = stage_t1(p, bounds, ts);
     let (t2, d) = stage_t2(p, v, a, t1, d, ts);
-    let (t3, d) = stage_t3(p, v, t1, t2, d, ts);
-    let (t4, dd) = stage_t4(p, v, t1, t2, t3, d, ts);
+    // Stages 3 and 4 share the polynomial of the accelerating part and its velocity.
+    let (c, k) = (coefficients(t1, t2), velocity_base(t1, t2));
+    let (t3, d) = stage_t3(p, v, c, k, d, ts);
+    let (t4, dd) = stage_t4(p, v, c, k, t3, d, ts);
 
     let timing = Timing {
         t: [t1, t2, t3, t4],
@@ -238,10 +240,9 @@ fn stage_t2(p: f64, v: f64, a: f64, t1: f64, d: f64, ts: f64) -> (f64, f64) {
 }
 
 /// Stage 3 of [`make4`]: t3 (s) from `p = d (c1 t3^2 + c2 t3 + c3)`, then the velocity
-/// bound; returns it with the snap it leaves. `d` is stage 2's snap.
-fn stage_t3(p: f64, v: f64, t1: f64, t2: f64, d: f64, ts: f64) -> (f64, f64) {
-    let (c1, c2, c3) = coefficients(t1, t2);
-    let k = velocity_base(t1, t2);
+/// bound; returns it with the snap it leaves. `d` is stage 2's snap, `(c1, c2, c3)` =
+/// [`coefficients`] and `k` = [`velocity_base`] of `(t1, t2)`.
+fn stage_t3(p: f64, v: f64, (c1, c2, c3): (f64, f64, f64), k: f64, d: f64, ts: f64) -> (f64, f64) {
     let mut t3 = round_up(
         (-c2 + (c2 * c2 - 4.0 * c1 * (c3 - p / d)).sqrt()) / (2.0 * c1),
         ts,
@@ -255,10 +256,16 @@ fn stage_t3(p: f64, v: f64, t1: f64, t2: f64, d: f64, ts: f64) -> (f64, f64) {
 }
 
 /// Stage 4 of [`make4`]: t4 (s), the constant-velocity remainder, and the snap that makes
-/// the distance exact. `d` is stage 3's snap.
-fn stage_t4(p: f64, v: f64, t1: f64, t2: f64, t3: f64, d: f64, ts: f64) -> (f64, f64) {
-    let (c1, c2, c3) = coefficients(t1, t2);
-    let k = velocity_base(t1, t2);
+/// the distance exact. `d` is stage 3's snap; `(c1, c2, c3)` and `k` as for [`stage_t3`].
+fn stage_t4(
+    p: f64,
+    v: f64,
+    (c1, c2, c3): (f64, f64, f64),
+    k: f64,
+    t3: f64,
+    d: f64,
+    ts: f64,
+) -> (f64, f64) {
     let accel_part = c1 * t3 * t3 + c2 * t3 + c3;
     let vel = k + c1 * t3;
     let t4 = round_up((p - d * accel_part) / v, ts);

@@ -1309,12 +1309,13 @@ mod tests {
 
     /// The criterion of two concatenated experiments is the sum of the criteria of the two
     /// parts (no delay line crosses the boundary): LS cost, gradient and `J^T J` to 1e-12,
-    /// on 1 and 2 threads. The IV sums: the next test.
+    /// on 1 and 2 threads; experiments too short or not adding up to N are refused. The IV
+    /// sums: the next test.
     #[test]
     fn two_experiments_sum_their_parts() {
         let (net, u, y, _) = setup();
         let n1 = 1100;
-        let rel = |a: f64, b: f64, scale: f64| (a - b).abs() <= 1e-12 * scale.max(1e-300);
+        let rel = close_to_1e12;
         for threads in [1, 2] {
             let whole = Objective::with_experiments(
                 &net,
@@ -1347,16 +1348,32 @@ mod tests {
                 }
             }
         }
+        // Experiments too short for the delay line, or not adding up to N, are refused.
+        assert!(matches!(
+            Objective::with_experiments(&net, &u, &y, Criterion::Ls, 1, &[n1, 2, u.len() - n1 - 2]),
+            Err(CriterionError::TooFewSamples { n: 2, lags: 2 })
+        ));
+        assert!(matches!(
+            Objective::with_experiments(&net, &u, &y, Criterion::Ls, 1, &[n1, 5]),
+            Err(CriterionError::Length {
+                field: "experiment_samples",
+                ..
+            })
+        ));
+    }
+
+    /// `|a - b| <= 1e-12 scale`: sums of the same terms in another order.
+    fn close_to_1e12(a: f64, b: f64, scale: f64) -> bool {
+        (a - b).abs() <= 1e-12 * scale.max(1e-300)
     }
 
     /// The IV sums of two experiments, `s = s1 + s2` and `A = A1 + A2` to 1e-12, the lag
-    /// instruments padded with each experiment's own first sample; experiments too short or
-    /// not adding up to N are refused.
+    /// instruments padded with each experiment's own first sample.
     #[test]
     fn two_experiments_sum_their_iv_parts() {
         let (net, u, y, r) = setup();
         let n1 = 1100;
-        let rel = |a: f64, b: f64, scale: f64| (a - b).abs() <= 1e-12 * scale.max(1e-300);
+        let rel = close_to_1e12;
         let lags = |signal: Vec<f64>| Instruments {
             source: InstrumentSource::Lags { signal, count: 40 },
             constant: true,
@@ -1408,21 +1425,8 @@ mod tests {
         }
         // And against the dense sums, which pad per experiment through `origin`.
         check_against_dense(&whole, &net.params);
-        assert!(matches!(
-            Objective::with_experiments(&net, &u, &y, Criterion::Ls, 1, &[n1, 2, u.len() - n1 - 2]),
-            Err(CriterionError::TooFewSamples { n: 2, lags: 2 })
-        ));
-        assert!(matches!(
-            Objective::with_experiments(&net, &u, &y, Criterion::Ls, 1, &[n1, 5]),
-            Err(CriterionError::Length {
-                field: "experiment_samples",
-                ..
-            })
-        ));
     }
 
-    /// With 2SLS whitening the IV cost is `s^T (Z^T Z)^{-1} s`, checked densely, and its
-    /// gradient is half the cost's derivative.
     /// The optimizer takes an accepted trial's cost from the trial's linearization and a
     /// rejected one's from the cost pass, so the two must agree to the last bit (else a run
     /// resumed from a checkpoint would part from the uninterrupted one): for LS, IV with
@@ -1462,6 +1466,8 @@ mod tests {
         }
     }
 
+    /// With 2SLS whitening the IV cost is `s^T (Z^T Z)^{-1} s`, checked densely, and its
+    /// gradient is half the cost's derivative.
     #[test]
     fn whitened_iv_is_the_projected_cost() {
         let (net, u, y, _) = setup();
