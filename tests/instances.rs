@@ -170,12 +170,15 @@ fn a_study_created_on_one_instance_is_trained_by_all_three() {
     let rows = v["rows"].as_array().unwrap();
     assert_eq!(rows.len(), 24);
     let jobs = servers[2].get("/v1/jobs?limit=100").json();
-    let ran_on: BTreeSet<String> = jobs["items"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|j| j["instance"].as_str().unwrap_or("none").to_string())
-        .collect();
+    let mut runs_on = std::collections::BTreeMap::<String, usize>::new();
+    for j in jobs["items"].as_array().unwrap() {
+        let name = j["instance"].as_str().unwrap_or("none").to_string();
+        *runs_on.entry(name).or_default() += 1;
+    }
+    eprintln!("jobs (phi0 and runs) per instance: {runs_on:?}");
+    // When phi0 succeeds, its NOTIFY wakes the idle workers of all three at once (not at
+    // their next poll, up to a second later, by which time two could have run all 24).
+    let ran_on: BTreeSet<String> = runs_on.into_keys().collect();
     assert_eq!(
         ran_on,
         ["a", "b", "c"].map(String::from).into(),

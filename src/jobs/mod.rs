@@ -13,7 +13,7 @@ use std::thread::JoinHandle;
 use std::time::Duration;
 
 use crate::pipeline::spec::JobSpec;
-use crate::store::{JobRecord, JobStatus, Store, StoreError, StoreResult};
+use crate::store::{JobRecord, JobStatus, QueueWatch, Store, StoreError, StoreResult};
 pub use result::{JobModelError, succeeded_model};
 use runner::RunOutcome;
 
@@ -40,6 +40,9 @@ pub struct WorkerPool {
     shutdown: AtomicBool,
     handles: Mutex<Vec<JoinHandle<()>>>,
     checkpoint_every: Duration,
+    /// The shared store's wake-ups from other instances (none on SQLite); dropped at
+    /// shutdown.
+    watch: Mutex<Option<QueueWatch>>,
 }
 
 impl WorkerPool {
@@ -70,7 +73,15 @@ impl WorkerPool {
             shutdown: AtomicBool::new(false),
             handles: Mutex::new(Vec::new()),
             checkpoint_every,
+            watch: Mutex::new(None),
         });
+        let weak = Arc::downgrade(&pool);
+        let watch = pool.store.watch_queue(Box::new(move || {
+            if let Some(p) = weak.upgrade() {
+                p.notify();
+            }
+        }));
+        *pool.watch.lock().unwrap_or_else(|p| p.into_inner()) = watch;
         let mut handles = pool.handles.lock().expect("fresh mutex");
         for i in 0..workers.max(1) {
             let p = Arc::clone(&pool);
@@ -108,6 +119,7 @@ impl WorkerPool {
     /// queue; returns when every worker thread has ended.
     pub fn shutdown(&self) {
         self.shutdown.store(true, Ordering::SeqCst);
+        self.stop_watch();
         self.notify();
         for h in self.take_handles() {
             let _ = h.join();
@@ -121,6 +133,7 @@ impl WorkerPool {
     /// that way; worker threads still busy are left to end with the process.
     pub fn shutdown_within(&self, grace: Duration) -> Vec<String> {
         self.shutdown.store(true, Ordering::SeqCst);
+        self.stop_watch();
         self.notify();
         let deadline = std::time::Instant::now() + grace;
         let mut handles = self.take_handles();
@@ -150,6 +163,10 @@ impl WorkerPool {
         drop(running);
         *self.handles.lock().unwrap_or_else(|p| p.into_inner()) = handles;
         released
+    }
+
+    fn stop_watch(&self) {
+        drop(self.watch.lock().unwrap_or_else(|p| p.into_inner()).take());
     }
 
     fn take_handles(&self) -> Vec<JoinHandle<()>> {
@@ -191,7 +208,14 @@ impl WorkerPool {
         };
         self.lock_running().remove(&job.id);
         match self.write_outcome_retrying(&job, &outcome) {
-            Ok(true) => tracing::info!(outcome = outcome_name(&outcome), "training ended"),
+            Ok(true) => {
+                tracing::info!(outcome = outcome_name(&outcome), "training ended");
+                if matches!(outcome, RunOutcome::Succeeded(_)) {
+                    // Jobs that start from this one (a study's runs) can run now: wake
+                    // this pool's idle workers too, not only the one that goes on.
+                    self.notify();
+                }
+            }
             Ok(false) => tracing::warn!("job was taken over; result discarded"),
             Err(e) => tracing::error!(error = %e, "writing the job's end failed"),
         }

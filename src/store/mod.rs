@@ -78,6 +78,34 @@ impl From<::postgres::Error> for StoreError {
 /// Result of a store call.
 pub type StoreResult<T> = Result<T, StoreError>;
 
+/// What a worker pool hands a shared store to be woken by: called whenever a job may have
+/// become claimable through another process.
+pub type Wake = Box<dyn Fn() + Send + Sync>;
+
+/// A running watch of the shared queue (see [`Store::watch_queue`]): a thread of its own
+/// that calls the pool's [`Wake`]. Dropping it stops the thread within
+/// [`QueueWatch::POLL`]; it is not waited for.
+pub struct QueueWatch {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+}
+
+impl QueueWatch {
+    /// How long the watching thread blocks at most before it looks at its stop flag (and,
+    /// when its connection is gone, how long it waits before connecting again).
+    pub const POLL: std::time::Duration = std::time::Duration::from_secs(1);
+
+    /// A watch that ends when `stop` is set (by dropping the watch).
+    pub fn new(stop: std::sync::Arc<std::sync::atomic::AtomicBool>) -> Self {
+        Self { stop }
+    }
+}
+
+impl Drop for QueueWatch {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::SeqCst);
+    }
+}
+
 /// The persistence operations the service needs. Implementations must be safe to call
 /// from many threads; every write is one transaction.
 pub trait Store: Send + Sync + 'static {
@@ -170,4 +198,12 @@ pub trait Store: Send + Sync + 'static {
     fn idempotency_finish(&self, key: &str, scope: &str, resp: &StoredResponse) -> StoreResult<()>;
     /// Releases a reserved key without an answer (the request failed on the server side).
     fn idempotency_abort(&self, key: &str, scope: &str) -> StoreResult<()>;
+    /// Starts calling `wake` whenever another process may have made a job claimable (queued
+    /// one, ended one that others wait for, gave one back), so idle workers start it at once
+    /// instead of at their next poll (up to a second later). `None`: the backend has no such
+    /// signal (SQLite: one process owns the folder, and its own pool wakes itself).
+    fn watch_queue(&self, wake: Wake) -> Option<QueueWatch> {
+        drop(wake);
+        None
+    }
 }

@@ -22,6 +22,7 @@ mod datasets;
 mod idempotency;
 mod jobs;
 mod migrations;
+pub mod queue_watch;
 mod studies;
 
 use std::sync::Arc;
@@ -32,8 +33,8 @@ use r2d2_postgres::PostgresConnectionManager;
 
 use super::{
     Batch, CancelOutcome, Clock, Columns, DatasetMeta, DeleteOutcome, IdempotencyState,
-    JobProgress, JobRecord, JobStatus, JobWithResult, LeasePolicy, NewBatch, Store, StoreError,
-    StoreResult, StoredResponse, StudyRecord, timestamp,
+    JobProgress, JobRecord, JobStatus, JobWithResult, LeasePolicy, NewBatch, QueueWatch, Store,
+    StoreError, StoreResult, StoredResponse, StudyRecord, Wake, timestamp,
 };
 
 /// The longest a store call waits for a pooled connection (or for a new one to be
@@ -59,6 +60,10 @@ pub struct PgStore {
     clock: Arc<dyn Clock>,
     leases: LeasePolicy,
     instance: String,
+    /// How to connect (the queue watch holds a connection of its own, outside the pool).
+    config: postgres::Config,
+    /// The schema the tables live in: the payload of the queue's notifications.
+    schema: String,
 }
 
 /// A pooled connection.
@@ -107,12 +112,14 @@ impl PgStore {
             .min_idle(Some(1))
             .connection_timeout(CHECKOUT_TIMEOUT)
             .error_handler(Box::new(r2d2::LoggingErrorHandler))
-            .build_unchecked(PostgresConnectionManager::new(config, NoTls));
+            .build_unchecked(PostgresConnectionManager::new(config.clone(), NoTls));
         Ok(Self {
             pool,
             clock,
             leases,
             instance: opts.instance.clone(),
+            config,
+            schema,
         })
     }
 
@@ -176,6 +183,9 @@ impl Store for PgStore {
             .study
             .map(|st| studies::insert(&mut tx, st, &created_at))
             .transpose()?;
+        if !jobs.is_empty() {
+            queue_watch::announce(&mut tx, &self.schema)?;
+        }
         tx.commit()?;
         Ok(Batch {
             datasets,
@@ -234,7 +244,15 @@ impl Store for PgStore {
         result: Option<&serde_json::Value>,
         error: Option<&str>,
     ) -> StoreResult<bool> {
-        jobs::finish(&mut *self.conn()?, id, attempt, status, result, error)
+        let mut conn = self.conn()?;
+        let mut tx = conn.transaction()?;
+        let done = jobs::finish(&mut tx, id, attempt, status, result, error)?;
+        if done && status == JobStatus::Succeeded {
+            // The jobs that start from this one can run now.
+            queue_watch::announce(&mut tx, &self.schema)?;
+        }
+        tx.commit()?;
+        Ok(done)
     }
 
     fn save_checkpoint(&self, id: &str, attempt: u32, state: &[u8]) -> StoreResult<bool> {
@@ -246,7 +264,14 @@ impl Store for PgStore {
     }
 
     fn release_job(&self, id: &str, attempt: u32) -> StoreResult<bool> {
-        jobs::release(&mut *self.conn()?, id, attempt)
+        let mut conn = self.conn()?;
+        let mut tx = conn.transaction()?;
+        let released = jobs::release(&mut tx, id, attempt)?;
+        if released {
+            queue_watch::announce(&mut tx, &self.schema)?;
+        }
+        tx.commit()?;
+        Ok(released)
     }
 
     fn request_cancel(&self, id: &str) -> StoreResult<CancelOutcome> {
@@ -254,7 +279,14 @@ impl Store for PgStore {
     }
 
     fn requeue_running(&self) -> StoreResult<usize> {
-        jobs::requeue_own(&mut *self.conn()?, &self.instance)
+        let mut conn = self.conn()?;
+        let mut tx = conn.transaction()?;
+        let n = jobs::requeue_own(&mut tx, &self.instance)?;
+        if n > 0 {
+            queue_watch::announce(&mut tx, &self.schema)?;
+        }
+        tx.commit()?;
+        Ok(n)
     }
 
     fn count_jobs(&self) -> StoreResult<Vec<(JobStatus, u64)>> {
@@ -290,6 +322,14 @@ impl Store for PgStore {
 
     fn idempotency_finish(&self, key: &str, scope: &str, resp: &StoredResponse) -> StoreResult<()> {
         idempotency::finish(&mut *self.conn()?, key, scope, resp)
+    }
+
+    fn watch_queue(&self, wake: Wake) -> Option<QueueWatch> {
+        Some(queue_watch::start(
+            self.config.clone(),
+            self.schema.clone(),
+            wake,
+        ))
     }
 
     fn idempotency_abort(&self, key: &str, scope: &str) -> StoreResult<()> {

@@ -4,6 +4,7 @@
 //! were skipped and pass.
 
 use std::sync::Arc;
+use std::time::Duration;
 
 use super::{PgOptions, PgStore};
 use crate::store::conformance::{Open, store_conformance};
@@ -210,4 +211,77 @@ fn an_unreachable_database_is_an_unavailable_error_at_connect() {
         Err(e) => panic!("expected Unavailable, got {e}"),
         Ok(_) => panic!("connected to port 1"),
     }
+}
+
+/// A watch on `store` sending one message per wake-up, with the first (on connecting) taken.
+fn watched(store: &PgStore) -> (crate::store::QueueWatch, std::sync::mpsc::Receiver<()>) {
+    let (tx, rx) = std::sync::mpsc::channel();
+    let watch = store
+        .watch_queue(Box::new(move || {
+            let _ = tx.send(());
+        }))
+        .expect("PostgreSQL has a queue watch");
+    rx.recv_timeout(Duration::from_secs(10))
+        .expect("the watch wakes once when it starts listening");
+    (watch, rx)
+}
+
+/// Whether a wake-up comes within `d`; drains the ones that came.
+fn woken(rx: &std::sync::mpsc::Receiver<()>, d: Duration) -> bool {
+    let got = rx.recv_timeout(d).is_ok();
+    while rx.try_recv().is_ok() {}
+    got
+}
+
+#[test]
+fn another_instance_is_woken_when_a_job_becomes_claimable_and_only_on_its_own_schema() {
+    let Some(url) = test_database_url("queue watch") else {
+        return;
+    };
+    let (schema, other) = (TestSchema::new(&url), TestSchema::new(&url));
+    let clock: Arc<dyn Clock> = Arc::new(SystemClock);
+    let a = schema.open("a", clock.clone(), LeasePolicy::default());
+    let b = schema.open("b", clock.clone(), LeasePolicy::default());
+    let o = other.open("o", clock, LeasePolicy::default());
+    let (watch_b, on_b) = watched(&b);
+    let (_watch_o, on_o) = watched(&o);
+    // Far under the workers' one-second poll: the wake-up is the notification.
+    let soon = Duration::from_millis(500);
+    let quiet = Duration::from_millis(300);
+    let j1 = a.insert_job(job()).unwrap();
+    assert!(woken(&on_b, soon), "a queued job wakes B");
+    assert!(!woken(&on_o, quiet), "not an instance on another schema");
+    // A job that failed lets nothing new run; one that succeeded may (its dependants).
+    let c1 = a.claim_next().unwrap().unwrap();
+    assert!(
+        a.finish_job(&j1.id, c1.attempt, JobStatus::Failed, None, Some("x"))
+            .unwrap()
+    );
+    assert!(!woken(&on_b, quiet), "a failure is not announced");
+    let j2 = a.insert_job(job()).unwrap();
+    assert!(woken(&on_b, soon));
+    let c2 = a.claim_next().unwrap().unwrap();
+    let r = serde_json::json!({});
+    assert!(
+        a.finish_job(&j2.id, c2.attempt, JobStatus::Succeeded, Some(&r), None)
+            .unwrap()
+    );
+    assert!(woken(&on_b, soon), "a success wakes B");
+    // A job given back (a shutdown) is claimable again.
+    let j3 = a.insert_job(job()).unwrap();
+    assert!(woken(&on_b, soon));
+    let c3 = a.claim_next().unwrap().unwrap();
+    assert!(a.release_job(&j3.id, c3.attempt).unwrap());
+    assert!(woken(&on_b, soon), "a released job wakes B");
+    // A fenced-out end changes nothing and says nothing.
+    assert!(!a.release_job(&j3.id, c3.attempt).unwrap());
+    assert!(!woken(&on_b, quiet));
+    // Dropped, the watch calls no more.
+    drop(watch_b);
+    a.insert_job(job()).unwrap();
+    assert!(!woken(&on_b, Duration::from_millis(1500)));
+    assert!(
+        !woken(&on_o, Duration::ZERO),
+        "nothing reached the other schema"
+    );
 }
