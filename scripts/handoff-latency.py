@@ -4,7 +4,8 @@ instances with one worker each share a schema; instance a's worker is kept busy 
 job, then short jobs are submitted to a one at a time, so b's worker is the only one that can
 start them. Prints the median and maximum of started_at - created_at over the jobs (the
 store's millisecond timestamps). Without the queue's NOTIFY, b would start each at its
-worker's next one-second poll (0-1000 ms, median about 500 ms).
+worker's next one-second poll; as each job is queued about 130 ms after b's last claim (status
+polls every 20 ms, a 100 ms pause, the request), that poll comes about 870 ms later each time.
 Usage:
     python3 scripts/handoff-latency.py [path/to/ivnn] [postgres-url] [jobs]
 Defaults: target/debug/ivnn, IVNN_TEST_DATABASE_URL, 20.

@@ -139,43 +139,46 @@ fn cancelling_a_study_cancels_its_jobs() {
     );
 }
 
-/// The practical study: no phi0 to start from, two repetitions per dataset, the estimators
-/// that need no phi0.
 /// When phi0 succeeds, every idle worker starts one of the runs that waited for it at once,
 /// not only the worker that trained phi0: the other is woken by phi0's end instead of
-/// waiting for its next one-second poll, by which time the first would have run several.
+/// waiting for its next one-second poll. The runs are made longer than the bound checked,
+/// so the worker that trained phi0 cannot have started the second run itself in time.
 #[test]
 fn as_soon_as_phi0_succeeds_both_workers_train_its_runs() {
     let s = TestApp::new().workers(2).start();
-    let id = s.post("/v1/studies", &small_study()).id();
+    let mut study = small_study();
+    study["optimizer"] = endless_optimizer();
+    study["optimizer"]["max_iterations"] = json!(300);
+    let id = s.post("/v1/studies", &study).id();
     let v = s.wait_study(&id, STUDY_LIMIT);
     assert_eq!(v["status"], "succeeded", "{v}");
     let job = |id: &Value| s.get(&format!("/v1/jobs/{}", id.as_str().unwrap())).json();
-    let phi0 = job(&v["phi0_job_id"]);
-    // Millisecond RFC 3339 stamps in UTC: as strings they sort as the times do.
-    let mut runs: Vec<(String, String)> = v["rows"]
+    let ms = |j: &Value, k: &str| {
+        let t = chrono::DateTime::parse_from_rfc3339(j[k].as_str().unwrap()).unwrap();
+        t.timestamp_millis()
+    };
+    let ended = ms(&job(&v["phi0_job_id"]), "finished_at");
+    let mut runs: Vec<(i64, i64)> = v["rows"]
         .as_array()
         .unwrap()
         .iter()
         .map(|r| {
             let j = job(&r["job_id"]);
-            let stamp = |k: &str| j[k].as_str().unwrap().to_string();
-            (stamp("started_at"), stamp("finished_at"))
+            (ms(&j, "started_at") - ended, ms(&j, "finished_at") - ended)
         })
         .collect();
     runs.sort();
-    let ended = phi0["finished_at"].as_str().unwrap();
     eprintln!(
-        "phi0 ended {ended}; first runs (start, end): {:?}",
+        "the first runs' (start, end) in ms after phi0's end: {:?}",
         &runs[..3]
     );
-    assert!(runs[0].0.as_str() >= ended, "runs wait for phi0");
-    assert!(
-        runs[1].0 < runs[0].1,
-        "the second run started while the first trained: {runs:?}"
-    );
+    assert!(runs[0].0 >= 0, "runs wait for phi0: {runs:?}");
+    assert!(runs[0].1 > 250, "a run outlasts the bound: {runs:?}");
+    assert!(runs[1].0 < 250, "the second run started at once: {runs:?}");
 }
 
+/// The practical study: no phi0 to start from, two repetitions per dataset, the estimators
+/// that need no phi0.
 fn practical_study() -> Value {
     json!({
         "sigmas": [0.005],

@@ -96,7 +96,9 @@ impl WorkerPool {
         pool
     }
 
-    /// Wakes an idle worker: a job was queued.
+    /// Wakes every idle worker to try a claim: a job was queued here, one succeeded here
+    /// (jobs may start from it), or the store's queue watch says another instance made one
+    /// claimable.
     pub fn notify(&self) {
         let (lock, cv) = &self.wake;
         *lock.lock().unwrap_or_else(|p| p.into_inner()) += 1;

@@ -83,19 +83,20 @@ pub type StoreResult<T> = Result<T, StoreError>;
 pub type Wake = Box<dyn Fn() + Send + Sync>;
 
 /// A running watch of the shared queue (see [`Store::watch_queue`]): a thread of its own
-/// that calls the pool's [`Wake`]. Dropping it stops the thread within
-/// [`QueueWatch::POLL`]; it is not waited for.
+/// that calls the pool's [`Wake`]. Dropping it stops the thread at its next look at the
+/// flag (within [`QueueWatch::POLL`] while it listens, after the connection attempt under
+/// way while it reconnects); it is not waited for, and calls `Wake` no more.
 pub struct QueueWatch {
     stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
 }
 
 impl QueueWatch {
-    /// How long the watching thread blocks at most before it looks at its stop flag (and,
-    /// when its connection is gone, how long it waits before connecting again).
+    /// How long the watching thread blocks at most before it looks at its stop flag, and
+    /// how long it waits before connecting again after a lost connection or a failed try.
     pub const POLL: std::time::Duration = std::time::Duration::from_secs(1);
 
     /// A watch that ends when `stop` is set (by dropping the watch).
-    pub fn new(stop: std::sync::Arc<std::sync::atomic::AtomicBool>) -> Self {
+    pub(crate) fn new(stop: std::sync::Arc<std::sync::atomic::AtomicBool>) -> Self {
         Self { stop }
     }
 }

@@ -245,11 +245,15 @@ impl Store for PgStore {
         error: Option<&str>,
     ) -> StoreResult<bool> {
         let mut conn = self.conn()?;
+        if status != JobStatus::Succeeded {
+            // Nothing can start from a job that failed or was cancelled: nothing to announce.
+            return jobs::finish(&mut *conn, id, attempt, status, result, error);
+        }
         let mut tx = conn.transaction()?;
         let done = jobs::finish(&mut tx, id, attempt, status, result, error)?;
-        if done && status == JobStatus::Succeeded {
-            // The jobs that start from this one can run now.
-            queue_watch::announce(&mut tx, &self.schema)?;
+        if done {
+            // The jobs that start from this one, if any, can run now.
+            queue_watch::announce_dependants(&mut tx, &self.schema, id)?;
         }
         tx.commit()?;
         Ok(done)
@@ -324,16 +328,16 @@ impl Store for PgStore {
         idempotency::finish(&mut *self.conn()?, key, scope, resp)
     }
 
+    fn idempotency_abort(&self, key: &str, scope: &str) -> StoreResult<()> {
+        idempotency::abort(&mut *self.conn()?, key, scope)
+    }
+
     fn watch_queue(&self, wake: Wake) -> Option<QueueWatch> {
         Some(queue_watch::start(
             self.config.clone(),
             self.schema.clone(),
             wake,
         ))
-    }
-
-    fn idempotency_abort(&self, key: &str, scope: &str) -> StoreResult<()> {
-        idempotency::abort(&mut *self.conn()?, key, scope)
     }
 }
 

@@ -6,6 +6,7 @@
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
 
 use postgres::fallible_iterator::FallibleIterator;
 use postgres::{GenericClient, NoTls};
@@ -23,9 +24,37 @@ pub(super) fn announce(c: &mut impl GenericClient, schema: &str) -> StoreResult<
     Ok(())
 }
 
+/// Announces the end of job `id` if jobs are queued that start from it (a study's runs
+/// waiting for phi0); otherwise says nothing, so ordinary successes wake no one.
+pub(super) fn announce_dependants(
+    c: &mut impl GenericClient,
+    schema: &str,
+    id: &str,
+) -> StoreResult<()> {
+    c.execute(
+        "SELECT pg_notify($1, $2) WHERE EXISTS (SELECT 1 FROM jobs WHERE depends_on = $3 AND status = $4)",
+        &[&CHANNEL, &schema, &id, &super::st(crate::store::JobStatus::Queued)],
+    )?;
+    Ok(())
+}
+
+/// How often the listening connection sends an empty query: a connection that died without
+/// a word (a lost host, a NAT timeout) is noticed, and the session never counts as idle
+/// (`idle_session_timeout`).
+const HEARTBEAT: Duration = Duration::from_secs(30);
+
 /// Starts the listening thread for `schema`; it connects with `config` and reconnects
-/// after every loss, waking once on each (re)connection for what it may have missed.
-pub(super) fn start(config: postgres::Config, schema: String, wake: Wake) -> QueueWatch {
+/// after every loss (a second later), waking once on each (re)connection for what it may
+/// have missed.
+pub(super) fn start(mut config: postgres::Config, schema: String, wake: Wake) -> QueueWatch {
+    // TCP keepalives and a bound on unacknowledged data: a heartbeat to a vanished server
+    // fails within about HEARTBEAT instead of TCP's quarter of an hour.
+    config
+        .keepalives(true)
+        .keepalives_idle(HEARTBEAT)
+        .keepalives_interval(Duration::from_secs(10))
+        .keepalives_retries(3)
+        .tcp_user_timeout(HEARTBEAT);
     let stop = Arc::new(AtomicBool::new(false));
     let flag = Arc::clone(&stop);
     let spawned = std::thread::Builder::new()
@@ -48,45 +77,58 @@ fn watch(config: &postgres::Config, schema: &str, wake: &Wake, stop: &AtomicBool
             Ok(mut client) => {
                 if lost {
                     tracing::info!("queue watch listening again");
-                    lost = false;
                 }
                 wake();
+                // Ends with Ok only when asked to stop.
                 if let Err(e) = listen(&mut client, schema, wake, stop) {
-                    tracing::warn!(error = %e, "queue watch lost its connection");
+                    tracing::warn!(error = %e, "queue watch lost its connection; reconnecting in a second");
                     lost = true;
+                } else {
+                    return;
                 }
             }
-            Err(e) => {
-                if !lost {
-                    tracing::warn!(error = %e, "queue watch cannot connect; retrying each second");
-                    lost = true;
-                }
-                std::thread::sleep(QueueWatch::POLL);
+            Err(e) if !lost => {
+                tracing::warn!(error = %e, "queue watch cannot connect; retrying each second");
+                lost = true;
             }
+            Err(_) => {}
         }
+        std::thread::sleep(QueueWatch::POLL);
     }
 }
 
-/// Wakes on each notification for `schema` until `stop` or the connection ends (an error).
+/// Wakes on each notification for `schema` until `stop` (`Ok`) or until the connection
+/// ends (an error).
 fn listen(
     client: &mut postgres::Client,
     schema: &str,
     wake: &Wake,
     stop: &AtomicBool,
 ) -> Result<(), postgres::Error> {
+    let mut beat = Instant::now();
     while !stop.load(Ordering::SeqCst) {
         {
             let mut notes = client.notifications();
             let mut waiting = notes.timeout_iter(QueueWatch::POLL);
+            // The iterator's deadline restarts with every notification: under a steady
+            // stream it would not end, so the stop flag and the heartbeat are looked at
+            // between notifications too.
             while let Some(n) = waiting.next()? {
-                if n.payload() == schema && !stop.load(Ordering::SeqCst) {
+                if stop.load(Ordering::SeqCst) {
+                    return Ok(());
+                }
+                if n.payload() == schema {
                     wake();
+                }
+                if beat.elapsed() >= HEARTBEAT {
+                    break;
                 }
             }
         }
-        if client.is_closed() {
-            // A closed connection ends the iterator as a timeout does; asking tells which.
+        // A closed connection ends the iterator as a timeout does; a query tells which.
+        if client.is_closed() || beat.elapsed() >= HEARTBEAT {
             client.simple_query("")?;
+            beat = Instant::now();
         }
     }
     Ok(())

@@ -251,31 +251,48 @@ fn another_instance_is_woken_when_a_job_becomes_claimable_and_only_on_its_own_sc
     let j1 = a.insert_job(job()).unwrap();
     assert!(woken(&on_b, soon), "a queued job wakes B");
     assert!(!woken(&on_o, quiet), "not an instance on another schema");
-    // A job that failed lets nothing new run; one that succeeded may (its dependants).
+    // A success lets new jobs run only if some start from it; a failure never does.
     let c1 = a.claim_next().unwrap().unwrap();
+    let r = serde_json::json!({});
     assert!(
-        a.finish_job(&j1.id, c1.attempt, JobStatus::Failed, None, Some("x"))
+        a.finish_job(&j1.id, c1.attempt, JobStatus::Succeeded, Some(&r), None)
             .unwrap()
     );
-    assert!(!woken(&on_b, quiet), "a failure is not announced");
+    assert!(!woken(&on_b, quiet), "no job starts from it");
     let j2 = a.insert_job(job()).unwrap();
+    let after_j2 = NewJob {
+        depends_on: Some(j2.id.clone()),
+        ..job()
+    };
+    a.insert_job(after_j2).unwrap();
     assert!(woken(&on_b, soon));
     let c2 = a.claim_next().unwrap().unwrap();
-    let r = serde_json::json!({});
+    assert_eq!(c2.id, j2.id, "its dependant waits");
     assert!(
         a.finish_job(&j2.id, c2.attempt, JobStatus::Succeeded, Some(&r), None)
             .unwrap()
     );
-    assert!(woken(&on_b, soon), "a success wakes B");
-    // A job given back (a shutdown) is claimable again.
-    let j3 = a.insert_job(job()).unwrap();
-    assert!(woken(&on_b, soon));
+    assert!(woken(&on_b, soon), "its dependant can run: B is woken");
     let c3 = a.claim_next().unwrap().unwrap();
-    assert!(a.release_job(&j3.id, c3.attempt).unwrap());
+    assert!(
+        a.finish_job(&c3.id, c3.attempt, JobStatus::Failed, None, Some("x"))
+            .unwrap()
+    );
+    assert!(!woken(&on_b, quiet), "a failure is not announced");
+    // A job given back (a shutdown) is claimable again.
+    let j4 = a.insert_job(job()).unwrap();
+    assert!(woken(&on_b, soon));
+    let c4 = a.claim_next().unwrap().unwrap();
+    assert!(a.release_job(&j4.id, c4.attempt).unwrap());
     assert!(woken(&on_b, soon), "a released job wakes B");
     // A fenced-out end changes nothing and says nothing.
-    assert!(!a.release_job(&j3.id, c3.attempt).unwrap());
+    assert!(!a.release_job(&j4.id, c4.attempt).unwrap());
     assert!(!woken(&on_b, quiet));
+    // A restarting instance requeues its own running job: B may take it.
+    a.claim_next().unwrap().unwrap();
+    let a = schema.open("a", Arc::new(SystemClock), LeasePolicy::default());
+    assert_eq!(a.requeue_running().unwrap(), 1);
+    assert!(woken(&on_b, soon), "a requeued job wakes B");
     // Dropped, the watch calls no more.
     drop(watch_b);
     a.insert_job(job()).unwrap();
