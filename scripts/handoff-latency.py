@@ -1,10 +1,10 @@
 #!/usr/bin/env python3
 """How soon an idle instance starts a job queued through another (PostgreSQL store): two
-instances with one worker each share a schema; instance a's worker is kept busy by an endless
-job, then short jobs are submitted to a one at a time, so b's worker is the only one that can
-start them. Prints the median and maximum of started_at - created_at over the jobs (the
+instances with one worker each share a schema; one worker is kept busy by an endless job, then
+short jobs are submitted to that busy instance one at a time, so the other instance's worker is
+the only one that can start them. Prints the median and maximum of started_at - created_at over the jobs (the
 store's millisecond timestamps). Without the queue's NOTIFY, b would start each at its
-worker's next one-second poll; as each job is queued about 130 ms after b's last claim (status
+worker's next one-second poll; as each job is queued about 130 ms after the idle worker's last claim (status
 polls every 20 ms, a 100 ms pause, the request), that poll comes about 870 ms later each time.
 Usage:
     python3 scripts/handoff-latency.py [path/to/ivnn] [postgres-url] [jobs]
@@ -45,19 +45,21 @@ def main():
                    "optimizer": {"max_iterations": 100000, "ftol": 0, "xtol": 0, "gtol": 0}}
         st, busy = a.req("POST", "/v1/jobs", endless)
         assert st == 202, (st, busy)
-        wait(a, busy["id"], lambda v: v["status"] == "running" and v["instance"] == "a")
+        # Either instance may take it (both are woken): jobs go to that one, the other starts them.
+        v = wait(a, busy["id"], lambda v: v["status"] == "running")
+        (via, idle) = (a, "b") if v["instance"] == "a" else (b, "a")
         short = {"dataset_id": ds["id"], "criterion": "ls", "optimizer": {"max_iterations": 2},
                  "model": {"lags": 2, "hidden": [3]}, "init": {"kind": "random", "seed": 1}}
         delays = []
         for _ in range(JOBS):
-            st, job = a.req("POST", "/v1/jobs", short)
+            st, job = via.req("POST", "/v1/jobs", short)
             assert st == 202, (st, job)
-            v = wait(a, job["id"], lambda v: v["status"] in ("succeeded", "failed", "cancelled"))
-            assert v["status"] == "succeeded" and v["instance"] == "b", v
+            v = wait(via, job["id"], lambda v: v["status"] in ("succeeded", "failed", "cancelled"))
+            assert v["status"] == "succeeded" and v["instance"] == idle, v
             delays.append(ms(v["started_at"]) - ms(v["created_at"]))
-            time.sleep(0.1)  # b idle again, waiting
+            time.sleep(0.1)  # the idle worker waiting again
         a.req("DELETE", "/v1/jobs/" + busy["id"])
-        print(f"{JOBS} jobs queued on a, started by b: started_at - created_at median "
+        print(f"{JOBS} jobs queued on the busy instance, started by the other: started_at - created_at median "
               f"{statistics.median(delays):.0f} ms, max {max(delays):.0f} ms", flush=True)
     finally:
         for i in (a, b):
