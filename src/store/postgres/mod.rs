@@ -22,7 +22,7 @@ mod datasets;
 mod idempotency;
 mod jobs;
 mod migrations;
-pub mod queue_watch;
+mod queue_watch;
 mod studies;
 
 use std::sync::Arc;

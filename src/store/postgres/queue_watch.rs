@@ -3,6 +3,9 @@
 //! it arrives only once the job is visible), and each instance keeps one connection
 //! `LISTEN`ing that wakes its idle workers. Without it an instance starts another's new job
 //! only at its next poll, up to a second later; lease expiry still comes by the poll.
+//! An instance hears its own notifications too. Its pool has already woken itself for
+//! those, so its idle workers make one claim more, which finds nothing. That is cheaper than
+//! naming the sender in every payload.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
