@@ -226,10 +226,12 @@ fn watched(store: &PgStore) -> (crate::store::QueueWatch, std::sync::mpsc::Recei
     (watch, rx)
 }
 
-/// Whether a wake-up comes within `d`; drains the ones that came.
+/// Whether a wake-up comes within `d`; then drains the wake-ups until none has come for
+/// 200 ms, so one that was still on its way (two writes announced one after the other) is
+/// not counted by the next check.
 fn woken(rx: &std::sync::mpsc::Receiver<()>, d: Duration) -> bool {
     let got = rx.recv_timeout(d).is_ok();
-    while rx.try_recv().is_ok() {}
+    while rx.recv_timeout(Duration::from_millis(200)).is_ok() {}
     got
 }
 
