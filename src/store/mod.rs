@@ -16,6 +16,10 @@ pub mod postgres;
 mod records;
 pub mod sqlite;
 
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
 pub use lease::{Clock, LeasePolicy, SystemClock, timestamp};
 pub use records::*;
 
@@ -87,23 +91,23 @@ pub type Wake = Box<dyn Fn() + Send + Sync>;
 /// flag (within [`QueueWatch::POLL`] while it listens, after the connection attempt under
 /// way while it reconnects); it is not waited for, and calls `Wake` no more.
 pub struct QueueWatch {
-    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    stop: Arc<AtomicBool>,
 }
 
 impl QueueWatch {
     /// How long the watching thread blocks at most before it looks at its stop flag, and
     /// how long it waits before connecting again after a lost connection or a failed try.
-    pub const POLL: std::time::Duration = std::time::Duration::from_secs(1);
+    pub const POLL: Duration = Duration::from_secs(1);
 
     /// A watch that ends when `stop` is set (by dropping the watch).
-    pub(crate) fn new(stop: std::sync::Arc<std::sync::atomic::AtomicBool>) -> Self {
+    pub(crate) fn new(stop: Arc<AtomicBool>) -> Self {
         Self { stop }
     }
 }
 
 impl Drop for QueueWatch {
     fn drop(&mut self) {
-        self.stop.store(true, std::sync::atomic::Ordering::SeqCst);
+        self.stop.store(true, Ordering::SeqCst);
     }
 }
 
@@ -203,8 +207,7 @@ pub trait Store: Send + Sync + 'static {
     /// one, ended one that others wait for, gave one back), so idle workers start it at once
     /// instead of at their next poll (up to a second later). `None`: the backend has no such
     /// signal (SQLite: one process owns the folder, and its own pool wakes itself).
-    fn watch_queue(&self, wake: Wake) -> Option<QueueWatch> {
-        drop(wake);
+    fn watch_queue(&self, _wake: Wake) -> Option<QueueWatch> {
         None
     }
 }

@@ -128,6 +128,23 @@ impl PgStore {
             .get()
             .map_err(|e| StoreError::Unavailable(format!("no database connection: {e}")))
     }
+
+    /// Runs `write` in one transaction and, when `claimable` says its result made a job
+    /// claimable, announces the queue in the same transaction (delivered at commit).
+    fn write_announced<T>(
+        &self,
+        write: impl FnOnce(&mut postgres::Transaction<'_>) -> StoreResult<T>,
+        claimable: impl FnOnce(&T) -> bool,
+    ) -> StoreResult<T> {
+        let mut conn = self.conn()?;
+        let mut tx = conn.transaction()?;
+        let out = write(&mut tx)?;
+        if claimable(&out) {
+            queue_watch::announce(&mut tx, &self.schema)?;
+        }
+        tx.commit()?;
+        Ok(out)
+    }
 }
 
 /// Whether an error of the driver means the database is out of reach (rather than a
@@ -268,14 +285,7 @@ impl Store for PgStore {
     }
 
     fn release_job(&self, id: &str, attempt: u32) -> StoreResult<bool> {
-        let mut conn = self.conn()?;
-        let mut tx = conn.transaction()?;
-        let released = jobs::release(&mut tx, id, attempt)?;
-        if released {
-            queue_watch::announce(&mut tx, &self.schema)?;
-        }
-        tx.commit()?;
-        Ok(released)
+        self.write_announced(|tx| jobs::release(tx, id, attempt), |released| *released)
     }
 
     fn request_cancel(&self, id: &str) -> StoreResult<CancelOutcome> {
@@ -283,14 +293,7 @@ impl Store for PgStore {
     }
 
     fn requeue_running(&self) -> StoreResult<usize> {
-        let mut conn = self.conn()?;
-        let mut tx = conn.transaction()?;
-        let n = jobs::requeue_own(&mut tx, &self.instance)?;
-        if n > 0 {
-            queue_watch::announce(&mut tx, &self.schema)?;
-        }
-        tx.commit()?;
-        Ok(n)
+        self.write_announced(|tx| jobs::requeue_own(tx, &self.instance), |n| *n > 0)
     }
 
     fn count_jobs(&self) -> StoreResult<Vec<(JobStatus, u64)>> {
