@@ -1,4 +1,4 @@
-# openapi-python-client settings for `openapi/openapi.yaml` (see README, "Generating a client").
+# openapi-python-client settings for `openapi/openapi.yaml` (see docs/client.md, "Generating a client").
 # The generator reads JSON, form and octet-stream bodies only: the other media types of the
 # contract are read and sent as what they are underneath (text, or bytes).
 content_type_overrides:
