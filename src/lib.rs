@@ -14,6 +14,7 @@ pub mod http;
 pub mod jobs;
 pub mod nn;
 pub mod pipeline;
+pub mod signal;
 pub mod store;
 pub mod study;
 pub mod telemetry;
