@@ -6,8 +6,9 @@ use std::ops::ControlFlow;
 
 use ivnn::control::simulation::SimulationSpec;
 use ivnn::nn::{InputTransform, Network};
-use ivnn::pipeline::physics::{physics_start, train_joint};
-use ivnn::pipeline::{TrainingData, train};
+use ivnn::pipeline::TrainingData;
+use ivnn::pipeline::guided::{physics_start, train_joint};
+use ivnn::pipeline::plain::train;
 use ivnn::train::metrics::{norm, residuals, tracking};
 use ivnn::train::{CriterionKind, LmOptions};
 
@@ -53,7 +54,7 @@ fn main() {
             (t, norm(&residuals(m, &clean.u, &clean.y)))
         };
         let c0 = cpu_seconds();
-        let (ls, rep) = train(&net, CriterionKind::Ls, None, &data, &opts, |_| {
+        let (ls, rep) = train(&net, None, CriterionKind::Ls, None, &data, &opts, |_, _| {
             ControlFlow::Continue(())
         })
         .expect("LS");

@@ -12,8 +12,9 @@ use std::ops::ControlFlow;
 
 use ivnn::control::simulation::SimulationSpec;
 use ivnn::nn::{InputTransform, Network};
-use ivnn::pipeline::physics::{CONTINUATION_ITERATIONS, physics_start, train_joint};
-use ivnn::pipeline::{TrainingData, best_restart, train_from};
+use ivnn::pipeline::TrainingData;
+use ivnn::pipeline::guided::{CONTINUATION_ITERATIONS, physics_start, train_joint};
+use ivnn::pipeline::plain::{best_restart, train};
 use ivnn::train::metrics::{norm, residuals, tracking};
 use ivnn::train::{CriterionKind, LmOptions};
 
@@ -79,7 +80,7 @@ fn main() {
         if resume.is_none() {
             net.randomize(seed);
         }
-        train_from(&net, resume, ls, None, &data, &opts, go).expect("train")
+        train(&net, resume, ls, None, &data, &opts, go).expect("train")
     };
     let cpu = cpu_seconds() - c0;
     let t = tracking(&cl, &trained, &sig.r).map_or(f64::NAN, |t| t.with_feedforward);

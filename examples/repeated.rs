@@ -10,9 +10,12 @@ use std::ops::ControlFlow;
 use ivnn::control::simulation::SimulationSpec;
 use ivnn::domain::simulations::repetition_seed;
 use ivnn::nn::{InputTransform, Network};
-use ivnn::pipeline::experiments::{Averaged, auto_repeated, train_cross};
-use ivnn::pipeline::physics::{physics_start, train_joint};
-use ivnn::pipeline::{TrainingData, train};
+use ivnn::pipeline::TrainingData;
+use ivnn::pipeline::data::Averaged;
+use ivnn::pipeline::guided::auto_repeated;
+use ivnn::pipeline::guided::{physics_start, train_joint};
+use ivnn::pipeline::plain::train;
+use ivnn::pipeline::plain::train_cross;
 use ivnn::train::metrics::{norm, residuals, tracking};
 use ivnn::train::{CriterionKind, LmOptions};
 
@@ -25,7 +28,7 @@ fn cpu_seconds() -> f64 {
     (ticks(11) + ticks(12)) / 100.0
 }
 
-fn go<T>(_: &T) -> ControlFlow<()> {
+fn go<T, S>(_: &T, _: &S) -> ControlFlow<()> {
     ControlFlow::Continue(())
 }
 
@@ -86,11 +89,12 @@ fn main() {
                 println!("{name} {p} {real} {t:.3e} {e:.3e} {c:.1}");
             };
             let c = cpu_seconds();
-            let (ls, _) = train(&net, CriterionKind::Ls, None, &raw, &opts, go).expect("LS");
+            let (ls, _) = train(&net, None, CriterionKind::Ls, None, &raw, &opts, go).expect("LS");
             out("ls", &ls, cpu_seconds() - c);
             if p >= 2 {
                 let c = cpu_seconds();
-                let (la, _) = train(&net, CriterionKind::Ls, None, &avg, &opts, go).expect("avg");
+                let (la, _) =
+                    train(&net, None, CriterionKind::Ls, None, &avg, &opts, go).expect("avg");
                 out("ls_avg", &la, cpu_seconds() - c);
                 let c = cpu_seconds();
                 let (xi, _, _) = train_cross(&net, &raw, &opts, |_, _| ControlFlow::Continue(()))

@@ -9,7 +9,11 @@ use super::simulations::{SimulationRequest, simulate};
 use super::{DomainError, FieldErrors, queued_jobs};
 use crate::nn::{BasisFn, Physics};
 use crate::nn::{InputTransform, ModelDocument, Network};
-use crate::pipeline::experiments::{ExperimentsError, check_repetitions};
+use crate::pipeline::data::{
+    ExperimentsError, PHYSICS_IV, check_repetitions, trains_physics_guided,
+};
+use crate::pipeline::guided::CONTINUATION_ITERATIONS;
+use crate::pipeline::is_guided;
 use crate::pipeline::spec::{
     ClosedForm, InitSpec, InstrumentSpec, JobSpec, PhysicsSpec, Preprocess, Regularization,
 };
@@ -291,14 +295,14 @@ pub fn resolve_job(store: &dyn Store, req: JobRequest) -> Result<ResolvedJob, Do
 }
 
 /// An LS job from a physics start without `regularization` runs the ridge continuation
-/// (`pipeline::physics::CONTINUATION`); without `optimizer` it gets that schedule's budget.
+/// (`pipeline::guided::CONTINUATION`); without `optimizer` it gets that schedule's budget.
 fn continuation_budget(req: &JobRequest, init: &InitSpec, given: LmOptions) -> LmOptions {
     let continuation = req.criterion == CriterionKind::Ls
         && req.regularization.is_none()
         && matches!(init, InitSpec::Physics { .. });
     match req.optimizer {
         None if continuation => LmOptions {
-            max_iterations: crate::pipeline::physics::CONTINUATION_ITERATIONS,
+            max_iterations: CONTINUATION_ITERATIONS,
             ..given
         },
         _ => given,
@@ -330,7 +334,7 @@ fn physics_init(
         other => other,
     };
     let physics_start = matches!(init, InitSpec::Physics { .. });
-    let guided = physics_start || net.physics.is_some();
+    let guided = is_guided(&init, net);
     if let Some(p) = &model.physics {
         if !physics_start {
             errors.push(
@@ -362,11 +366,8 @@ fn physics_init(
             "criterion auto builds a physics-guided model: start from init random or physics, or from a physics-guided model",
         );
     }
-    if guided && req.criterion == CriterionKind::Iv {
-        errors.push(
-            "/criterion",
-            "iv does not train physics-guided models; use ls or auto",
-        );
+    if guided && !trains_physics_guided(req.criterion) {
+        errors.push("/criterion", PHYSICS_IV);
     }
     match &req.regularization {
         Some(_) if !guided => errors.push(

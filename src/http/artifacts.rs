@@ -29,30 +29,42 @@ pub fn routes() -> Routes {
 /// The stored result of a succeeded job: `404` for an unknown job, `409` (saying its
 /// status, and a failed job's error) for one that has not succeeded.
 pub fn succeeded_result(store: &dyn Store, id: &str) -> Result<(JobRecord, JobResult), ApiError> {
-    let job = store
-        .get_job(id)?
-        .ok_or_else(|| ApiError::NotFound(format!("job {id}")))?;
-    match &job.status {
-        JobStatus::Succeeded => {}
-        JobStatus::Failed => {
-            return Err(ApiError::Conflict(format!(
-                "job {id} failed, it has no model: {}",
-                job.error.clone().unwrap_or_default()
-            )));
+    read_succeeded(
+        store,
+        id,
+        ", it has no model",
+        "it has a model once it has succeeded",
+    )
+}
+
+/// A succeeded job and its result, read by the one reader
+/// ([`crate::jobs::result::succeeded_result`]) and answered in HTTP terms: `404` for an
+/// unknown job, `409` for one that has not succeeded: "job {id} failed{failed}: {error}",
+/// or "job {id} is {status}; {pending}".
+pub fn read_succeeded(
+    store: &dyn Store,
+    id: &str,
+    failed: &str,
+    pending: &str,
+) -> Result<(JobRecord, JobResult), ApiError> {
+    use crate::jobs::JobModelError as E;
+    crate::jobs::result::succeeded_result(store, id).map_err(|e| match e {
+        E::Store(e) => e.into(),
+        E::NoJob(_) => ApiError::NotFound(format!("job {id}")),
+        E::NotSucceeded {
+            status: JobStatus::Failed,
+            error,
+            ..
+        } => ApiError::Conflict(format!(
+            "job {id} failed{failed}: {}",
+            error.unwrap_or_default()
+        )),
+        E::NotSucceeded { status, .. } => {
+            ApiError::Conflict(format!("job {id} is {}; {pending}", status.as_str()))
         }
-        s => {
-            return Err(ApiError::Conflict(format!(
-                "job {id} is {}; it has a model once it has succeeded",
-                s.as_str()
-            )));
-        }
-    }
-    let stored = store
-        .get_result(id)?
-        .ok_or_else(|| ApiError::internal("succeeded job without result"))?;
-    let result = serde_json::from_value(stored)
-        .map_err(|e| ApiError::internal(crate::domain::Context::new("stored job result", e)))?;
-    Ok((job, result))
+        E::NoResult(_) => ApiError::internal("succeeded job without result"),
+        E::Corrupt(e) => ApiError::internal(crate::domain::Context::new("stored job result", e)),
+    })
 }
 
 type Generator =
@@ -164,14 +176,31 @@ async fn figure(
     State(app): State<AppState>,
     PathParams((id, name)): PathParams<(String, String)>,
 ) -> Result<Response, ApiError> {
+    let known = "convergence.svg, fit.svg, tracking.svg";
+    svg_figure(&name, JobFigure::parse, known, move |fig| {
+        job_figure(app.store.as_ref(), &id, fig)
+    })
+    .await
+}
+
+/// A figure route's answer (jobs' and studies'): the figure `name` names (`{figure}.svg`,
+/// read by `parse`; `404` listing the `known` names otherwise), drawn by `draw` off the
+/// async runtime, as `image/svg+xml`.
+pub async fn svg_figure<F, E>(
+    name: &str,
+    parse: fn(&str) -> Option<F>,
+    known: &str,
+    draw: impl FnOnce(F) -> Result<String, E> + Send + 'static,
+) -> Result<Response, ApiError>
+where
+    F: Send + 'static,
+    E: Send + 'static,
+    ApiError: From<E>,
+{
     let fig = name
         .strip_suffix(".svg")
-        .and_then(JobFigure::parse)
-        .ok_or_else(|| {
-            ApiError::NotFound(format!(
-                "figure {name} (convergence.svg, fit.svg, tracking.svg)"
-            ))
-        })?;
-    let svg = blocking(move || job_figure(app.store.as_ref(), &id, fig)).await?;
+        .and_then(parse)
+        .ok_or_else(|| ApiError::NotFound(format!("figure {name} ({known})")))?;
+    let svg = blocking(move || draw(fig)).await?;
     Ok(([(header::CONTENT_TYPE, "image/svg+xml")], svg).into_response())
 }

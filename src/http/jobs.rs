@@ -150,32 +150,16 @@ async fn result(
     State(app): State<AppState>,
     PathParams(id): PathParams<String>,
 ) -> Result<Response, ApiError> {
-    let store = app.store.clone();
-    let key = id.clone();
-    let job = blocking(move || get_job(store.as_ref(), &key)).await?;
-    match job.status {
-        JobStatus::Succeeded => {
-            let r = blocking(move || -> Result<_, ApiError> {
-                let store = app.store.as_ref();
-                let Some(mut v) = store.get_result(&id)? else {
-                    return Ok(None);
-                };
-                v["figures"] = super::artifacts::figure_links(store, &job)?;
-                Ok(Some(v))
-            })
-            .await?;
-            r.map(|v| Json(v).into_response())
-                .ok_or_else(|| ApiError::internal("succeeded job without result"))
-        }
-        JobStatus::Failed => Err(ApiError::Conflict(format!(
-            "job {id} failed: {}",
-            job.error.unwrap_or_default()
-        ))),
-        s => Err(ApiError::Conflict(format!(
-            "job {id} is {}; the result exists once it has succeeded",
-            s.as_str()
-        ))),
-    }
+    let pending = "the result exists once it has succeeded";
+    let v = blocking(move || -> Result<_, ApiError> {
+        let store = app.store.as_ref();
+        let (job, result) = super::artifacts::read_succeeded(store, &id, "", pending)?;
+        let mut v = crate::jobs::result::encode(&result);
+        v["figures"] = super::artifacts::figure_links(store, &job)?;
+        Ok(v)
+    })
+    .await?;
+    Ok(Json(v).into_response())
 }
 
 async fn cancel(

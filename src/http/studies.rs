@@ -7,6 +7,7 @@ use axum::http::{StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use serde::Serialize;
 
+use super::artifacts::svg_figure;
 use super::error::ApiError;
 use super::extract::{JsonBody, PathParams};
 use super::routes::{Routes, get, post};
@@ -139,14 +140,9 @@ async fn figure(
     State(app): State<AppState>,
     PathParams((id, name)): PathParams<(String, String)>,
 ) -> Result<Response, ApiError> {
-    let fig = name
-        .strip_suffix(".svg")
-        .and_then(Figure::parse)
-        .ok_or_else(|| {
-            ApiError::NotFound(format!(
-                "figure {name} (parameter.svg, test_residual.svg, tracking.svg)"
-            ))
-        })?;
-    let svg = blocking(move || study_figure(app.store.as_ref(), &id, fig)).await?;
-    Ok(([(header::CONTENT_TYPE, "image/svg+xml")], svg).into_response())
+    let known = "parameter.svg, test_residual.svg, tracking.svg";
+    svg_figure(&name, Figure::parse, known, move |fig| {
+        study_figure(app.store.as_ref(), &id, fig)
+    })
+    .await
 }

@@ -9,9 +9,8 @@ use std::time::{Duration, Instant};
 use crate::control::ClosedLoop;
 use crate::control::simulation::{SimulationError, SimulationSpec};
 use crate::nn::{ModelError, Network};
-use crate::pipeline::fit::{self, Supervision};
-use crate::pipeline::spec::{JobMetrics, JobResult, JobSpec};
-use crate::pipeline::{Judges, PipelineError, TrainingData, metrics};
+use crate::pipeline::spec::{InitSpec, JobMetrics, JobResult, JobSpec};
+use crate::pipeline::{self, Fitted, Judges, PipelineError, Supervision, TrainingData};
 use crate::store::{Columns, DatasetMeta, JobProgress, Store, StoreError};
 use crate::train::{LmReport, LmState, Progress, Termination};
 use serde::{Deserialize, Serialize};
@@ -113,9 +112,13 @@ pub fn run(
     }
 }
 
-/// Builds the initial network of a job (`Job` inits read the earlier job's stored model).
-pub fn initial_network(store: &dyn Store, spec: &JobSpec, ts: f64) -> Result<Network, RunError> {
-    fit::initial_network(spec, ts, |job_id| stored_model(store, job_id))
+/// The model of the earlier job a `job` init names, read before training starts (the
+/// pipeline reads no store); None for the other inits.
+fn earlier_model(store: &dyn Store, spec: &JobSpec) -> Result<Option<Network>, RunError> {
+    match &spec.init {
+        InitSpec::Job { job_id } => Ok(Some(stored_model(store, job_id)?)),
+        _ => Ok(None),
+    }
 }
 
 /// The network a succeeded job stored.
@@ -153,10 +156,8 @@ fn run_inner(
         instrument_y: other.as_ref().and_then(|c| c.get("y")),
         experiments: &meta.experiment_samples,
     };
-    let averaged = fit::prepare(spec, &raw)?;
-    let data = averaged.as_ref().map_or(raw, |a| a.data());
-    let net = initial_network(store, spec, meta.ts)?;
-    let fitted = fit::fit(spec, net, &raw, averaged.as_ref(), supervisor)?;
+    let earlier = earlier_model(store, spec)?;
+    let fitted = pipeline::fit(spec, meta.ts, earlier.as_ref(), &raw, supervisor)?;
     let rep = &fitted.report;
     let seconds = supervisor.finish(rep);
     if let Some(stopped) = supervisor.stopped(rep) {
@@ -167,8 +168,7 @@ fn run_inner(
         return Err(RunError::Diverged);
     }
     let judging = Judging::load(store, spec, &meta, raw.r)?;
-    let mut metrics = judging.metrics(spec, &fitted.start, trained, rep, &data, seconds)?;
-    metrics.method = fitted.method;
+    let metrics = judging.metrics(spec, &fitted, &raw, seconds)?;
     Ok(RunOutcome::Succeeded(Box::new(JobResult {
         model: fitted.trained.to_document(),
         metrics,
@@ -395,14 +395,12 @@ impl Judging {
         })
     }
 
-    /// The metrics of the network trained from `start`.
+    /// The metrics of the run `fitted` of `spec` on `raw`.
     fn metrics(
         &self,
         spec: &JobSpec,
-        start: &Network,
-        trained: &Network,
-        rep: &LmReport,
-        data: &TrainingData,
+        fitted: &Fitted,
+        raw: &TrainingData,
         seconds: f64,
     ) -> Result<JobMetrics, PipelineError> {
         let judges = Judges {
@@ -414,17 +412,6 @@ impl Judging {
             reference: self.reference.as_ref(),
             closed_loop: self.closed_loop.as_ref().map(|(cl, r)| (cl, r.as_slice())),
         };
-        let kind = spec.criterion;
-        let instruments = spec.instruments.as_ref();
-        metrics(
-            start,
-            trained,
-            rep,
-            kind,
-            instruments,
-            data,
-            &judges,
-            seconds,
-        )
+        fitted.metrics(spec, raw, &judges, seconds)
     }
 }

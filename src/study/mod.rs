@@ -98,7 +98,7 @@ impl Estimator {
             _ => return None,
         };
         Some(PhysicsSpec {
-            basis: crate::pipeline::physics::DEFAULT_BASIS.to_vec(),
+            basis: crate::pipeline::guided::DEFAULT_BASIS.to_vec(),
             eps: None,
             closed_form: Some(closed_form),
             network: false,
@@ -358,7 +358,7 @@ impl StudySpec {
     }
 
     /// phi0's job: LS on the noiseless dataset `clean_id` from the best of
-    /// [`crate::pipeline::PHI0_RESTARTS`] seeds starting at the study's seed.
+    /// [`crate::pipeline::plain::PHI0_RESTARTS`] seeds starting at the study's seed.
     pub fn phi0_job(&self, clean_id: &str) -> JobSpec {
         JobSpec {
             criterion: CriterionKind::Ls,
@@ -369,7 +369,7 @@ impl StudySpec {
             input_transform: None,
             init: InitSpec::Random {
                 seed: self.init_seed(),
-                restarts: crate::pipeline::PHI0_RESTARTS,
+                restarts: crate::pipeline::plain::PHI0_RESTARTS,
             },
             optimizer: self.phi0_optimizer,
             test_dataset_id: None,

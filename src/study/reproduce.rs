@@ -12,9 +12,8 @@ use super::figures::{Figure, FigureError, draw};
 use super::{PlannedRun, Row, StudySpec, Summary, summarize};
 use crate::control::simulation::SimulationError;
 use crate::nn::{ModelError, Network};
-use crate::pipeline::fit::{self, Supervision, Unsupervised};
 use crate::pipeline::spec::{JobMetrics, JobSpec};
-use crate::pipeline::{Judges, PipelineError, TrainingData, metrics};
+use crate::pipeline::{self, Judges, PipelineError, Supervision, TrainingData, Unsupervised};
 use crate::train::metrics::parameter_distance;
 use crate::train::{LmState, Progress};
 
@@ -97,7 +96,7 @@ pub struct RunTrace {
 
 /// Runs the study. `progress(done, total)` is called after each training (phi0 included).
 /// Every run is the job the study would queue on a server, trained by the same
-/// [`fit::fit`] the workers call.
+/// [`pipeline::fit`] the workers call.
 pub fn run(
     spec: &StudySpec,
     workers: usize,
@@ -144,26 +143,16 @@ fn fit_phi0(
     let started = Instant::now();
     let job = spec.phi0_job(PHI0);
     let data = TrainingData::single(&clean.u, &clean.y, Some(&clean.r));
-    let none = |_: &str| -> Result<Network, ReproduceError> { unreachable_init() };
-    let start = fit::initial_network(&job, experiment.ts, none)?;
-    let f = fit::fit(&job, start, &data, None, &mut Unsupervised)?;
+    // phi0's job starts from a seeded init: it names no earlier job.
+    let f = pipeline::fit(&job, experiment.ts, None, &data, &mut Unsupervised)?;
     let seconds = started.elapsed().as_secs_f64();
     let clean_judges = Judges {
         test: Some((&clean.u, &clean.y, &[])),
         reference: None,
         closed_loop: Some((cl, &clean.r)),
     };
-    let (rep, ls) = (&f.report, job.criterion);
-    let metrics = metrics(
-        &f.start,
-        &f.trained,
-        rep,
-        ls,
-        None,
-        &data,
-        &clean_judges,
-        seconds,
-    )?;
+    let metrics = f.metrics(&job, &data, &clean_judges, seconds)?;
+    let rep = &f.report;
     let rms = (rep.cost_final / (clean.u.len() - spec.model.lags) as f64).sqrt();
     Ok(Phi0 {
         job,
@@ -257,14 +246,6 @@ pub fn run_sharing_phi0(
 /// The name phi0's job and dataset go by in-process (no store, no ids).
 const PHI0: &str = "phi0";
 
-/// phi0's job starts from a seeded init; no run of a study reads a stored job but phi0.
-fn unreachable_init() -> Result<Network, ReproduceError> {
-    Err(ReproduceError::Spec {
-        field: "/init".into(),
-        reason: "an in-process study resolves no earlier job".into(),
-    })
-}
-
 /// For each run, the earlier run whose job and training data it repeats bit for bit (its
 /// training would repeat that one's to the bit: the pipeline is deterministic), or `None`.
 /// Only noiseless runs can repeat one another: at sigma = 0 every realization draws the
@@ -347,16 +328,14 @@ fn train_run(
         ..TrainingData::single(&sig.u, &sig.y, Some(&sig.r))
     };
     let job = spec.job_for(run, phi0_job, PHI0, String::new());
-    let start = fit::initial_network(&job, sim.ts, |_| Ok::<_, ReproduceError>(phi0.clone()))?;
-    let averaged = fit::prepare(&job, &raw)?;
-    let data = averaged.as_ref().map_or(raw, |a| a.data());
     let mut tracer = Tracer {
         started: Instant::now(),
         phi0,
         seconds: Vec::new(),
         parameter_distance: Vec::new(),
     };
-    let f = fit::fit(&job, start, &raw, averaged.as_ref(), &mut tracer)?;
+    // The runs' `job` init names phi0, fitted above.
+    let f = pipeline::fit(&job, sim.ts, Some(phi0), &raw, &mut tracer)?;
     let seconds = tracer.started.elapsed().as_secs_f64();
     let trace = RunTrace {
         cost_initial: f.report.cost_initial,
@@ -365,10 +344,7 @@ fn train_run(
         parameter_distance: tracer.parameter_distance,
         termination: f.report.termination,
     };
-    let ins = job.instruments.as_ref();
-    let (kind, rep) = (job.criterion, &f.report);
-    let mut metrics = metrics(&f.start, &f.trained, rep, kind, ins, &data, judges, seconds)?;
-    metrics.method = f.method;
+    let metrics = f.metrics(&job, &raw, judges, seconds)?;
     Ok(Trained { metrics, trace })
 }
 

@@ -1,12 +1,16 @@
-//! Physics-guided training on one experiment (docs/estimators.md, section 5): the start
-//! (eps by scan, theta in closed form, the network small around it) and the joint LM
-//! (LS + orthogonal-projection penalty + ridge) that `auto` and physics-guided jobs run.
+//! The training of a physics-guided model (docs/estimators.md, section 5): the start (eps
+//! by scan, theta in closed form, the network small around it), `auto`'s choice of the
+//! penalties (from the physics residual of one experiment, or from the spread of averaged
+//! repetitions), the joint LM (LS + orthogonal-projection penalty + ridge, or the ridge
+//! continuation) and the record of the steps taken.
 
 use std::ops::ControlFlow;
 
-use super::experiments::ridge_for;
-use super::spec::{ClosedForm, Method, MethodStep, PhysicsSpec, Regularization};
-use super::{PipelineError, TrainingData};
+use super::data::{
+    Averaged, Fitted, PipelineError, TrainingData, noise_variance, trains_physics_guided,
+};
+use super::spec::{ClosedForm, InitSpec, JobSpec, Method, MethodStep, PhysicsSpec, Regularization};
+use super::supervision::Supervision;
 use crate::nn::{BasisFn, Network, Physics};
 use crate::train::physics::{Joint, eps_candidates_in, fit_theta_in, physics_sse_in};
 use crate::train::{
@@ -30,6 +34,83 @@ pub const AUTO_REGULARIZATION: Regularization = Regularization {
     orthogonal: 1.0,
     ridge: 1e-4,
 };
+
+/// Trains the physics-guided job `spec` from `net` (its initial network; the physics start
+/// is made here for a physics init) on `data`, which is `averaged` when there is an average
+/// of the `raw` repetitions: `auto`'s penalties, then LM (none for the physical model
+/// alone), resumed from the saved state `supervision` gives, and the method record.
+pub fn fit(
+    spec: &JobSpec,
+    mut net: Network,
+    raw: &TrainingData,
+    averaged: Option<&Averaged>,
+    data: &TrainingData,
+    supervision: &mut dyn Supervision,
+) -> Result<Fitted, PipelineError> {
+    let mut steps = Vec::new();
+    if matches!(spec.init, InitSpec::Physics { .. }) {
+        (net, steps) = physics_start(&net, spec.physics.as_ref(), data)?;
+    }
+    let mut regularization = spec.regularization;
+    let mut repeated = None;
+    match (spec.criterion, regularization, averaged) {
+        (CriterionKind::Auto, None, Some(avg)) => {
+            let (reg, pre) = auto_repeated(&net, raw, avg)?;
+            repeated = Some((avg.count, pre[1].cost));
+            regularization = Some(reg);
+            steps.splice(0..0, pre);
+        }
+        (CriterionKind::Auto, None, None) => {
+            if let Some((reg, step)) = auto_single(&steps, data, net.lags) {
+                regularization = Some(reg);
+                steps.push(step);
+            }
+        }
+        _ => {}
+    }
+    let resume = supervision.start(&net);
+    let start = net;
+    let hook = |p: &Progress, st: &LmState| supervision.after_iteration(p, st);
+    let physics_only = spec.physics.as_ref().is_some_and(|p| !p.network);
+    let (trained, report) = if physics_only && start.physics.is_some() {
+        // The closed-form physical model alone: nothing to optimize.
+        (start.clone(), closed_form_report(&start, data)?)
+    } else {
+        let (kind, opts) = (spec.criterion, &spec.optimizer);
+        train_joint(&start, resume, kind, regularization, data, opts, hook)?
+    };
+    let has_r = data.r.is_some();
+    let method = if physics_only {
+        physics_only_method(steps, has_r)
+    } else {
+        let mut method = method(steps, spec.criterion, regularization, &report, has_r);
+        if let (Some((p, sigma_d2)), Some(reg)) = (repeated, regularization) {
+            method.limitations = repeated_limitations(reg, p, sigma_d2);
+        }
+        method
+    };
+    Ok(Fitted {
+        start,
+        trained,
+        report,
+        method: Some(method),
+        averaged: None,
+    })
+}
+
+/// kappa of `mu = kappa sigma_d^2 / P`, 1/N^2 x N^2 per parameter^2: measured so that the
+/// default plant at sigma = 0.005 gives mu = 1e-4 at P = 1 and 1e-5 near P = 8
+/// (docs/estimators.md, section 3).
+pub const KAPPA: f64 = 4.0;
+
+/// The smallest ridge `auto` uses: the unregularized physics-guided fit tracks 20x worse
+/// (docs/estimators.md, section 5: keep mu >= 1e-6).
+pub const MIN_RIDGE: f64 = 1e-6;
+
+/// The ridge for P averaged repetitions with per-sample noise variance `sigma_d2` (N^2).
+pub fn ridge_for(sigma_d2: f64, p: usize) -> f64 {
+    (KAPPA * sigma_d2 / p.max(1) as f64).max(MIN_RIDGE)
+}
 
 /// `auto` on one experiment (or on experiments that do not repeat one reference): the
 /// ridge from the per-sample variance `s^2 = SSE / rows` of the closed-form physics fit in
@@ -68,6 +149,53 @@ pub fn auto_single(
         cost: s2,
     };
     Some((reg, step))
+}
+
+/// `auto` on P averaged repetitions: the penalties (orthogonal as for one experiment, the
+/// ridge `mu = kappa sigma_d^2 / P` from the noise variance of the raw experiments around
+/// the physics start `start`) and the steps that chose them.
+pub fn auto_repeated(
+    start: &Network,
+    raw: &TrainingData,
+    averaged: &Averaged,
+) -> Result<(Regularization, Vec<MethodStep>), PipelineError> {
+    let sigma_d2 = noise_variance(start, raw).map_err(PipelineError::Experiments)?;
+    let ridge = ridge_for(sigma_d2, averaged.count);
+    let steps = vec![
+        MethodStep {
+            step: "average".into(),
+            criterion: "mean".into(),
+            iterations: averaged.count,
+            cost: 0.0,
+        },
+        MethodStep {
+            step: "noise_variance".into(),
+            criterion: "repetition_spread".into(),
+            iterations: averaged.count,
+            cost: sigma_d2,
+        },
+    ];
+    let reg = Regularization {
+        orthogonal: AUTO_REGULARIZATION.orthogonal,
+        ridge,
+    };
+    Ok((reg, steps))
+}
+
+/// What `auto` on P averaged repetitions could not correct, in words.
+pub fn repeated_limitations(reg: Regularization, p: usize, sigma_d2: f64) -> Vec<String> {
+    vec![
+        format!(
+            "{p} repetitions of one reference were averaged: the noise variance falls by {p}, \
+             so the errors-in-variables bias of LS falls with it but does not vanish"
+        ),
+        format!(
+            "noise variance sigma_d^2 = {sigma_d2:.3e} N^2 estimated from the spread of the \
+             repetitions around the physics fit; ridge mu = max({KAPPA} sigma_d^2 / {p}, \
+             {MIN_RIDGE:e}) = {:.3e} toward the physics start (orthogonal penalty lambda = {})",
+            reg.ridge, reg.orthogonal
+        ),
+    ]
 }
 
 /// The penalties of a physics-guided job: the request's, else auto's defaults for `auto`,
@@ -161,7 +289,7 @@ pub fn train_joint(
     opts: &LmOptions,
     hook: impl FnMut(&Progress, &LmState) -> ControlFlow<()>,
 ) -> Result<(Network, LmReport), PipelineError> {
-    if kind == CriterionKind::Iv {
+    if !trains_physics_guided(kind) {
         return Err(PipelineError::PhysicsIv);
     }
     let mut phi0 = net.params.clone();
@@ -385,6 +513,7 @@ pub fn method(
 mod tests {
     use super::*;
     use crate::control::simulation::SimulationSpec;
+    use crate::domain::simulations::repetition_seed;
     use crate::nn::InputTransform;
 
     #[test]
@@ -420,13 +549,7 @@ mod tests {
         let mut net = Network::new(sim.ts, 2, &InputTransform::Derivative, &[4]).unwrap();
         net.randomize(1);
         for r in [Some(sig.r.as_slice()), None] {
-            let data = TrainingData {
-                u: &sig.u,
-                y: &sig.y,
-                r,
-                instrument_y: None,
-                experiments: &[],
-            };
+            let data = TrainingData::single(&sig.u, &sig.y, r);
             let (start, steps) = physics_start(&net, None, &data).unwrap();
             let theta = &start.physics.as_ref().unwrap().weights;
             assert!((theta[0] - 5.0).abs() <= 1e-3 * 5.0, "{theta:?}");
@@ -445,13 +568,7 @@ mod tests {
         let sig = sim.run(None).unwrap();
         let mut net = Network::new(sim.ts, 2, &InputTransform::Derivative, &[3]).unwrap();
         net.randomize(2);
-        let data = TrainingData {
-            u: &sig.u,
-            y: &sig.y,
-            r: Some(&sig.r),
-            instrument_y: None,
-            experiments: &[],
-        };
+        let data = TrainingData::single(&sig.u, &sig.y, Some(&sig.r));
         let (start, _) = physics_start(&net, None, &data).unwrap();
         let opts = LmOptions {
             max_iterations: 2 * CONTINUATION.len(),
@@ -502,5 +619,42 @@ mod tests {
             assert_eq!(bits(&rest.cost_history), bits(&whole.cost_history));
             assert_eq!(rest.iterations, whole.iterations);
         }
+    }
+
+    /// The noise variance from the spread of the repetitions around the physics start
+    /// matches the variance of the true disturbance d the simulation recorded.
+    #[test]
+    fn noise_variance_matches_the_recorded_disturbance() {
+        let p = 4;
+        let mut sim = SimulationSpec::default();
+        sim.disturbance.sigma = 0.005;
+        let runs: Vec<_> = (0..p)
+            .map(|i| {
+                sim.seed = repetition_seed(11, i);
+                sim.run(None).unwrap()
+            })
+            .collect();
+        let cat = |f: fn(&crate::control::LoopSignals) -> &Vec<f64>| -> Vec<f64> {
+            runs.iter().flat_map(|r| f(r).iter().copied()).collect()
+        };
+        let (u, y, r, d) = (cat(|s| &s.u), cat(|s| &s.y), cat(|s| &s.r), cat(|s| &s.d));
+        let lengths = vec![runs[0].u.len(); p];
+        let raw = TrainingData {
+            u: &u,
+            y: &y,
+            r: Some(&r),
+            instrument_y: None,
+            experiments: &lengths,
+        };
+        let avg = Averaged::of(&raw).unwrap();
+        let mut net = Network::new(1e-3, 2, &InputTransform::Derivative, &[10, 10]).unwrap();
+        net.randomize(1);
+        let (start, _) = physics_start(&net, None, &avg.data()).unwrap();
+        let est = noise_variance(&start, &raw).unwrap();
+        let mean_d = d.iter().sum::<f64>() / d.len() as f64;
+        let var_d = d.iter().map(|v| (v - mean_d).powi(2)).sum::<f64>() / d.len() as f64;
+        eprintln!("sigma_d^2: estimated {est:.4e}, recorded d {var_d:.4e} N^2 (sigma^2 = 2.5e-5)");
+        // Measured: 2.238e-5 vs 2.229e-5 N^2 (0.4 %).
+        assert!((est / var_d - 1.0).abs() < 0.05, "{est} vs {var_d}");
     }
 }

@@ -1,18 +1,91 @@
-//! Datasets of several experiments (docs/estimators.md, sections 1, 3 and 5): averaging
-//! repetitions that share a reference, the noise variance estimated from their spread, the
-//! ridge `mu` that falls with it, and cross-experiment IV with leave-one-out instruments.
+//! What a training runs on, and why it cannot: the signals of one experiment or of several
+//! (repetitions of one reference, concatenated), the average a job trains on instead of its
+//! raw repetitions (the pipeline's first step, [`averaged_for`]), the leave-one-out means
+//! that cross-experiment IV takes its instruments on, and the errors of the pipeline.
+//! The bottom of `pipeline`: it imports no other file of it but `spec`.
 
-use std::ops::{ControlFlow, Range};
+use std::ops::Range;
 
-use super::physics::AUTO_REGULARIZATION;
-use super::spec::{MethodStep, Preprocess, Regularization};
-use super::{PipelineError, TrainingData};
+use super::spec::{Method, Preprocess};
 use crate::nn::Network;
 use crate::train::criteria::experiment_ranges;
-use crate::train::{
-    Criterion, CriterionKind, InstrumentSource, Instruments, LmOptions, LmReport, LmState,
-    Objective, Progress, minimize,
-};
+use crate::train::{CriterionError, CriterionKind, LmReport};
+
+/// The signals one training needs, already loaded.
+#[derive(Clone, Copy)]
+pub struct TrainingData<'a> {
+    /// Controller output u, N.
+    pub u: &'a [f64],
+    /// Plant output y, m.
+    pub y: &'a [f64],
+    /// Reference r, m, when recorded.
+    pub r: Option<&'a [f64]>,
+    /// Another realization's y, for `dataset_output_lags`.
+    pub instrument_y: Option<&'a [f64]>,
+    /// Samples of each experiment, in order, summing to N (`DatasetMeta::experiment_samples`);
+    /// empty for one experiment.
+    pub experiments: &'a [usize],
+}
+
+impl<'a> TrainingData<'a> {
+    /// One experiment's signals: u (N), y (m) and, when recorded, r (m).
+    pub fn single(u: &'a [f64], y: &'a [f64], r: Option<&'a [f64]>) -> Self {
+        Self {
+            u,
+            y,
+            r,
+            instrument_y: None,
+            experiments: &[],
+        }
+    }
+
+    /// The experiments' sample ranges of the concatenated signals (one for one experiment).
+    pub fn ranges(&self) -> Vec<std::ops::Range<usize>> {
+        experiment_ranges(self.u.len(), self.experiments)
+    }
+}
+
+/// Why a job's data cannot be trained on as asked.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PipelineError {
+    /// IV with reference instruments on a dataset without r.
+    #[error("IV needs the reference r in the dataset")]
+    NoReference,
+    /// `dataset_output_lags` without the other realization's y.
+    #[error("dataset_output_lags needs the other dataset's y")]
+    NoInstrumentOutput,
+    /// The criterion does not fit the signals.
+    #[error(transparent)]
+    Criterion(#[from] CriterionError),
+    /// IV on a physics-guided model (see [`trains_physics_guided`]).
+    #[error("criterion {PHYSICS_IV}")]
+    PhysicsIv,
+    /// The requested physical part does not fit the network.
+    #[error("physics: {0}")]
+    Physics(#[from] crate::nn::ModelError),
+    /// The experiments do not allow what was asked (averaging, cross-experiment IV).
+    #[error("experiments: {0}")]
+    Experiments(ExperimentsError),
+    /// The job's network (its architecture or model document) is invalid.
+    #[error(transparent)]
+    Model(crate::nn::ModelError),
+    /// A job that starts from an earlier job's model was not given that model (its caller
+    /// reads it from the store before training, see `pipeline::fit`).
+    #[error("init job {0}: its model was not given")]
+    NoEarlierModel(String),
+}
+
+/// The rule that criterion IV does not train a physics-guided model (not provided:
+/// docs/estimators.md), in words: the request's field error, and after "criterion" the
+/// pipeline's [`PipelineError::PhysicsIv`].
+pub const PHYSICS_IV: &str = "iv does not train physics-guided models; use ls or auto";
+
+/// Whether criterion `kind` trains a physics-guided model (IV does not, [`PHYSICS_IV`]):
+/// the one statement of the rule, which the request's validation (`domain::jobs`) and the
+/// physics-guided training (`pipeline::guided`) both apply.
+pub fn trains_physics_guided(kind: CriterionKind) -> bool {
+    kind != CriterionKind::Iv
+}
 
 /// Largest difference (m) two experiments' references may have to count as one reference.
 pub const SAME_REFERENCE: f64 = 1e-12;
@@ -157,20 +230,6 @@ pub fn noise_variance(net: &Network, data: &TrainingData) -> Result<f64, Experim
     Ok(sum / (len.max(1) * (p - 1)) as f64)
 }
 
-/// kappa of `mu = kappa sigma_d^2 / P`, 1/N^2 x N^2 per parameter^2: measured so that the
-/// default plant at sigma = 0.005 gives mu = 1e-4 at P = 1 and 1e-5 near P = 8
-/// (docs/estimators.md, section 3).
-pub const KAPPA: f64 = 4.0;
-
-/// The smallest ridge `auto` uses: the unregularized physics-guided fit tracks 20x worse
-/// (docs/estimators.md, section 5: keep mu >= 1e-6).
-pub const MIN_RIDGE: f64 = 1e-6;
-
-/// The ridge for P averaged repetitions with per-sample noise variance `sigma_d2` (N^2).
-pub fn ridge_for(sigma_d2: f64, p: usize) -> f64 {
-    (KAPPA * sigma_d2 / p.max(1) as f64).max(MIN_RIDGE)
-}
-
 /// For each experiment i, the mean of the *other* experiments' y (P >= 2 repetitions of
 /// `m` samples): a signal independent of experiment i's noise, concatenated like `y`.
 pub fn leave_one_out_means(y: &[f64], p: usize, m: usize) -> Vec<f64> {
@@ -207,117 +266,26 @@ pub fn averaged_for(
     }
 }
 
-/// `auto` on P averaged repetitions: the penalties (orthogonal as for one experiment, the
-/// ridge `mu = kappa sigma_d^2 / P` from the noise variance of the raw experiments around
-/// the physics start `start`) and the steps that chose them.
-pub fn auto_repeated(
-    start: &Network,
-    raw: &TrainingData,
-    averaged: &Averaged,
-) -> Result<(Regularization, Vec<MethodStep>), PipelineError> {
-    let sigma_d2 = noise_variance(start, raw).map_err(PipelineError::Experiments)?;
-    let ridge = ridge_for(sigma_d2, averaged.count);
-    let steps = vec![
-        MethodStep {
-            step: "average".into(),
-            criterion: "mean".into(),
-            iterations: averaged.count,
-            cost: 0.0,
-        },
-        MethodStep {
-            step: "noise_variance".into(),
-            criterion: "repetition_spread".into(),
-            iterations: averaged.count,
-            cost: sigma_d2,
-        },
-    ];
-    let reg = Regularization {
-        orthogonal: AUTO_REGULARIZATION.orthogonal,
-        ridge,
-    };
-    Ok((reg, steps))
+/// A finished training run: what the pipeline's dispatcher (`pipeline::fit`) returns.
+pub struct Fitted {
+    /// The network training started from (the instruments of `reference_jacobian` and the
+    /// metrics' `J_IV` are taken there).
+    pub start: Network,
+    /// The trained network.
+    pub trained: Network,
+    /// The optimizer's report.
+    pub report: LmReport,
+    /// The steps of a physics-guided run (`metrics.method`); None for a plain network.
+    pub method: Option<Method>,
+    /// The average the run trained on instead of the raw experiments ([`averaged_for`]).
+    pub averaged: Option<Averaged>,
 }
 
-/// What `auto` on P averaged repetitions could not correct, in words.
-pub fn repeated_limitations(reg: Regularization, p: usize, sigma_d2: f64) -> Vec<String> {
-    vec![
-        format!(
-            "{p} repetitions of one reference were averaged: the noise variance falls by {p}, \
-             so the errors-in-variables bias of LS falls with it but does not vanish"
-        ),
-        format!(
-            "noise variance sigma_d^2 = {sigma_d2:.3e} N^2 estimated from the spread of the \
-             repetitions around the physics fit; ridge mu = max({KAPPA} sigma_d^2 / {p}, \
-             {MIN_RIDGE:e}) = {:.3e} toward the physics start (orthogonal penalty lambda = {})",
-            reg.ridge, reg.orthogonal
-        ),
-    ]
-}
-
-/// Outer rounds of cross-experiment IV: the instruments are recomputed at the current
-/// parameters this many times.
-pub const CROSS_ROUNDS: usize = 5;
-
-/// Cross-experiment IV (docs/estimators.md, section 1): `s = sum_i Z_i^T (u_i - F(y_i))`
-/// with `Z_i = dF/dphi` on the leave-one-out mean of the other experiments' y (independent
-/// of experiment i's noise, full rank), 2SLS-whitened, recomputed at the current
-/// parameters for each of [`CROSS_ROUNDS`] rounds of `max_iterations / rounds` LM
-/// iterations. The hook sees every iteration; a break stops all rounds.
-pub fn train_cross(
-    net: &Network,
-    data: &TrainingData,
-    opts: &LmOptions,
-    mut hook: impl FnMut(&Progress, &LmState) -> ControlFlow<()>,
-) -> Result<(Network, LmReport, Vec<MethodStep>), PipelineError> {
-    let m = check_repetitions(data.experiments, data.r).map_err(PipelineError::Experiments)?;
-    let p = data.experiments.len();
-    let loo = leave_one_out_means(data.y, p, m);
-    let rounds = CROSS_ROUNDS.min(opts.max_iterations.max(1));
-    let mut inner = *opts;
-    inner.max_iterations = (opts.max_iterations / rounds).max(1);
-    let mut params = net.params.clone();
-    let mut steps = Vec::new();
-    let mut last: Option<LmReport> = None;
-    let mut stopped = false;
-    for _ in 0..rounds {
-        let ins = Instruments {
-            source: InstrumentSource::Jacobian {
-                reference: loo.clone(),
-                params: params.clone(),
-            },
-            constant: false,
-        };
-        let obj = Objective::with_experiments(
-            net,
-            data.u,
-            data.y,
-            Criterion::Iv(ins),
-            1,
-            data.experiments,
-        )?
-        .whitened();
-        let rep = minimize(&obj, None, params.clone(), &inner, |pr, st| {
-            let flow = hook(pr, st);
-            stopped |= flow.is_break();
-            flow
-        });
-        params = rep.params.clone();
-        steps.push(MethodStep {
-            step: "cross_experiment_iv".into(),
-            criterion: "iv".into(),
-            iterations: rep.iterations,
-            cost: rep.cost_final,
-        });
-        last = Some(rep);
-        if stopped {
-            break;
-        }
+impl Fitted {
+    /// The data the run trained on: its average of `raw`, or `raw` itself.
+    pub fn data<'a>(&'a self, raw: &TrainingData<'a>) -> TrainingData<'a> {
+        self.averaged.as_ref().map_or(*raw, Averaged::data)
     }
-    let mut rep = last.expect("at least one round");
-    rep.iterations = steps.iter().map(|s| s.iterations).sum();
-    let mut trained = net.clone();
-    trained.params = params;
-    Ok((trained, rep, steps))
 }
 
 #[cfg(test)]
@@ -442,38 +410,6 @@ mod tests {
         );
         assert!(t_iv < 2.0 * null, "cross IV {t_iv} vs {null}");
         assert!(t_ls > 1e3 * null, "LS {t_ls} vs {null}");
-    }
-
-    /// The noise variance from the spread of the repetitions around the physics start
-    /// matches the variance of the true disturbance d the simulation recorded.
-    #[test]
-    fn noise_variance_matches_the_recorded_disturbance() {
-        let p = 4;
-        let (runs, _) = repetitions(p);
-        let (u, y, r) = (
-            concat(&runs, |s| &s.u),
-            concat(&runs, |s| &s.y),
-            concat(&runs, |s| &s.r),
-        );
-        let d = concat(&runs, |s| &s.d);
-        let lengths = vec![runs[0].u.len(); p];
-        let raw = TrainingData {
-            u: &u,
-            y: &y,
-            r: Some(&r),
-            instrument_y: None,
-            experiments: &lengths,
-        };
-        let avg = Averaged::of(&raw).unwrap();
-        let mut net = Network::new(1e-3, 2, &InputTransform::Derivative, &[10, 10]).unwrap();
-        net.randomize(1);
-        let (start, _) = super::super::physics::physics_start(&net, None, &avg.data()).unwrap();
-        let est = noise_variance(&start, &raw).unwrap();
-        let mean_d = d.iter().sum::<f64>() / d.len() as f64;
-        let var_d = d.iter().map(|v| (v - mean_d).powi(2)).sum::<f64>() / d.len() as f64;
-        eprintln!("sigma_d^2: estimated {est:.4e}, recorded d {var_d:.4e} N^2 (sigma^2 = 2.5e-5)");
-        // Measured: 2.238e-5 vs 2.229e-5 N^2 (0.4 %).
-        assert!((est / var_d - 1.0).abs() < 0.05, "{est} vs {var_d}");
     }
 
     #[test]
