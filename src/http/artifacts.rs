@@ -13,6 +13,7 @@ use super::extract::PathParams;
 use super::routes::{Routes, get};
 use super::{AppState, blocking};
 use crate::export::{Provenance, c_source, python_source};
+use crate::jobs::JobModelError;
 use crate::jobs::figures::{self, JobFigure};
 use crate::nn::Network;
 use crate::pipeline::spec::JobResult;
@@ -29,13 +30,14 @@ pub fn routes() -> Routes {
 /// The stored result of a succeeded job: `404` for an unknown job, `409` (saying its
 /// status, and a failed job's error) for one that has not succeeded.
 pub fn succeeded_result(store: &dyn Store, id: &str) -> Result<(JobRecord, JobResult), ApiError> {
-    read_succeeded(
-        store,
-        id,
-        ", it has no model",
-        "it has a model once it has succeeded",
-    )
+    read_succeeded(store, id, ", it has no model", MODEL)
 }
+
+/// How the model's routes end the sentence about a job that has not succeeded.
+const MODEL: &str = "it has a model once it has succeeded";
+
+/// How `GET /v1/jobs/{id}/result` ends the sentence about a job that has not succeeded.
+pub const RESULT: &str = "the result exists once it has succeeded";
 
 /// A succeeded job and its result, read by the one reader
 /// ([`crate::jobs::result::succeeded_result`]) and answered in HTTP terms: `404` for an
@@ -47,8 +49,15 @@ pub fn read_succeeded(
     failed: &str,
     pending: &str,
 ) -> Result<(JobRecord, JobResult), ApiError> {
-    use crate::jobs::JobModelError as E;
-    crate::jobs::result::succeeded_result(store, id).map_err(|e| match e {
+    crate::jobs::result::succeeded_result(store, id)
+        .map_err(|e| unsucceeded(e, id, failed, pending))
+}
+
+/// The answer to a request for the job `id`'s result when the reader refused it (see
+/// [`read_succeeded`] for `failed` and `pending`).
+fn unsucceeded(e: JobModelError, id: &str, failed: &str, pending: &str) -> ApiError {
+    use JobModelError as E;
+    match e {
         E::Store(e) => e.into(),
         E::NoJob(_) => ApiError::NotFound(format!("job {id}")),
         E::NotSucceeded {
@@ -64,7 +73,7 @@ pub fn read_succeeded(
         }
         E::NoResult(_) => ApiError::internal("succeeded job without result"),
         E::Corrupt(e) => ApiError::internal(crate::domain::Context::new("stored job result", e)),
-    })
+    }
 }
 
 type Generator =
@@ -203,4 +212,43 @@ where
         .ok_or_else(|| ApiError::NotFound(format!("figure {name} ({known})")))?;
     let svg = blocking(move || draw(fig)).await?;
     Ok(([(header::CONTENT_TYPE, "image/svg+xml")], svg).into_response())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The two routes that read a succeeded job word its refusal as they did before they
+    /// shared the reader: the result route and the model's source and figures.
+    #[test]
+    fn a_job_that_has_not_succeeded_is_refused_in_each_routes_words() {
+        let not = |status, error: Option<&str>| JobModelError::NotSucceeded {
+            job_id: "job_1".into(),
+            status,
+            error: error.map(str::to_string),
+        };
+        let conflict = |e, failed, pending| match unsucceeded(e, "job_1", failed, pending) {
+            ApiError::Conflict(text) => text,
+            other => panic!("{other:?}"),
+        };
+        let (model, result) = ((", it has no model", MODEL), ("", RESULT));
+        assert_eq!(
+            conflict(not(JobStatus::Failed, Some("diverged")), model.0, model.1),
+            "job job_1 failed, it has no model: diverged"
+        );
+        assert_eq!(
+            conflict(not(JobStatus::Failed, Some("diverged")), result.0, result.1),
+            "job job_1 failed: diverged"
+        );
+        assert_eq!(
+            conflict(not(JobStatus::Queued, None), model.0, model.1),
+            "job job_1 is queued; it has a model once it has succeeded"
+        );
+        assert_eq!(
+            conflict(not(JobStatus::Running, None), result.0, result.1),
+            "job job_1 is running; the result exists once it has succeeded"
+        );
+        let missing = unsucceeded(JobModelError::NoJob("job_1".into()), "job_1", "", RESULT);
+        assert!(matches!(missing, ApiError::NotFound(t) if t == "job job_1"));
+    }
 }

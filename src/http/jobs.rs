@@ -12,6 +12,7 @@ use axum::response::{IntoResponse, Response};
 use futures_util::stream::Stream;
 use serde::Serialize;
 
+use super::artifacts;
 use super::error::ApiError;
 use super::extract::{JsonBody, PathParams, QueryParams};
 use super::routes::{Routes, get};
@@ -150,12 +151,11 @@ async fn result(
     State(app): State<AppState>,
     PathParams(id): PathParams<String>,
 ) -> Result<Response, ApiError> {
-    let pending = "the result exists once it has succeeded";
     let v = blocking(move || -> Result<_, ApiError> {
         let store = app.store.as_ref();
-        let (job, result) = super::artifacts::read_succeeded(store, &id, "", pending)?;
+        let (job, result) = artifacts::read_succeeded(store, &id, "", artifacts::RESULT)?;
         let mut v = crate::jobs::result::encode(&result);
-        v["figures"] = super::artifacts::figure_links(store, &job)?;
+        v["figures"] = artifacts::figure_links(store, &job)?;
         Ok(v)
     })
     .await?;
