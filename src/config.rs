@@ -100,7 +100,28 @@ fn parse_schema(s: &str) -> Result<String, String> {
     }
 }
 
+/// The flags alone, as a parser (the binary flattens [`Config`] into its own).
+#[derive(clap::Parser)]
+struct Flags {
+    #[command(flatten)]
+    config: Config,
+}
+
 impl Config {
+    /// The settings given by command-line words (without the program name), completed from
+    /// the `IVNN_*` environment and the defaults as `ivnn serve` completes them: how code
+    /// (a test, an embedding program) configures the service it starts (`startup::Application`).
+    pub fn from_args<I, T>(args: I) -> Result<Config, clap::Error>
+    where
+        I: IntoIterator<Item = T>,
+        T: Into<std::ffi::OsString> + Clone,
+    {
+        use clap::Parser;
+        let words = std::iter::once(std::ffi::OsString::from("ivnn"))
+            .chain(args.into_iter().map(Into::into));
+        Flags::try_parse_from(words).map(|f| f.config)
+    }
+
     /// The worker count in effect.
     pub fn worker_count(&self) -> usize {
         self.workers

@@ -1,4 +1,5 @@
-//! Process-wide counters exported at `/metrics` in the Prometheus text format.
+//! What the process tells about itself: counters exported at `/metrics` in the Prometheus
+//! text format, and the log on stderr ([`init_logging`]).
 
 use std::collections::BTreeMap;
 use std::sync::Mutex;
@@ -64,4 +65,16 @@ impl Metrics {
         ));
         out
     }
+}
+
+/// Logs to stderr at the level `RUST_LOG` names (default `info`), for the process's whole
+/// life; call once, at start-up.
+pub fn init_logging() {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| "info,tower_http=info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
 }

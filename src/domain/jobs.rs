@@ -701,3 +701,6 @@ fn reference_model(
     }
     Ok(Some(Box::new(doc)))
 }
+
+#[cfg(test)]
+mod tests;

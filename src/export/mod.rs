@@ -6,6 +6,7 @@
 //! parsers read back to the same `f64` bit for bit.
 
 mod c;
+pub mod command;
 mod python;
 
 pub use c::c_source;

@@ -10,11 +10,11 @@ pub mod extract;
 pub mod idempotency;
 pub mod jobs;
 pub mod models;
-pub mod page;
 pub mod problems;
 pub mod routes;
 pub mod server;
 pub mod simulations;
+pub mod status_page;
 pub mod studies;
 
 use std::sync::Arc;
@@ -305,7 +305,7 @@ pub fn mounted_routes() -> Vec<(Method, &'static str)> {
         timed_routes(),
         jobs::stream_routes(),
         open_routes(),
-        page::routes(),
+        status_page::routes(),
     ]
     .into_iter()
     .flat_map(Routes::into_mounted)
@@ -333,7 +333,7 @@ pub fn app(state: AppState) -> Router {
         .merge(api)
         .merge(open_routes().into_router())
         // The status page asks for the token itself (an HTML form rather than a problem).
-        .merge(page::routes().into_router())
+        .merge(status_page::routes().into_router())
         .fallback(not_found)
         .method_not_allowed_fallback(method_not_allowed)
         .with_state(state)
@@ -374,7 +374,7 @@ async fn require_token(State(app): State<AppState>, req: Request, next: Next) ->
         let ok: bool = given.as_bytes().ct_eq(token.as_bytes()).into();
         // The status page's session cookie opens its GET links too (never a write).
         let safe = matches!(*req.method(), Method::GET | Method::HEAD);
-        let cookie = safe && page::cookie_grants(req.headers(), token);
+        let cookie = safe && status_page::cookie_grants(req.headers(), token);
         if !(ok || cookie) {
             return ApiError::Unauthorized.into_response();
         }
@@ -459,89 +459,4 @@ fn instance_info(config: &crate::config::Config) -> String {
 
 async fn openapi() -> Response {
     ([(header::CONTENT_TYPE, "application/yaml")], OPENAPI_YAML).into_response()
-}
-
-#[cfg(test)]
-mod tests {
-    use std::sync::Arc;
-
-    use axum::body::{Body, to_bytes};
-    use axum::http::Request;
-    use clap::Parser;
-    use tower::ServiceExt;
-
-    use super::*;
-
-    #[derive(Parser)]
-    struct Flags {
-        #[command(flatten)]
-        config: Config,
-    }
-
-    /// A path of the table with every `{param}` filled in.
-    fn concrete(path: &str) -> String {
-        path.split('/')
-            .map(|s| if s.starts_with('{') { "x" } else { s })
-            .collect::<Vec<_>>()
-            .join("/")
-    }
-
-    /// The status of `method path` through the whole app, and whether the router's
-    /// fallback (no such route) answered it.
-    async fn answer(app: &Router, method: &Method, path: &str) -> (StatusCode, bool) {
-        let req = Request::builder()
-            .method(method)
-            .uri(path)
-            .body(Body::empty())
-            .unwrap();
-        let resp = app.clone().oneshot(req).await.unwrap();
-        let status = resp.status();
-        let body = to_bytes(resp.into_body(), usize::MAX).await.unwrap();
-        let detail = serde_json::from_slice::<serde_json::Value>(&body)
-            .ok()
-            .and_then(|v| v["detail"].as_str().map(str::to_string))
-            .unwrap_or_default();
-        (status, detail.starts_with("route "))
-    }
-
-    #[tokio::test]
-    async fn every_listed_route_is_mounted() {
-        let dir = std::env::temp_dir().join(format!("ivnn-routes-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let store: Arc<dyn Store> =
-            Arc::new(crate::store::sqlite::SqliteStore::open(&dir).unwrap());
-        let pool = WorkerPool::start(Arc::clone(&store), 1);
-        let (_tx, rx) = tokio::sync::watch::channel(false);
-        let data_dir = dir.display().to_string();
-        let config = Flags::parse_from(["ivnn", "--data-dir", &data_dir]).config;
-        let app = app(AppState {
-            store,
-            pool: Arc::clone(&pool),
-            config: Arc::new(config),
-            shutdown: rx,
-        });
-        let routes = mounted_routes();
-        assert!(routes.len() >= 15, "{routes:?}");
-        let mut seen = std::collections::HashSet::new();
-        for (method, path) in &routes {
-            assert!(
-                seen.insert((method.clone(), *path)),
-                "{method} {path} twice"
-            );
-            let (status, fallback) = answer(&app, method, &concrete(path)).await;
-            assert!(
-                status != StatusCode::METHOD_NOT_ALLOWED && !fallback,
-                "{method} {path}: {status}"
-            );
-        }
-        // The check can fail: what is not in the table is answered by the fallbacks.
-        assert_eq!(
-            answer(&app, &Method::GET, "/v1/nothing").await,
-            (StatusCode::NOT_FOUND, true)
-        );
-        let (status, _) = answer(&app, &Method::PUT, "/v1/jobs").await;
-        assert_eq!(status, StatusCode::METHOD_NOT_ALLOWED);
-        pool.shutdown();
-        let _ = std::fs::remove_dir_all(&dir);
-    }
 }

@@ -2,6 +2,7 @@
 //! criteria, every run started at the noiseless fit phi0 and judged on the noiseless data.
 //! Shared by `POST /v1/studies` (runs as jobs on the pool) and `ivnn reproduce` (in-process).
 
+pub mod command;
 pub mod figures;
 pub mod practical;
 pub mod reproduce;

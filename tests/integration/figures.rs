@@ -2,12 +2,10 @@
 //! from its result: SVG for a succeeded job, `tracking.svg` only for simulated datasets,
 //! `409` for a job that has not succeeded, `404` for unknown names and jobs.
 
-mod common;
-
 use std::time::Duration;
 
-use common::bodies::{long_job, small_ls_job, tiny_sim};
-use common::{Server, TestApp};
+use crate::common::bodies::{long_job, small_ls_job, tiny_sim};
+use crate::common::{Server, TestApp};
 use serde_json::{Value, json};
 
 const LIMIT: Duration = Duration::from_secs(120);

@@ -4,13 +4,11 @@
 //! document (status, media type, body schema, required headers); the tests at the end
 //! drive the server through each documented answer.
 
-mod common;
-
 use std::collections::BTreeSet;
 use std::time::Duration;
 
-use common::bodies::{endless_optimizer, small_ls_job, tiny_reference, tiny_sim};
-use common::{Server, TestApp, openapi};
+use crate::common::bodies::{endless_optimizer, small_ls_job, tiny_reference, tiny_sim};
+use crate::common::{Server, TestApp, openapi};
 use serde_json::{Value, json};
 
 // ------------------------------------------------------------------ the router's routes

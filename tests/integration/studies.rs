@@ -1,12 +1,10 @@
 //! The Monte-Carlo study end to end over HTTP (rows, summaries, figures), its survival of a
 //! restart, and reproducibility: the same seed gives the same rows, over HTTP and in-process.
 
-mod common;
-
 use std::time::Duration;
 
-use common::TestApp;
-use common::bodies::{endless_optimizer, short_reference};
+use crate::common::TestApp;
+use crate::common::bodies::{endless_optimizer, short_reference};
 use ivnn::study::{StudySpec, reproduce};
 use serde_json::{Value, json};
 

@@ -13,11 +13,9 @@
 //!   each must succeed. Each has a `name`, and `${name}` in the case's path or body stands
 //!   for the `id` its answer gave.
 
-mod common;
-
 use std::collections::BTreeMap;
 
-use common::{Resp, Server, TestApp};
+use crate::common::{Resp, Server, TestApp};
 use serde::Deserialize;
 
 #[derive(Deserialize)]

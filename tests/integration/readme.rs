@@ -1,7 +1,5 @@
 //! Runs the README's curl walkthrough verbatim against a real server.
 
-mod common;
-
 use std::process::Command;
 
 #[test]
@@ -18,7 +16,7 @@ fn readme_walkthrough_runs_verbatim() {
         .nth(1)
         .and_then(|b| b.split("```").next())
         .expect("a sh code block");
-    let server = common::TestApp::new().workers(2).start();
+    let server = crate::common::TestApp::new().workers(2).start();
     let work = server.data_dir.join("walkthrough");
     std::fs::create_dir_all(&work).unwrap();
     let out = Command::new("bash")

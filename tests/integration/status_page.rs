@@ -2,13 +2,11 @@
 //! a job runs, its row and progress found in the DOM; and with `--api-token`, the token
 //! form, the session cookie it sets, and that the cookie opens reads but not writes.
 
-mod common;
-
 use std::process::Command;
 use std::time::Duration;
 
-use common::bodies::{long_job, small_ls_job, tiny_sim};
-use common::{Server, TestApp, temp_dir};
+use crate::common::bodies::{long_job, small_ls_job, tiny_sim};
+use crate::common::{Server, TestApp, temp_dir};
 
 const LIMIT: Duration = Duration::from_secs(120);
 

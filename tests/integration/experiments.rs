@@ -1,12 +1,10 @@
 //! Datasets of several experiments through the HTTP API: JSON and CSV uploads, simulated
 //! repetitions, the 422s that name the field, jobs that train on them and averaging.
 
-mod common;
-
 use std::time::Duration;
 
-use common::TestApp;
-use common::bodies::tiny_sim;
+use crate::common::TestApp;
+use crate::common::bodies::tiny_sim;
 use serde_json::{Value, json};
 
 fn floats(v: &Value) -> Vec<f64> {

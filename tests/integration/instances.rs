@@ -2,13 +2,11 @@
 //! sharing one schema, each with one worker. Skipped (and saying so) without
 //! `IVNN_TEST_DATABASE_URL`.
 
-mod common;
-
 use std::collections::BTreeSet;
 use std::time::{Duration, Instant};
 
-use common::bodies::{long_job, short_reference, small_ls_job, tiny_sim};
-use common::{Server, TestApp, drop_schema, fresh_schema, postgres_or_skip};
+use crate::common::bodies::{long_job, short_reference, small_ls_job, tiny_sim};
+use crate::common::{Server, TestApp, drop_schema, fresh_schema, postgres_or_skip};
 use serde_json::{Value, json};
 
 /// A shared schema, dropped (after its servers) at the end of the test.

@@ -5,14 +5,12 @@
 //! hand-written v2 document with every basis function. Jobs that have not succeeded
 //! answer `409`, unknown jobs `404`.
 
-mod common;
-
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;
 
-use common::bodies::{long_job, small_ls_job, tiny_sim};
-use common::{Server, TestApp, temp_dir};
+use crate::common::bodies::{long_job, small_ls_job, tiny_sim};
+use crate::common::{Server, TestApp, temp_dir};
 use serde_json::{Value, json};
 
 const LIMIT: Duration = Duration::from_secs(300);

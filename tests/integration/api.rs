@@ -2,12 +2,10 @@
 //! walkthrough, uploads, cancel, events, restart persistence, limits, auth. (Malformed
 //! requests are the corpus of `tests/malformed/`.)
 
-mod common;
-
 use std::time::Duration;
 
-use common::bodies::{long_job, ls_job, short_sim};
-use common::{Server, TestApp};
+use crate::common::bodies::{long_job, ls_job, short_sim};
+use crate::common::{Server, TestApp};
 use serde_json::json;
 
 #[test]
@@ -368,7 +366,7 @@ fn idempotency_key_replays_the_first_response() {
 
 #[test]
 fn refuses_a_public_bind_without_a_token() {
-    let dir = common::temp_dir();
+    let dir = crate::common::temp_dir();
     let out = TestApp::new()
         .bind("0.0.0.0:0")
         .data_dir(&dir)

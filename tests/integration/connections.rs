@@ -2,13 +2,11 @@
 //! headers is cut off, connections beyond `--max-connections` wait for a free slot, and
 //! SIGTERM ends the process within `--shutdown-grace` even while an iteration is running.
 
-mod common;
-
 use std::io::{Read, Write};
 use std::net::TcpStream;
 use std::time::{Duration, Instant};
 
-use common::{Server, TestApp};
+use crate::common::{Server, TestApp};
 use serde_json::json;
 
 fn connect(s: &Server) -> TcpStream {

@@ -19,8 +19,6 @@
 //!
 //! What the document must cover comes from [`mounted_routes`].
 
-#![allow(dead_code)]
-
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex, OnceLock};
 

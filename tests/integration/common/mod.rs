@@ -4,8 +4,6 @@
 //! type, body schema and required headers). Request bodies the suites share are in
 //! [`bodies`].
 
-#![allow(dead_code)]
-
 pub mod bodies;
 pub mod openapi;
 
@@ -218,7 +216,7 @@ impl TestApp {
         self
     }
 
-    fn command(&self, dir: &Path) -> (Command, Vec<String>) {
+    fn command(&self, dir: &Path) -> Command {
         let mut args: Vec<String> = vec![
             "--bind".into(),
             self.bind.clone().unwrap_or_else(|| "127.0.0.1:0".into()),
@@ -238,19 +236,19 @@ impl TestApp {
         args.extend(self.flags.iter().cloned());
         let mut cmd = Command::new(env!("CARGO_BIN_EXE_ivnn"));
         cmd.args(&args).env("RUST_LOG", "warn");
-        (cmd, args)
+        cmd
     }
 
     /// Runs a server that is expected to refuse to start; returns how it exited.
     pub fn run_to_exit(self) -> Output {
         let dir = self.data_dir.clone().unwrap_or_else(temp_dir);
-        self.command(&dir).0.output().expect("run ivnn")
+        self.command(&dir).output().expect("run ivnn")
     }
 
     /// Starts the server and waits for its `ivnn listening on ADDR` line.
     pub fn start(self) -> Server {
         let dir = self.data_dir.clone().unwrap_or_else(temp_dir);
-        let (mut cmd, args) = self.command(&dir);
+        let mut cmd = self.command(&dir);
         let mut child = cmd
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
@@ -277,7 +275,6 @@ impl TestApp {
             child,
             base,
             data_dir: dir,
-            args,
             agent,
             token: self.token,
             own_schema,
@@ -292,7 +289,6 @@ pub struct Server {
     pub base: String,
     /// Its data folder.
     pub data_dir: PathBuf,
-    args: Vec<String>,
     agent: ureq::Agent,
     token: Option<String>,
     /// On PostgreSQL in the schema of its folder: the database and that schema.
@@ -599,11 +595,6 @@ impl Server {
         Command::new("kill").args(["-TERM", &pid]).status().unwrap();
         let status = self.child.wait().unwrap();
         (status, std::mem::take(&mut self.data_dir))
-    }
-
-    /// The flags it was started with.
-    pub fn args(&self) -> &[String] {
-        &self.args
     }
 }
 

@@ -2,14 +2,12 @@
 //! experiment, auto against LS from the same random init, the v2 model document, the
 //! evaluate endpoint and a job started from the auto job's model.
 
-mod common;
-
 use std::time::Duration;
 
-use common::TestApp;
+use crate::common::TestApp;
 use serde_json::{Value, json};
 
-fn result(s: &common::Server, body: &Value) -> Value {
+fn result(s: &crate::common::Server, body: &Value) -> Value {
     let job = s.post("/v1/jobs", body);
     assert_eq!(job.status, 202, "{}", job.text());
     let id = job.id();
