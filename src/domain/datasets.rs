@@ -183,3 +183,6 @@ pub fn ts_from_t(t: &[f64]) -> Result<f64, DomainError> {
     }
     Ok(ts)
 }
+
+#[cfg(test)]
+mod tests;

@@ -262,3 +262,6 @@ pub fn figure(store: &dyn Store, id: &str, fig: Figure) -> Result<String, Domain
     let phi0 = state.phi0.as_ref().and_then(|m| fig.phi0_value(m));
     draw(fig, &state.spec, &state.rows, phi0).map_err(DomainError::internal)
 }
+
+#[cfg(test)]
+mod tests;
