@@ -35,7 +35,9 @@ pub struct Application {
 impl Application {
     /// Binds `config.bind` (port 0 picks a free one, see [`Application::address`]), starts
     /// `config.worker_count()` workers on `store` (requeueing this instance's jobs left
-    /// running by an earlier process) and builds the router over them.
+    /// running by an earlier process) and builds the router over them. The store is given
+    /// ([`open_store`]) rather than opened here: a PostgreSQL store must be opened and
+    /// finally dropped outside the async runtime, as [`serve`] does.
     pub async fn build(config: Config, store: Arc<dyn Store>) -> Result<Self, String> {
         let listener = TcpListener::bind(config.bind)
             .await

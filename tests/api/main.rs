@@ -1,6 +1,6 @@
 //! The integration tests, in one binary (each test binary links the whole crate, so one
 //! link instead of thirteen). One module per area; run one with a filter, e.g.
-//! `cargo test --test integration api::`.
+//! `cargo test --test api studies::`.
 //!
 //! Most are black-box: they start the real `ivnn` binary as a process ([`common::TestApp`])
 //! on an ephemeral port and talk HTTP to it, every response checked against

@@ -2,7 +2,7 @@
 //! a noiseless fit reaches a near-perfect inverse, and from that fit (phi0), at
 //! sigma = 0.005, IV's mean test residual and tracking error are below LS's.
 //!
-//! Margins measured with these seeds (`cargo test --test integration paper:: -- --nocapture` prints them): test residual LS ~5.6e-2
+//! Margins measured with these seeds (`cargo test --test api paper:: -- --nocapture` prints them): test residual LS ~5.6e-2
 //! vs IV ~4.7e-3 (reference lags) and ~7.8e-3 (Jacobian instruments); tracking error LS
 //! ~4.7e-2 m vs IV ~1.58e-2 m. The assertions only require IV < LS.
 
