@@ -702,3 +702,6 @@ fn reference_model(
     }
     Ok(Some(Box::new(doc)))
 }
+
+#[cfg(test)]
+mod tests;
