@@ -1,21 +1,29 @@
 //! The closed loop of the paper's Fig. 1: `y = P(u + f + d)`, `u = C(r - y)`, `d = H(z) nu`
-//! (`docs/mathematics.md#closed-loop`).
+//! (`docs/mathematics.md#closed-loop`), with what a real machine adds when asked: a
+//! two-degree-of-freedom controller with saturation and gain, an input delay of whole
+//! samples between controller output and plant input, and an encoder that quantizes y.
 //!
 //! This is how ivnn makes datasets when no machine is at hand, and how it measures the
 //! tracking error a learned feedforward leaves on the noiseless loop.
+
+use std::collections::VecDeque;
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha20Rng;
 use rand_distr::{Distribution, Normal};
 
+use super::controller::Controller;
 use super::plant::StribeckPlant;
 use super::tf::TransferFunction;
 
 /// Why a closed-loop simulation cannot run or did not finish.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum LoopError {
-    /// The controller has direct feedthrough, which would make `u(k)` depend on `y(k)`.
-    #[error("controller must be strictly proper (numerator degree below denominator degree)")]
+    /// The controller has direct feedthrough from y and there is no input delay, which
+    /// would make `u(k)` depend on `y(k)`.
+    #[error(
+        "controller must be strictly proper (numerator degree below denominator degree) when delay is 0"
+    )]
     ControllerNotStrictlyProper,
     /// The feedforward signal has another length than the reference.
     #[error("feedforward has {got} samples, the reference has {expected}")]
@@ -44,15 +52,27 @@ pub enum LoopError {
     },
 }
 
-/// Plant, feedback controller and disturbance filter of one closed loop.
+/// Plant, feedback controller, disturbance filter, input delay and sensor of one closed
+/// loop.
 #[derive(Debug, Clone)]
 pub struct ClosedLoop {
     /// The plant P.
     pub plant: StribeckPlant,
-    /// Feedback controller C(z), strictly proper.
-    pub controller: TransferFunction,
+    /// Feedback controller; its feedback filter strictly proper when `delay` is 0.
+    pub controller: Controller,
     /// Disturbance filter H(z) that colours the white noise nu.
     pub disturbance: TransferFunction,
+    /// Samples between the controller output (plus feedforward) and the plant input:
+    /// the plant takes u(k - delay) + f(k - delay) + d(k), zero before the start.
+    pub delay: usize,
+    /// Encoder resolution, m: the controller sees and the log records
+    /// `q round(y / q)`; 0 measures y exactly.
+    pub quantization: f64,
+}
+
+/// An encoder of resolution `q` (m): `q round(y / q)`, or y itself when `q` is 0.
+pub fn quantize(y: f64, q: f64) -> f64 {
+    if q == 0.0 { y } else { q * (y / q).round() }
 }
 
 /// The signals of one closed-loop run, all of the reference's length, sample k at index
@@ -61,9 +81,10 @@ pub struct ClosedLoop {
 pub struct LoopSignals {
     /// Reference r, m.
     pub r: Vec<f64>,
-    /// Feedback controller output u = C(r - y), N. This is what a machine logs as "u".
+    /// Feedback controller output u = C(r - y) (or `gain sat(C_r r - C_y y)`), N, at the
+    /// sample it was computed (before any input delay). This is what a machine logs as "u".
     pub u: Vec<f64>,
-    /// Plant output y, m.
+    /// Plant output y as measured (quantized when the loop has a resolution), m.
     pub y: Vec<f64>,
     /// True input disturbance d = H nu, N.
     pub d: Vec<f64>,
@@ -138,7 +159,7 @@ impl ClosedLoop {
         sigma: f64,
         seed: u64,
     ) -> Result<LoopSignals, LoopError> {
-        if !self.controller.is_strictly_proper() {
+        if self.delay == 0 && !self.controller.feedback().is_strictly_proper() {
             return Err(LoopError::ControllerNotStrictlyProper);
         }
         let n = r.len();
@@ -153,14 +174,25 @@ impl ClosedLoop {
         let nu = white_noise(n, sigma, seed)?;
         let d = self.disturbance.simulate(&nu);
         let ff = f.map(<[f64]>::to_vec).unwrap_or_else(|| vec![0.0; n]);
-        let mut c = self.controller.filter();
+        let mut c = self.controller.start();
         let mut u = Vec::with_capacity(n);
         let mut y = Vec::with_capacity(n);
         let (mut y1, mut y2) = (0.0, 0.0);
+        // u(j) + f(j) on their way to the plant, oldest first (only with a delay).
+        let mut pipe: VecDeque<f64> = VecDeque::with_capacity(self.delay + 1);
         for k in 0..n {
-            // Strictly proper C: u(k) is fixed by errors up to k-1.
-            let uk = c.peek();
-            let ut = uk + ff[k] + d[k];
+            let (ut, ahead) = if self.delay == 0 {
+                // Strictly proper feedback: u(k) is fixed by r(k) and outputs up to k-1.
+                let uk = c.ahead(r[k]);
+                (uk + ff[k] + d[k], Some(uk))
+            } else {
+                let applied = if k >= self.delay {
+                    pipe.pop_front().unwrap_or(0.0)
+                } else {
+                    0.0
+                };
+                (applied + d[k], None)
+            };
             let yk = self
                 .plant
                 .solve_output(ut, y1, y2)
@@ -171,9 +203,14 @@ impl ClosedLoop {
                     limit: RUNAWAY_LIMIT,
                 });
             }
-            c.step(r[k] - yk);
+            let measured = quantize(yk, self.quantization);
+            let stepped = c.step(r[k], measured);
+            let uk = ahead.unwrap_or(stepped);
+            if self.delay > 0 {
+                pipe.push_back(uk + ff[k]);
+            }
             u.push(uk);
-            y.push(yk);
+            y.push(measured);
             y2 = y1;
             y1 = yk;
         }
@@ -184,5 +221,117 @@ impl ClosedLoop {
             d,
             f: ff,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::control::ControllerSpec;
+    use crate::control::simulation::SimulationSpec;
+
+    /// The paper's loop with some force noise and a feedforward that is half the true
+    /// inverse (so plant input, controller and feedforward all matter).
+    fn noisy_paper(delay: usize) -> (SimulationSpec, Vec<f64>, Vec<f64>) {
+        let mut spec = SimulationSpec::default();
+        spec.disturbance.sigma = 0.005;
+        spec.seed = 4;
+        spec.delay = delay;
+        let cl = spec.closed_loop().unwrap();
+        let r = spec.reference().unwrap();
+        let f = cl
+            .plant
+            .inverse_sequence(&r)
+            .iter()
+            .map(|v| 0.5 * v)
+            .collect();
+        (spec, r, f)
+    }
+
+    #[test]
+    fn delay_shifts_the_plant_input_by_exactly_delay_samples() {
+        for delay in [1, 2, 5] {
+            let (spec, r, f) = noisy_paper(delay);
+            let cl = spec.closed_loop().unwrap();
+            let sig = cl.simulate(&r, Some(&f), 0.005, 4).unwrap();
+            // By hand: the plant driven by the logged u + f shifted by `delay`, plus d(k).
+            let (mut y1, mut y2) = (0.0, 0.0);
+            for k in 0..r.len() {
+                let applied = if k >= delay {
+                    sig.u[k - delay] + sig.f[k - delay]
+                } else {
+                    0.0
+                };
+                let yk = cl.plant.solve_output(applied + sig.d[k], y1, y2).unwrap();
+                assert_eq!(yk.to_bits(), sig.y[k].to_bits(), "delay {delay}, k {k}");
+                (y2, y1) = (y1, yk);
+            }
+            // And it is another run than without delay.
+            let none = noisy_paper(0).0.closed_loop().unwrap();
+            assert_ne!(none.simulate(&r, Some(&f), 0.005, 4).unwrap().y, sig.y);
+        }
+    }
+
+    #[test]
+    fn an_open_loop_delay_is_the_feedforward_shifted_by_hand() {
+        // No feedback (C = 0): the delayed run must equal the undelayed run of the
+        // feedforward shifted by `delay` samples, to the bit.
+        let (mut spec, r, f) = noisy_paper(3);
+        spec.controller = ControllerSpec {
+            num: Some(vec![0.0]),
+            den: Some(vec![1.0, 0.0]),
+            ..ControllerSpec::default()
+        };
+        let delayed = spec.closed_loop().unwrap().simulate(&r, Some(&f), 0.005, 4);
+        spec.delay = 0;
+        let mut shifted = vec![0.0; 3];
+        shifted.extend_from_slice(&f[..f.len() - 3]);
+        let by_hand = spec
+            .closed_loop()
+            .unwrap()
+            .simulate(&r, Some(&shifted), 0.005, 4);
+        assert_eq!(delayed.unwrap().y, by_hand.unwrap().y);
+    }
+
+    #[test]
+    fn the_measured_output_lies_on_the_encoders_grid_and_feeds_the_controller() {
+        let q = 1e-6;
+        let mut spec = SimulationSpec::default();
+        spec.sensor.quantization = q;
+        let cl = spec.closed_loop().unwrap();
+        let r = spec.reference().unwrap();
+        let sig = cl.simulate(&r, None, 0.0, 0).unwrap();
+        for &y in &sig.y {
+            assert_eq!(y, q * (y / q).round(), "{y} is off the grid");
+        }
+        assert!(sig.y.iter().any(|&y| y != 0.0));
+        // The controller saw the quantized y: u = C (r - y_measured).
+        let e: Vec<f64> = r.iter().zip(&sig.y).map(|(r, y)| r - y).collect();
+        assert_eq!(crate::control::paper_controller().simulate(&e), sig.u);
+        // Near the exact loop, off it by the encoder's error.
+        let exact = SimulationSpec::default().run(None).unwrap();
+        let dev = exact
+            .y
+            .iter()
+            .zip(&sig.y)
+            .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+        assert!(dev > 0.0 && dev < 1e-4, "{dev}");
+        assert_eq!(quantize(0.34, 0.0), 0.34);
+        assert_eq!(quantize(7.4e-6, 1e-6), 7e-6);
+    }
+
+    #[test]
+    fn a_feedback_with_feedthrough_needs_a_delay() {
+        let (mut spec, r, _) = noisy_paper(0);
+        spec.controller = crate::control::preset::cascade(160.0, 243.0, 1e-3, 10.0, 35.0);
+        assert_eq!(spec.closed_loop().unwrap_err().field, "/controller/c_y/num");
+        spec.delay = 1;
+        let mut cl = spec.closed_loop().unwrap();
+        assert!(cl.simulate(&r, None, 0.0, 0).is_ok());
+        cl.delay = 0;
+        assert_eq!(
+            cl.simulate(&r, None, 0.0, 0).unwrap_err(),
+            LoopError::ControllerNotStrictlyProper
+        );
     }
 }

@@ -2,11 +2,14 @@
 //! and the closed loop. No HTTP, no storage.
 
 pub mod closed_loop;
+pub mod controller;
 pub mod plant;
+pub mod preset;
 pub mod reference;
 pub mod simulation;
 pub mod tf;
 
 pub use closed_loop::{ClosedLoop, LoopError, LoopSignals, paper_controller, paper_disturbance};
-pub use plant::{PlantParams, StribeckPlant};
+pub use controller::{Controller, ControllerSpec};
+pub use plant::{PlantParams, Ripple, StribeckPlant};
 pub use tf::{TfError, TransferFunction};

@@ -1,16 +1,20 @@
 //! The paper's example plant (`docs/mathematics.md#plant`): a mass with Stribeck-like
-//! friction, in inverse NFIR form, and its forward simulation.
+//! friction, in inverse NFIR form, and its forward simulation; with the terms a real axis
+//! adds (asymmetric viscous and Coulomb friction, a constant offset force, cogging).
 //!
 //! The inverse form gives the force from the output history:
 //! `u_tilde(k) = m d2y(k) + c1 dy(k) + (c2 - c1) dy(k) / cosh(alpha dy(k))` with backward
-//! differences `dy = (y(k) - y(k-1))/ts`, `d2y = (y(k) - 2y(k-1) + y(k-2))/ts^2`.
+//! differences `dy = (y(k) - y(k-1))/ts`, `d2y = (y(k) - 2y(k-1) + y(k-2))/ts^2`, plus
+//! (when set) `c1_neg` in place of `c1` in the viscous term for `dy < 0`,
+//! `coulomb tanh(dy / coulomb_eps)`, `offset` and `A sin(2 pi y(k) / period)`.
 //! Simulating forward means solving that scalar equation for y(k).
 
 use serde::{Deserialize, Serialize};
 
 /// Physical parameters of the Stribeck mass-damper. Units: `m` kg, `c1`, `c2` N s/m
 /// (viscous damping at high and at zero velocity), `alpha` s/m (how fast the Stribeck
-/// hump decays with velocity).
+/// hump decays with velocity). The further terms default to absent, which is the paper's
+/// plant exactly (and how documents stored before they existed read back).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PlantParams {
@@ -22,6 +26,46 @@ pub struct PlantParams {
     pub c2: f64,
     /// Decay rate of the Stribeck term, s/m.
     pub alpha: f64,
+    /// Viscous coefficient for negative velocity, N s/m, in place of `c1` in the `c1 dy`
+    /// term when `dy < 0` (real axes differ by direction); absent: `c1` both ways.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub c1_neg: Option<f64>,
+    /// Coulomb friction level, N (>= 0): the term `coulomb tanh(dy / coulomb_eps)`.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub coulomb: f64,
+    /// Smoothing velocity of the Coulomb term, m/s (> 0): smooth so the forward solve's
+    /// Newton steps see a derivative.
+    #[serde(skip_serializing_if = "is_default_coulomb_eps")]
+    pub coulomb_eps: f64,
+    /// A constant force, N, acting on the plant as friction does (the force the plant
+    /// needs at rest): e.g. a cable carrier's pull or an amplifier's offset.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub offset: f64,
+    /// A position-dependent force ripple (cogging of a linear motor's magnets).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ripple: Option<Ripple>,
+}
+
+/// Cogging: the force `amplitude sin(2 pi y / period)`, N, that a linear motor's magnet
+/// pitch adds as a function of position y (m).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Ripple {
+    /// Amplitude, N.
+    pub amplitude: f64,
+    /// Spatial period, m (> 0).
+    pub period: f64,
+}
+
+/// Default smoothing velocity of the Coulomb term, m/s.
+pub const DEFAULT_COULOMB_EPS: f64 = 1e-3;
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
+}
+
+fn is_default_coulomb_eps(v: &f64) -> bool {
+    *v == DEFAULT_COULOMB_EPS
 }
 
 impl Default for PlantParams {
@@ -31,7 +75,25 @@ impl Default for PlantParams {
             c1: 1.0,
             c2: 20.0,
             alpha: 2.5,
+            c1_neg: None,
+            coulomb: 0.0,
+            coulomb_eps: DEFAULT_COULOMB_EPS,
+            offset: 0.0,
+            ripple: None,
         }
+    }
+}
+
+impl Ripple {
+    /// The ripple force at position `y` (m), N.
+    pub fn force(&self, y: f64) -> f64 {
+        self.amplitude * (std::f64::consts::TAU * y / self.period).sin()
+    }
+
+    /// Its derivative with respect to y, N/m.
+    pub fn stiffness(&self, y: f64) -> f64 {
+        let w = std::f64::consts::TAU / self.period;
+        self.amplitude * w * (w * y).cos()
     }
 }
 
@@ -74,11 +136,20 @@ impl StribeckPlant {
                 reason: reason.to_string(),
             })
         };
+        let ripple = params
+            .ripple
+            .map_or([0.0, 1.0], |r| [r.amplitude, r.period]);
         for (field, v) in [
             ("m", params.m),
             ("c1", params.c1),
             ("c2", params.c2),
             ("alpha", params.alpha),
+            ("c1_neg", params.c1_neg.unwrap_or(0.0)),
+            ("coulomb", params.coulomb),
+            ("coulomb_eps", params.coulomb_eps),
+            ("offset", params.offset),
+            ("ripple/amplitude", ripple[0]),
+            ("ripple/period", ripple[1]),
         ] {
             if !v.is_finite() {
                 return bad(field, "must be finite");
@@ -90,32 +161,88 @@ impl StribeckPlant {
         if params.alpha < 0.0 {
             return bad("alpha", "must be non-negative (s/m)");
         }
+        if params.coulomb < 0.0 {
+            return bad("coulomb", "must be non-negative (N)");
+        }
+        if params.coulomb_eps <= 0.0 {
+            return bad("coulomb_eps", "must be positive (m/s)");
+        }
+        if ripple[1] <= 0.0 {
+            return bad("ripple/period", "must be positive (m)");
+        }
         if !(ts.is_finite() && ts > 0.0) {
             return Err(PlantError::Invalid {
                 field: "ts",
                 reason: "sample time must be positive and finite (s)".into(),
             });
         }
+        // The ripple's stiffness must stay below the mass term's m / ts^2 so that the
+        // inverse form stays increasing in y(k) and the forward solve has one root.
+        if let Some(r) = params.ripple
+            && r.amplitude.abs() * std::f64::consts::TAU / r.period >= 0.5 * params.m / (ts * ts)
+        {
+            return bad(
+                "ripple/amplitude",
+                "too stiff: 2 pi amplitude / period must stay below m / (2 ts^2) (N/m)",
+            );
+        }
         Ok(Self { params, ts })
     }
 
-    /// Friction force (N) at velocity `v` (m/s): `c1 v + (c2 - c1) v / cosh(alpha v)`.
+    /// True when the plant has a force that depends on y(k) itself rather than on the
+    /// velocity (offset or ripple).
+    fn has_position_force(&self) -> bool {
+        self.params.offset != 0.0 || self.params.ripple.is_some()
+    }
+
+    /// The forces that do not depend on velocity, N: offset plus ripple at position `y` (m).
+    pub fn position_force(&self, y: f64) -> f64 {
+        let ripple = self.params.ripple.map_or(0.0, |r| r.force(y));
+        self.params.offset + ripple
+    }
+
+    fn viscous(&self, v: f64) -> f64 {
+        match self.params.c1_neg {
+            Some(c) if v < 0.0 => c,
+            _ => self.params.c1,
+        }
+    }
+
+    /// Friction force (N) at velocity `v` (m/s): `c1 v + (c2 - c1) v / cosh(alpha v)`,
+    /// with `c1_neg` for `c1` in the first term when `v < 0`, plus
+    /// `coulomb tanh(v / coulomb_eps)`.
     pub fn friction(&self, v: f64) -> f64 {
         let p = &self.params;
-        p.c1 * v + (p.c2 - p.c1) * v / (p.alpha * v).cosh()
+        let f = self.viscous(v) * v + (p.c2 - p.c1) * v / (p.alpha * v).cosh();
+        if p.coulomb == 0.0 {
+            f
+        } else {
+            f + p.coulomb * (v / p.coulomb_eps).tanh()
+        }
     }
 
     fn friction_slope(&self, v: f64) -> f64 {
         let p = &self.params;
         let x = p.alpha * v;
-        p.c1 + (p.c2 - p.c1) * (1.0 - x * x.tanh()) / x.cosh()
+        let s = self.viscous(v) + (p.c2 - p.c1) * (1.0 - x * x.tanh()) / x.cosh();
+        if p.coulomb == 0.0 {
+            s
+        } else {
+            let t = (v / p.coulomb_eps).tanh();
+            s + p.coulomb / p.coulomb_eps * (1.0 - t * t)
+        }
     }
 
     /// The inverse form: force u_tilde(k) (N) from y(k), y(k-1), y(k-2) (m).
     pub fn inverse(&self, y: f64, y1: f64, y2: f64) -> f64 {
         let dy = (y - y1) / self.ts;
         let d2y = (y - 2.0 * y1 + y2) / (self.ts * self.ts);
-        self.params.m * d2y + self.friction(dy)
+        let u = self.params.m * d2y + self.friction(dy);
+        if self.has_position_force() {
+            u + self.position_force(y)
+        } else {
+            u
+        }
     }
 
     /// The inverse form over a whole output sequence, at rest before the first sample
@@ -137,11 +264,32 @@ impl StribeckPlant {
         let ts = self.ts;
         let m = self.params.m;
         let v1 = (y1 - y2) / ts;
-        let g = |v: f64| m * (v - v1) / ts + self.friction(v) - u;
-        let dg = |v: f64| m / ts + self.friction_slope(v);
+        let positional = self.has_position_force();
+        // The position forces enter only when present, so the paper's plant runs the very
+        // same arithmetic as before they existed.
+        let g = |v: f64| {
+            let f = m * (v - v1) / ts + self.friction(v);
+            if positional {
+                f + self.position_force(y1 + ts * v) - u
+            } else {
+                f - u
+            }
+        };
+        let dg = |v: f64| {
+            let s = m / ts + self.friction_slope(v);
+            match self.params.ripple {
+                Some(r) => s + ts * r.stiffness(y1 + ts * v),
+                None => s,
+            }
+        };
         // Start from the linear solution with the damping frozen at its value at v1.
         let k_lin = m / ts + self.params.c1.max(0.0);
-        let mut v = v1 + (u - (self.friction(v1))) / k_lin;
+        let u0 = if positional {
+            u - self.position_force(y1)
+        } else {
+            u
+        };
+        let mut v = v1 + (u0 - (self.friction(v1))) / k_lin;
         let mut gv = g(v);
         if gv == 0.0 {
             return Some(y1 + ts * v);
@@ -220,6 +368,90 @@ mod tests {
         }
     }
 
+    /// A real axis' plant: every further term set.
+    fn axis() -> StribeckPlant {
+        let params = PlantParams {
+            m: 95.0,
+            c1: 150.0,
+            c1_neg: Some(225.0),
+            c2: 180.0,
+            alpha: 20.0,
+            coulomb: 21.0,
+            coulomb_eps: 1e-3,
+            offset: -3.0,
+            ripple: Some(Ripple {
+                amplitude: 2.0,
+                period: 0.02,
+            }),
+        };
+        StribeckPlant::new(params, 1e-3).unwrap()
+    }
+
+    #[test]
+    fn forward_solve_inverts_the_inverse_form_with_every_term() {
+        let p = axis();
+        let mut worst = (0.0f64, 0.0f64);
+        for i in 0..4000 {
+            let t = i as f64 * 0.37;
+            let y2 = 0.1 * t.sin();
+            // Velocities through zero both ways, up to 0.5 m/s.
+            let y1 = y2 + 1e-3 * 0.5 * (1.3 * t).cos();
+            let y = y1 + 1e-3 * 0.5 * (1.7 * t).cos();
+            // Output -> force -> output, and force -> output -> force.
+            let u = p.inverse(y, y1, y2);
+            let back = p.solve_output(u, y1, y2).unwrap();
+            worst.0 = worst.0.max((back - y).abs());
+            let f = 400.0 * (0.7 * t).sin();
+            let yf = p.solve_output(f, y1, y2).unwrap();
+            worst.1 = worst
+                .1
+                .max((p.inverse(yf, y1, y2) - f).abs() / (1.0 + f.abs()));
+        }
+        assert!(worst.0 <= 1e-12, "y off by {:e} m", worst.0);
+        // The force goes through m / ts^2 = 9.5e7 N/m: one ulp of y is ~1e-9 N.
+        assert!(worst.1 <= 1e-9, "u off by {:e} relative", worst.1);
+    }
+
+    #[test]
+    fn the_further_terms_enter_as_documented() {
+        let p = axis();
+        // At rest (y = y1 = y2) only offset and ripple remain.
+        for y in [0.0, 0.005, 0.013] {
+            let expect = -3.0 + 2.0 * (std::f64::consts::TAU * y / 0.02).sin();
+            assert!((p.inverse(y, y, y) - expect).abs() < 1e-12);
+        }
+        // Viscous by direction, Coulomb saturated at high speed, no hump there.
+        let v: f64 = 0.4;
+        let hump = 30.0 * v / (20.0 * v).cosh();
+        assert!((p.friction(v) - (150.0 * v + hump + 21.0 * (v / 1e-3).tanh())).abs() < 1e-9);
+        assert!((p.friction(-v) - (-225.0 * v - hump - 21.0)).abs() < 1e-9);
+        for v in [-0.3, -1e-3, 2e-4, 0.2] {
+            let h = 1e-7;
+            let fd = (p.friction(v + h) - p.friction(v - h)) / (2.0 * h);
+            assert!(
+                (fd - p.friction_slope(v)).abs() < 1e-4 * (1.0 + fd.abs()),
+                "{v}"
+            );
+        }
+        let r = Ripple {
+            amplitude: 2.0,
+            period: 0.02,
+        };
+        let (y, h) = (0.0031, 1e-7);
+        assert!(((r.force(y + h) - r.force(y - h)) / (2.0 * h) - r.stiffness(y)).abs() < 1e-5);
+    }
+
+    #[test]
+    fn absent_terms_read_and_write_as_the_papers_plant() {
+        let old: PlantParams =
+            serde_json::from_str(r#"{"m":5.0,"c1":1.0,"c2":20.0,"alpha":2.5}"#).unwrap();
+        assert_eq!(old, PlantParams::default());
+        assert_eq!(
+            serde_json::to_string(&old).unwrap(),
+            r#"{"m":5.0,"c1":1.0,"c2":20.0,"alpha":2.5}"#
+        );
+    }
+
     #[test]
     fn friction_is_odd_and_matches_the_formula() {
         let p = plant();
@@ -259,5 +491,38 @@ mod tests {
             Err(PlantError::Invalid { field: "c2", .. })
         ));
         assert!(StribeckPlant::new(PlantParams::default(), 0.0).is_err());
+        let field = |pp: PlantParams| match StribeckPlant::new(pp, 1e-3) {
+            Err(PlantError::Invalid { field, .. }) => field,
+            other => panic!("{other:?}"),
+        };
+        let d = PlantParams::default;
+        assert_eq!(
+            field(PlantParams {
+                coulomb: -1.0,
+                ..d()
+            }),
+            "coulomb"
+        );
+        assert_eq!(
+            field(PlantParams {
+                coulomb_eps: 0.0,
+                ..d()
+            }),
+            "coulomb_eps"
+        );
+        assert_eq!(
+            field(PlantParams {
+                c1_neg: Some(f64::INFINITY),
+                ..d()
+            }),
+            "c1_neg"
+        );
+        let ripple = |amplitude, period| PlantParams {
+            ripple: Some(Ripple { amplitude, period }),
+            ..d()
+        };
+        assert_eq!(field(ripple(1.0, 0.0)), "ripple/period");
+        assert_eq!(field(ripple(1e9, 1e-3)), "ripple/amplitude");
+        assert!(StribeckPlant::new(ripple(2.0, 0.02), 1e-3).is_ok());
     }
 }

@@ -4,7 +4,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::closed_loop::{ClosedLoop, LoopError, LoopSignals, paper_controller, paper_disturbance};
+use super::closed_loop::{ClosedLoop, LoopError, LoopSignals, paper_disturbance};
+use super::controller::ControllerSpec;
 use super::plant::{PlantError, PlantParams, StribeckPlant};
 use super::reference::{Bounds, ReferenceError, Segment, build_reference, default_segments};
 use super::tf::{TfError, TransferFunction};
@@ -112,7 +113,31 @@ impl Default for ReferenceSpec {
     }
 }
 
-/// A whole closed-loop experiment; `Default` is the paper's with sigma = 0.
+/// The position sensor: what the controller sees and the log records of y.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SensorSpec {
+    /// Encoder resolution q, m (>= 0): the measured y is `q round(y / q)`; 0 = exact.
+    pub quantization: f64,
+}
+
+impl SensorSpec {
+    fn is_exact(&self) -> bool {
+        self.quantization == 0.0
+    }
+}
+
+/// Largest input delay a simulation takes, samples.
+pub const MAX_DELAY: usize = 100;
+
+fn is_zero_delay(d: &usize) -> bool {
+    *d == 0
+}
+
+/// A whole closed-loop experiment; `Default` is the paper's with sigma = 0. The fields a
+/// real machine adds (sensor, delay, the plant's further terms, a two-degree-of-freedom
+/// controller) are left out of the JSON when they are the paper's, so every document
+/// written before them reads back as the same experiment.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SimulationSpec {
@@ -122,12 +147,19 @@ pub struct SimulationSpec {
     pub seed: u64,
     /// Plant parameters.
     pub plant: PlantParams,
-    /// Feedback controller C(z), strictly proper.
-    pub controller: TransferFunction,
+    /// Feedback controller: the paper's C(z), or a two-degree-of-freedom one.
+    pub controller: ControllerSpec,
     /// Disturbance filter and noise level.
     pub disturbance: DisturbanceSpec,
     /// Reference to track.
     pub reference: ReferenceSpec,
+    /// Position sensor (quantization).
+    #[serde(skip_serializing_if = "SensorSpec::is_exact")]
+    pub sensor: SensorSpec,
+    /// Input delay, samples (0 ..= [`MAX_DELAY`]): the plant's input at k is the
+    /// controller output plus feedforward at k - delay.
+    #[serde(skip_serializing_if = "is_zero_delay")]
+    pub delay: usize,
 }
 
 impl Default for SimulationSpec {
@@ -136,9 +168,11 @@ impl Default for SimulationSpec {
             ts: 1e-3,
             seed: 0,
             plant: PlantParams::default(),
-            controller: paper_controller(),
+            controller: ControllerSpec::paper(),
             disturbance: DisturbanceSpec::default(),
             reference: ReferenceSpec::default(),
+            sensor: SensorSpec::default(),
+            delay: 0,
         }
     }
 }
@@ -153,14 +187,16 @@ pub struct SimulationError {
     pub reason: String,
 }
 
-fn err(field: impl Into<String>, reason: impl ToString) -> SimulationError {
+/// A field error at JSON pointer `field`.
+pub(crate) fn err(field: impl Into<String>, reason: impl ToString) -> SimulationError {
     SimulationError {
         field: field.into(),
         reason: reason.to_string(),
     }
 }
 
-fn tf_err(prefix: &str, e: TfError) -> SimulationError {
+/// A transfer function's error as a field error under `prefix`.
+pub(crate) fn tf_err(prefix: &str, e: TfError) -> SimulationError {
     let field = match &e {
         TfError::Empty { field } | TfError::NonFinite { field, .. } => format!("{prefix}/{field}"),
         TfError::LeadingZero => format!("{prefix}/den"),
@@ -170,21 +206,27 @@ fn tf_err(prefix: &str, e: TfError) -> SimulationError {
 }
 
 impl SimulationSpec {
-    /// The plant, controller and disturbance filter, checked.
+    /// The plant, controller, disturbance filter, delay and sensor, checked.
     pub fn closed_loop(&self) -> Result<ClosedLoop, SimulationError> {
         let plant = StribeckPlant::new(self.plant, self.ts).map_err(|e| match &e {
             PlantError::Invalid { field: "ts", .. } => err("/ts", e),
             PlantError::Invalid { field, .. } => err(format!("/plant/{field}"), e),
             PlantError::NoConvergence { .. } => err("/plant", e),
         })?;
-        self.controller
-            .validate()
-            .map_err(|e| tf_err("/controller", e))?;
-        if !self.controller.is_strictly_proper() {
-            return Err(err(
-                "/controller/num",
-                LoopError::ControllerNotStrictlyProper,
-            ));
+        let controller = self.controller.build()?;
+        if self.delay > MAX_DELAY {
+            return Err(err("/delay", format!("must be 0 ..= {MAX_DELAY} samples")));
+        }
+        if self.delay == 0 && !controller.feedback().is_strictly_proper() {
+            let field = match controller.law {
+                super::controller::Law::Error(_) => "/controller/num",
+                super::controller::Law::TwoDof { .. } => "/controller/c_y/num",
+            };
+            return Err(err(field, LoopError::ControllerNotStrictlyProper));
+        }
+        let q = self.sensor.quantization;
+        if !(q.is_finite() && q >= 0.0) {
+            return Err(err("/sensor/quantization", "must be finite and >= 0 (m)"));
         }
         let disturbance =
             TransferFunction::new(self.disturbance.num.clone(), self.disturbance.den.clone())
@@ -194,8 +236,10 @@ impl SimulationSpec {
         }
         Ok(ClosedLoop {
             plant,
-            controller: self.controller.clone(),
+            controller,
             disturbance,
+            delay: self.delay,
+            quantization: q,
         })
     }
 
@@ -314,10 +358,10 @@ mod tests {
     #[test]
     fn bad_specs_point_at_the_field() {
         let mut spec = SimulationSpec::default();
-        spec.controller.den = vec![0.0, 1.0];
+        spec.controller.den = Some(vec![0.0, 1.0]);
         assert_eq!(spec.run(None).unwrap_err().field, "/controller/den");
         let mut spec = SimulationSpec::default();
-        spec.controller.num = vec![1.0, 0.0, 0.0];
+        spec.controller.num = Some(vec![1.0, 0.0, 0.0]);
         assert_eq!(spec.run(None).unwrap_err().field, "/controller/num");
         let mut spec = SimulationSpec::default();
         spec.disturbance.sigma = -1.0;
@@ -341,5 +385,143 @@ mod tests {
             serde_json::from_str(r#"{"reference":{"samples":[0,0.001,0.002]}}"#).unwrap();
         assert_eq!(s.reference().unwrap().len(), 3);
         assert!(serde_json::from_str::<SimulationSpec>(r#"{"bogus":1}"#).is_err());
+    }
+
+    /// (sigma, seed, hashes of u, y, r, d, y and u with the true inverse fed forward),
+    /// printed by the code of commit 90a1dce.
+    const GOLDEN: [(f64, u64, [u64; 6]); 3] = [
+        (
+            0.0,
+            0,
+            [
+                0x6d3dedd54851f24a,
+                0x15e1de1888c27914,
+                0x47db194ba89362bc,
+                0xa08a9432cd8da605,
+                0x774fcf7f31b896a8,
+                0x314ff858c02d4c91,
+            ],
+        ),
+        (
+            0.005,
+            3,
+            [
+                0x66464d2646861402,
+                0xc363d392d004a064,
+                0x47db194ba89362bc,
+                0x1aa505b672a12be8,
+                0x695eb1d132141fff,
+                0x6f14d58b82c71e69,
+            ],
+        ),
+        (
+            0.01,
+            11,
+            [
+                0xe048a1b11a806eb8,
+                0xf0165b029ec8c07e,
+                0x47db194ba89362bc,
+                0x92854f6834e9e278,
+                0x56f015dd4b46972b,
+                0xac2ede4a66371527,
+            ],
+        ),
+    ];
+
+    /// `SimulationSpec::default()` as commit 90a1dce wrote it.
+    const GOLDEN_JSON: &str = r#"{"ts":0.001,"seed":0,"plant":{"m":5.0,"c1":1.0,"c2":20.0,"alpha":2.5},"controller":{"num":[123.38,-122.76],"den":[1.0,-1.908,0.91]},"disturbance":{"num":[0.8048,-1.61,0.8048],"den":[1.0,-1.57,0.65],"sigma":0.0},"reference":{"segments":[{"dwell":0.5},{"move":0.25},{"dwell":0.5},{"move":-0.35},{"dwell":0.5},{"move":0.1},{"dwell":1.0}],"vmax":0.5,"amax":1.0,"jmax":62.0,"smax":4100.0}}"#;
+
+    /// FNV-1a over the bit patterns of a signal.
+    fn bits_hash(v: &[f64]) -> u64 {
+        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+        for x in v {
+            for b in x.to_bits().to_le_bytes() {
+                h ^= u64::from(b);
+                h = h.wrapping_mul(0x0100_0000_01b3);
+            }
+        }
+        h
+    }
+
+    #[test]
+    fn the_default_loop_is_bit_identical_to_the_papers_before_the_new_terms() {
+        // Hashes of u, y, r, d and of the loop with the true inverse as feedforward,
+        // computed by the code of commit 90a1dce (before sensor, delay, the plant's further
+        // terms and the two-degree-of-freedom controller existed).
+        for (sigma, seed, golden) in GOLDEN {
+            let mut spec = SimulationSpec::default();
+            spec.disturbance.sigma = sigma;
+            spec.seed = seed;
+            let s = spec.run(None).unwrap();
+            let cl = spec.closed_loop().unwrap();
+            let f = cl.plant.inverse_sequence(&s.r);
+            let g = cl.simulate(&s.r, Some(&f), sigma, seed).unwrap();
+            let got = [
+                bits_hash(&s.u),
+                bits_hash(&s.y),
+                bits_hash(&s.r),
+                bits_hash(&s.d),
+                bits_hash(&g.y),
+                bits_hash(&g.u),
+            ];
+            assert_eq!(got, golden, "sigma {sigma} seed {seed}");
+        }
+    }
+
+    #[test]
+    fn the_default_spec_reads_and_writes_as_before() {
+        let json = serde_json::to_string(&SimulationSpec::default()).unwrap();
+        assert_eq!(json, GOLDEN_JSON);
+        let back: SimulationSpec = serde_json::from_str(GOLDEN_JSON).unwrap();
+        assert_eq!(back, SimulationSpec::default());
+    }
+
+    #[test]
+    fn a_two_dof_controller_with_c_r_equal_c_y_runs_the_papers_loop() {
+        let mut spec = SimulationSpec::default();
+        spec.disturbance.sigma = 0.005;
+        spec.seed = 2;
+        let paper = spec.run(None).unwrap();
+        let z = crate::control::controller::ZInverseTf {
+            num: vec![0.0, 123.38, -122.76],
+            den: vec![1.0, -1.908, 0.91],
+        };
+        spec.controller = ControllerSpec {
+            c_r: Some(z.clone()),
+            c_y: Some(z),
+            ..ControllerSpec::default()
+        };
+        let twin = spec.run(None).unwrap();
+        let scale = paper.u.iter().fold(0.0f64, |m, u| m.max(u.abs()));
+        for k in 0..paper.u.len() {
+            assert!((paper.u[k] - twin.u[k]).abs() <= 1e-9 * scale, "u at {k}");
+            assert!((paper.y[k] - twin.y[k]).abs() <= 1e-12, "y at {k}");
+        }
+        assert_eq!(paper.d, twin.d);
+    }
+
+    #[test]
+    fn new_fields_are_checked_with_pointers() {
+        let spec = SimulationSpec {
+            delay: MAX_DELAY + 1,
+            ..SimulationSpec::default()
+        };
+        assert_eq!(spec.run(None).unwrap_err().field, "/delay");
+        let mut spec = SimulationSpec::default();
+        spec.sensor.quantization = -1e-6;
+        assert_eq!(spec.run(None).unwrap_err().field, "/sensor/quantization");
+        let mut spec = SimulationSpec::default();
+        spec.plant.ripple = Some(crate::control::Ripple {
+            amplitude: 1.0,
+            period: -0.02,
+        });
+        assert_eq!(spec.run(None).unwrap_err().field, "/plant/ripple/period");
+        let spec: SimulationSpec = serde_json::from_str(
+            r#"{"delay": 1, "controller": {"c_r": {"num": [1], "den": [1]}, "c_y": {"num": [2, -1], "den": [1]}, "saturation": 5, "gain": 3}}"#,
+        )
+        .unwrap();
+        assert!(spec.closed_loop().is_ok());
+        assert!(serde_json::from_str::<SimulationSpec>(r#"{"delay": -1}"#).is_err());
+        assert!(serde_json::from_str::<SimulationSpec>(r#"{"sensor": {"q": 1}}"#).is_err());
     }
 }

@@ -92,6 +92,26 @@ impl TransferFunction {
         Ok(())
     }
 
+    /// The same system from coefficients in ascending powers of `z^-1`
+    /// (`(b0 + b1 z^-1 + ...) / (a0 + a1 z^-1 + ...)`, the way a controller's difference
+    /// equation is written): both lists padded with zeros to one length are its
+    /// descending-`z` coefficients. Errors name `num`/`den` as given.
+    pub fn from_z_inverse(num: &[f64], den: &[f64]) -> Result<Self, TfError> {
+        // Padding would hide an empty list; finiteness and den[0] read the same after it.
+        for (field, list) in [("num", num), ("den", den)] {
+            if list.is_empty() {
+                return Err(TfError::Empty { field });
+            }
+        }
+        let len = num.len().max(den.len());
+        let pad = |c: &[f64]| {
+            let mut v = c.to_vec();
+            v.resize(len, 0.0);
+            v
+        };
+        Self::new(pad(num), pad(den))
+    }
+
     /// True when the direct feedthrough is zero (numerator degree < denominator degree):
     /// the output at k depends only on inputs up to k-1, so a loop closed over it has no
     /// algebraic loop.
@@ -149,6 +169,11 @@ impl Filter {
         self.past_part()
     }
 
+    /// The output the next [`Filter::step`] with input `x` would give, without advancing.
+    pub fn output(&self, x: f64) -> f64 {
+        self.b[0] * x + self.past_part()
+    }
+
     fn past_part(&self) -> f64 {
         let mut acc = 0.0;
         for i in 1..self.b.len() {
@@ -159,7 +184,7 @@ impl Filter {
 
     /// Advances one sample with input `x`; returns y(k).
     pub fn step(&mut self, x: f64) -> f64 {
-        let y = self.b[0] * x + self.past_part();
+        let y = self.output(x);
         if !self.x_hist.is_empty() {
             self.x_hist.rotate_right(1);
             self.y_hist.rotate_right(1);
@@ -244,6 +269,25 @@ mod tests {
         let y = tf.simulate(&vec![1.0; 2000]);
         let dc = (0.8048 - 1.61 + 0.8048) / (1.0 - 1.57 + 0.65);
         assert!((y[1999] - dc).abs() < 1e-9, "{} vs {}", y[1999], dc);
+    }
+
+    #[test]
+    fn z_inverse_coefficients_give_the_same_system() {
+        // (123.38 z^-1 - 122.76 z^-2) / (1 - 1.908 z^-1 + 0.91 z^-2) is the paper's C(z).
+        let a = TransferFunction::from_z_inverse(&[0.0, 123.38, -122.76], &[1.0, -1.908, 0.91])
+            .unwrap();
+        let b = TransferFunction::new(vec![123.38, -122.76], vec![1.0, -1.908, 0.91]).unwrap();
+        assert!(a.is_strictly_proper());
+        let x: Vec<f64> = (0..200).map(|k| (0.1 * k as f64).sin()).collect();
+        assert_eq!(a.simulate(&x), b.simulate(&x));
+        // A backward difference (1 - z^-1) / 1: biproper, y(k) = x(k) - x(k-1).
+        let d = TransferFunction::from_z_inverse(&[1.0, -1.0], &[1.0]).unwrap();
+        assert!(!d.is_strictly_proper());
+        assert_eq!(d.simulate(&[1.0, 3.0, 2.0]), vec![1.0, 2.0, -1.0]);
+        assert_eq!(
+            TransferFunction::from_z_inverse(&[1.0], &[0.0, 1.0]),
+            Err(TfError::LeadingZero)
+        );
     }
 
     #[test]

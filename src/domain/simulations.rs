@@ -8,17 +8,22 @@ use serde::{Deserialize, Serialize};
 use super::DomainError;
 use super::datasets::MAX_SAMPLES;
 use super::models::ModelRef;
-use crate::control::simulation::{DisturbanceSpec, ReferenceSpec, SimulationSpec};
-use crate::control::{ClosedLoop, LoopSignals, PlantParams, TransferFunction};
+use crate::control::preset::Preset;
+use crate::control::simulation::{DisturbanceSpec, ReferenceSpec, SensorSpec, SimulationSpec};
+use crate::control::{ClosedLoop, ControllerSpec, LoopSignals, PlantParams};
 use crate::nn::Network;
 use crate::store::{
     DatasetSource, FeedforwardRecord, InlineModel, NewDataset, RecordedSimulation, Store,
 };
 
-/// A simulation request: every field optional with the paper's defaults.
+/// A simulation request: every field optional with the paper's defaults, or a preset's
+/// when `preset` names one (a field given beside it replaces the preset's as a whole).
 #[derive(Debug, Clone, Default, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct SimulationRequest {
+    /// A named machine whose settings replace the paper's defaults.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub preset: Option<Preset>,
     /// Sample time, s.
     #[serde(default)]
     pub ts: Option<f64>,
@@ -28,15 +33,21 @@ pub struct SimulationRequest {
     /// Plant parameters.
     #[serde(default)]
     pub plant: Option<PlantParams>,
-    /// Feedback controller.
+    /// Feedback controller: the paper's C(z) form or a two-degree-of-freedom one.
     #[serde(default)]
-    pub controller: Option<TransferFunction>,
+    pub controller: Option<ControllerSpec>,
     /// Disturbance filter and sigma.
     #[serde(default)]
     pub disturbance: Option<DisturbanceSpec>,
     /// Reference.
     #[serde(default)]
     pub reference: Option<ReferenceSpec>,
+    /// Position sensor (encoder quantization).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sensor: Option<SensorSpec>,
+    /// Input delay, samples (0 ..= 100) between controller output and plant input.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub delay: Option<usize>,
     /// Feedforward applied during the experiment.
     #[serde(default)]
     pub feedforward: Option<ModelRef>,
@@ -56,16 +67,20 @@ pub const MAX_REPETITIONS: usize = 1000;
 pub use crate::control::simulation::repetition_seed;
 
 impl SimulationRequest {
-    /// The spec with defaults filled in.
+    /// The spec with defaults (the preset's, or the paper's) filled in.
     pub fn spec(&self) -> SimulationSpec {
-        let d = SimulationSpec::default();
+        let d = self
+            .preset
+            .map_or_else(SimulationSpec::default, |p| p.spec_at(self.ts));
         SimulationSpec {
             ts: self.ts.unwrap_or(d.ts),
             seed: self.seed.unwrap_or(d.seed),
             plant: self.plant.unwrap_or(d.plant),
-            controller: self.controller.clone().unwrap_or(d.controller),
+            controller: self.controller.clone().unwrap_or(d.controller).filled(),
             disturbance: self.disturbance.clone().unwrap_or(d.disturbance),
             reference: self.reference.clone().unwrap_or(d.reference),
+            sensor: self.sensor.unwrap_or(d.sensor),
+            delay: self.delay.unwrap_or(d.delay),
         }
     }
 }
@@ -210,5 +225,69 @@ pub fn recorded(
         simulation: Some(RecordedSimulation { spec, feedforward }),
         columns: columns.into(),
         experiment_samples: vec![],
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn request(json: &str) -> SimulationRequest {
+        serde_json::from_str(json).unwrap()
+    }
+
+    fn invalid_field(json: &str) -> String {
+        match Experiment::new(request(json).spec()) {
+            Err(DomainError::Invalid(errors)) => errors[0].field.clone(),
+            Err(e) => panic!("{e}"),
+            Ok(_) => panic!("{json} was accepted"),
+        }
+    }
+
+    #[test]
+    fn a_preset_fills_the_settings_and_fields_beside_it_replace_its_own() {
+        let spec = request(r#"{"preset": "linear_axis", "seed": 1}"#).spec();
+        let mut expect = Preset::LinearAxis.spec();
+        expect.seed = 1;
+        assert_eq!(spec, expect);
+        assert_eq!(spec.delay, 2);
+        let spec = request(r#"{"preset": "linear_axis", "delay": 0, "sensor": {}}"#).spec();
+        assert_eq!((spec.delay, spec.sensor.quantization), (0, 0.0));
+        assert_eq!(spec.plant, Preset::LinearAxis.spec().plant);
+        // A preset at another sample time keeps its continuous-time gains.
+        let spec = request(r#"{"preset": "linear_axis", "ts": 0.0005}"#).spec();
+        assert_eq!(
+            spec.controller.c_y.unwrap().num,
+            vec![38880.0 + 486000.0, -486000.0]
+        );
+        // Without a preset, the paper's loop, its controller written out.
+        let spec = request(r#"{"controller": {"saturation": 20}}"#).spec();
+        assert_eq!(
+            spec.controller.num,
+            Some(crate::control::paper_controller().num)
+        );
+        assert_eq!(request("{}").spec(), SimulationSpec::default());
+    }
+
+    #[test]
+    fn the_new_fields_answer_field_errors() {
+        assert_eq!(invalid_field(r#"{"delay": 101}"#), "/delay");
+        assert_eq!(
+            invalid_field(r#"{"sensor": {"quantization": -1}}"#),
+            "/sensor/quantization"
+        );
+        assert_eq!(
+            invalid_field(r#"{"preset": "linear_axis", "delay": 0}"#),
+            "/controller/c_y/num"
+        );
+        assert_eq!(
+            invalid_field(r#"{"controller": {"gain": -35}}"#),
+            "/controller/gain"
+        );
+        assert_eq!(
+            invalid_field(r#"{"plant": {"coulomb": 1, "coulomb_eps": 0}}"#),
+            "/plant/coulomb_eps"
+        );
+        assert!(serde_json::from_str::<SimulationRequest>(r#"{"preset": "lathe"}"#).is_err());
     }
 }
