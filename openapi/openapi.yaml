@@ -270,6 +270,15 @@ paths:
         `f` (N). Every field is optional and defaults to the paper's setting (an empty
         object `{}` simulates the paper's noiseless experiment, N = 5435 samples at
         ts = 1 ms). The settings used are stored in the dataset's `simulation`.
+
+        A simulation can also look like a real machine: `preset: "linear_axis"` (a 1 kHz
+        linear positioning axis, docs/defaults.md#presets; fields given beside it replace
+        the preset's field as a whole), a two-degree-of-freedom `controller`
+        `u = gain sat(C_r(z) r - C_y(z) y)`, an input `delay` (the plant takes
+        `u(k - delay) + f(k - delay) + d(k)`; the logged `u` is the controller output at k),
+        a quantizing `sensor` (the controller sees and the dataset records
+        `q round(y / q)`), and a plant with asymmetric viscous and Coulomb friction, an
+        offset force and a cogging ripple.
       parameters:
         - $ref: '#/components/parameters/IdempotencyKey'
       requestBody:
@@ -278,10 +287,18 @@ paths:
           application/json:
             schema:
               $ref: '#/components/schemas/SimulationRequest'
-            example:
-              seed: 7
-              disturbance:
-                sigma: 0.005
+            examples:
+              paper:
+                summary: The paper's loop with force noise
+                value:
+                  seed: 7
+                  disturbance:
+                    sigma: 0.005
+              linear_axis:
+                summary: The linear positioning axis preset
+                value:
+                  preset: linear_axis
+                  seed: 1
       responses:
         '201':
           description: The stored dataset's metadata, including the settings used.
@@ -1662,6 +1679,13 @@ components:
       description: A closed-loop experiment; every field is optional and defaults to the paper's setting.
       additionalProperties: false
       properties:
+        preset:
+          type: string
+          enum: [linear_axis]
+          description: |
+            A named machine whose settings replace the paper's defaults (docs/defaults.md#presets);
+            every other field given replaces the preset's field as a whole. With `ts`, the
+            preset's controller is discretized at that sample time.
         repetitions:
           type: integer
           minimum: 1
@@ -1685,8 +1709,18 @@ components:
         plant:
           $ref: '#/components/schemas/PlantParamsInput'
         controller:
-          $ref: '#/components/schemas/TransferFunctionInput'
-          description: 'Feedback controller C(z), strictly proper. Default: (123.38 z - 122.76) / (z^2 - 1.908 z + 0.91).'
+          $ref: '#/components/schemas/ControllerInput'
+        sensor:
+          $ref: '#/components/schemas/SensorInput'
+        delay:
+          type: integer
+          minimum: 0
+          maximum: 100
+          default: 0
+          description: |
+            Input delay, samples: the plant's input at k is the controller output plus
+            feedforward at k - delay (zero before the start) plus d(k). With a delay of at
+            least 1, C_y (or C) may have direct feedthrough.
         disturbance:
           $ref: '#/components/schemas/DisturbanceInput'
         reference:
@@ -1718,8 +1752,18 @@ components:
         plant:
           $ref: '#/components/schemas/PlantParamsInput'
         controller:
-          $ref: '#/components/schemas/TransferFunctionInput'
-          description: 'Feedback controller C(z), strictly proper. Default: (123.38 z - 122.76) / (z^2 - 1.908 z + 0.91).'
+          $ref: '#/components/schemas/ControllerInput'
+        sensor:
+          $ref: '#/components/schemas/SensorInput'
+        delay:
+          type: integer
+          minimum: 0
+          maximum: 100
+          default: 0
+          description: |
+            Input delay, samples: the plant's input at k is the controller output plus
+            feedforward at k - delay (zero before the start) plus d(k). With a delay of at
+            least 1, C_y (or C) may have direct feedthrough.
         disturbance:
           $ref: '#/components/schemas/DisturbanceInput'
         reference:
@@ -1727,10 +1771,31 @@ components:
     PlantParamsInput:
       type: object
       description: |
-        Stribeck mass-damper `u_tilde = m d2y + c1 dy + (c2 - c1) dy / cosh(alpha dy)`.
-        Every field defaults to the paper's value.
+        Stribeck mass-damper `u_tilde = m d2y + c1 dy + (c2 - c1) dy / cosh(alpha dy)`, plus
+        (when given) `c1_neg` for `c1` in the `c1 dy` term when `dy < 0`,
+        `coulomb tanh(dy / coulomb_eps) + offset + ripple.amplitude sin(2 pi y / ripple.period)`.
+        Every field defaults to the paper's value (the further terms to absent).
       additionalProperties: false
       properties:
+        c1_neg:
+          type: number
+          description: Viscous friction for negative velocity, N s/m (default c1).
+        coulomb:
+          type: number
+          minimum: 0
+          default: 0
+          description: Coulomb friction level, N.
+        coulomb_eps:
+          type: number
+          exclusiveMinimum: 0
+          default: 0.001
+          description: Smoothing velocity of the Coulomb term, m/s.
+        offset:
+          type: number
+          default: 0
+          description: Constant force acting on the plant as friction does, N.
+        ripple:
+          $ref: '#/components/schemas/RippleInput'
         m:
           type: number
           exclusiveMinimum: 0
@@ -1749,6 +1814,83 @@ components:
           minimum: 0
           default: 2.5
           description: Decay rate of the Stribeck term, s/m.
+    RippleInput:
+      type: object
+      description: 'Cogging: the force `amplitude sin(2 pi y / period)`; its stiffness 2 pi |amplitude| / period must stay below m / (2 ts^2).'
+      additionalProperties: false
+      required: [amplitude, period]
+      properties:
+        amplitude:
+          type: number
+          description: N.
+        period:
+          type: number
+          exclusiveMinimum: 0
+          description: Spatial period, m.
+    ControllerInput:
+      type: object
+      description: |
+        The feedback controller `u = gain sat(v)`: either `v = C(z) (r - y)` with C as
+        `num`/`den` in descending powers of z (the paper's form; default
+        (123.38 z - 122.76) / (z^2 - 1.908 z + 0.91)), or `v = C_r(z) r - C_y(z) y` with
+        `c_r`, `c_y` in ascending powers of z^-1 (the paper's loop is C_r = C_y = C). With
+        neither, C is the paper's. C (or C_y) must be strictly proper when `delay` is 0.
+      additionalProperties: false
+      properties:
+        num:
+          type: array
+          minItems: 1
+          description: Numerator of C(z), descending powers of z.
+          items:
+            type: number
+        den:
+          type: array
+          minItems: 1
+          description: Denominator of C(z), descending powers of z; `den[0]` nonzero.
+          items:
+            type: number
+        c_r:
+          $ref: '#/components/schemas/ZInverseTransferFunctionInput'
+          description: C_r(z), on the reference (controller unit per m).
+        c_y:
+          $ref: '#/components/schemas/ZInverseTransferFunctionInput'
+          description: C_y(z), on the measured output (controller unit per m).
+        saturation:
+          type: number
+          exclusiveMinimum: 0
+          description: Symmetric limit of v, in the controller's unit (e.g. V); absent = none.
+        gain:
+          type: number
+          exclusiveMinimum: 0
+          default: 1
+          description: Force per controller unit, N per unit (e.g. N/V).
+    ZInverseTransferFunctionInput:
+      type: object
+      description: '(num[0] + num[1] z^-1 + ...) / (den[0] + den[1] z^-1 + ...), at rest before k = 1.'
+      additionalProperties: false
+      required: [num, den]
+      properties:
+        num:
+          type: array
+          minItems: 1
+          items:
+            type: number
+        den:
+          type: array
+          minItems: 1
+          description: '`den[0]` must be nonzero.'
+          items:
+            type: number
+    SensorInput:
+      type: object
+      description: The position sensor.
+      additionalProperties: false
+      properties:
+        quantization:
+          type: number
+          minimum: 0
+          default: 0
+          description: Encoder resolution q, m; the measured y is q round(y / q); 0 = exact.
     TransferFunctionInput:
       type: object
       description: A discrete-time transfer function num(z)/den(z), coefficients in descending powers of z, at rest before k = 1.
@@ -1901,11 +2043,23 @@ components:
         plant:
           $ref: '#/components/schemas/PlantParams'
         controller:
-          $ref: '#/components/schemas/TransferFunction'
+          $ref: '#/components/schemas/Controller'
         disturbance:
           $ref: '#/components/schemas/Disturbance'
         reference:
           $ref: '#/components/schemas/Reference'
+        sensor:
+          type: object
+          description: Present when the encoder quantizes.
+          required: [quantization]
+          properties:
+            quantization:
+              type: number
+              description: Encoder resolution, m.
+        delay:
+          type: integer
+          minimum: 1
+          description: Input delay, samples; absent when 0.
     SimulationSettings:
       description: The complete settings a simulated dataset was made with (defaults filled in).
       allOf:
@@ -1941,9 +2095,55 @@ components:
         alpha:
           type: number
           description: Decay rate of the Stribeck term, s/m.
+        c1_neg:
+          type: number
+          description: Viscous friction for negative velocity, N s/m (absent = c1).
+        coulomb:
+          type: number
+          description: Coulomb friction level, N (absent = 0).
+        coulomb_eps:
+          type: number
+          description: Smoothing velocity of the Coulomb term, m/s (absent = 0.001).
+        offset:
+          type: number
+          description: Constant force, N (absent = 0).
+        ripple:
+          type: object
+          required: [amplitude, period]
+          properties:
+            amplitude:
+              type: number
+              description: N.
+            period:
+              type: number
+              description: m.
+    Controller:
+      type: object
+      description: |
+        The controller as run: `num`/`den` (C(z) on r - y, descending powers of z) or
+        `c_r`/`c_y` (powers of z^-1), with `saturation` and `gain` when set.
+      properties:
+        num:
+          type: array
+          items:
+            type: number
+        den:
+          type: array
+          items:
+            type: number
+        c_r:
+          $ref: '#/components/schemas/TransferFunction'
+          description: C_r, coefficients in ascending powers of z^-1.
+        c_y:
+          $ref: '#/components/schemas/TransferFunction'
+          description: C_y, coefficients in ascending powers of z^-1.
+        saturation:
+          type: number
+        gain:
+          type: number
     TransferFunction:
       type: object
-      description: num(z)/den(z), descending powers of z.
+      description: num/den coefficient lists (descending powers of z unless said otherwise).
       required: [num, den]
       properties:
         num:
