@@ -1891,23 +1891,6 @@ components:
           minimum: 0
           default: 0
           description: Encoder resolution q, m; the measured y is q round(y / q); 0 = exact.
-    TransferFunctionInput:
-      type: object
-      description: A discrete-time transfer function num(z)/den(z), coefficients in descending powers of z, at rest before k = 1.
-      additionalProperties: false
-      required: [num, den]
-      properties:
-        num:
-          type: array
-          minItems: 1
-          items:
-            type: number
-        den:
-          type: array
-          minItems: 1
-          description: '`den[0]` must be nonzero.'
-          items:
-            type: number
     DisturbanceInput:
       type: object
       description: 'The disturbance d = H(z) nu (N). Default H(z) = (0.8048 z^2 - 1.61 z + 0.8048) / (z^2 - 1.57 z + 0.65), sigma = 0.'

@@ -368,22 +368,12 @@ mod tests {
         }
     }
 
-    /// A real axis' plant: every further term set.
+    /// A real axis' plant (the linear_axis preset's) with a Stribeck hump too: every
+    /// term set.
     fn axis() -> StribeckPlant {
-        let params = PlantParams {
-            m: 95.0,
-            c1: 150.0,
-            c1_neg: Some(225.0),
-            c2: 180.0,
-            alpha: 20.0,
-            coulomb: 21.0,
-            coulomb_eps: 1e-3,
-            offset: -3.0,
-            ripple: Some(Ripple {
-                amplitude: 2.0,
-                period: 0.02,
-            }),
-        };
+        let mut params = crate::control::preset::Preset::LinearAxis.spec().plant;
+        params.c2 = 180.0;
+        params.alpha = 20.0;
         StribeckPlant::new(params, 1e-3).unwrap()
     }
 
