@@ -42,7 +42,7 @@ fn claims_per_second(s: &Arc<dyn Store>, threads: usize) -> f64 {
             sc.spawn(|| {
                 while let Some(j) = s.claim_next().unwrap() {
                     assert!(
-                        s.finish_job(&j.id, j.attempt, JobStatus::Succeeded, None, None)
+                        s.finish_job(&j.id, j.attempt, JobStatus::Succeeded.into())
                             .unwrap()
                     );
                 }

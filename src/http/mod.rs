@@ -510,7 +510,7 @@ mod tests {
         std::fs::create_dir_all(&dir).unwrap();
         let store: Arc<dyn Store> =
             Arc::new(crate::store::sqlite::SqliteStore::open(&dir).unwrap());
-        let pool = WorkerPool::start(Arc::clone(&store), 1);
+        let pool = WorkerPool::start(store.clone(), 1);
         let (_tx, rx) = tokio::sync::watch::channel(false);
         let data_dir = dir.display().to_string();
         let config = Flags::parse_from(["ivnn", "--data-dir", &data_dir]).config;

@@ -13,7 +13,9 @@ use std::thread::JoinHandle;
 use std::time::Duration;
 
 use crate::pipeline::spec::JobSpec;
-use crate::store::{JobRecord, JobStatus, QueueWatch, Store, StoreError, StoreResult};
+use crate::store::{
+    JobEnd, JobRecord, JobStatus, QueueWatch, StoreError, StoreResult, WorkerStore,
+};
 pub use result::{JobModelError, succeeded_model};
 use runner::RunOutcome;
 
@@ -34,7 +36,7 @@ struct Running {
 
 /// The worker pool and the cancellation flags of running jobs.
 pub struct WorkerPool {
-    store: Arc<dyn Store>,
+    store: Arc<dyn WorkerStore>,
     running: Mutex<HashMap<String, Running>>,
     wake: (Mutex<u64>, Condvar),
     shutdown: AtomicBool,
@@ -47,7 +49,7 @@ pub struct WorkerPool {
 
 impl WorkerPool {
     /// Starts `workers` threads that checkpoint running jobs every [`CHECKPOINT_INTERVAL`].
-    pub fn start(store: Arc<dyn Store>, workers: usize) -> Arc<Self> {
+    pub fn start(store: Arc<dyn WorkerStore>, workers: usize) -> Arc<Self> {
         Self::start_with(store, workers, CHECKPOINT_INTERVAL)
     }
 
@@ -55,9 +57,9 @@ impl WorkerPool {
     /// `checkpoint_every`, so a later attempt resumes from it. Jobs left running by this
     /// instance's previous process are queued again first, so they run (with the next
     /// attempt number); on a shared store, other instances' jobs are left to their leases
-    /// (see [`Store::requeue_running`]).
+    /// (see [`JobQueue::requeue_running`](crate::store::JobQueue::requeue_running)).
     pub fn start_with(
-        store: Arc<dyn Store>,
+        store: Arc<dyn WorkerStore>,
         workers: usize,
         checkpoint_every: Duration,
     ) -> Arc<Self> {
@@ -320,8 +322,15 @@ impl WorkerPool {
             RunOutcome::Cancelled => (JobStatus::Cancelled, None, None),
             RunOutcome::Interrupted => return self.store.release_job(id, attempt),
         };
-        self.store
-            .finish_job(id, attempt, status, stored.as_ref(), error)
+        self.store.finish_job(
+            id,
+            attempt,
+            JobEnd {
+                status,
+                result: stored.as_ref(),
+                error,
+            },
+        )
     }
 }
 

@@ -4,7 +4,7 @@
 
 use crate::nn::ModelDocument;
 use crate::pipeline::spec::JobResult;
-use crate::store::{JobStatus, Store, StoreError};
+use crate::store::{JobStatus, JobStore, StoreError};
 
 /// Why a job's model cannot be read.
 #[derive(Debug, thiserror::Error)]
@@ -38,7 +38,7 @@ pub fn encode(result: &JobResult) -> serde_json::Value {
 
 /// The model a succeeded job stored: the one way to read it, for the job runner and the
 /// HTTP layer alike.
-pub fn succeeded_model(store: &dyn Store, job_id: &str) -> Result<ModelDocument, JobModelError> {
+pub fn succeeded_model(store: &dyn JobStore, job_id: &str) -> Result<ModelDocument, JobModelError> {
     let job = store
         .get_job(job_id)?
         .ok_or_else(|| JobModelError::NoJob(job_id.to_string()))?;

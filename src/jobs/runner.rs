@@ -12,7 +12,7 @@ use crate::nn::{ModelError, Network};
 use crate::pipeline::fit::{self, Supervision};
 use crate::pipeline::spec::{JobMetrics, JobResult, JobSpec};
 use crate::pipeline::{Judges, PipelineError, TrainingData, metrics};
-use crate::store::{Columns, DatasetMeta, JobProgress, Store, StoreError};
+use crate::store::{Columns, DatasetMeta, JobProgress, StoreError, WorkerStore};
 use crate::train::{LmReport, LmState, Progress, Termination};
 use serde::{Deserialize, Serialize};
 
@@ -67,7 +67,7 @@ pub enum RunError {
 }
 
 /// A dataset's metadata and columns.
-fn load(store: &dyn Store, id: &str) -> Result<(DatasetMeta, Columns), RunError> {
+fn load(store: &dyn WorkerStore, id: &str) -> Result<(DatasetMeta, Columns), RunError> {
     let gone = || RunError::DatasetGone(id.to_string());
     let meta = store.get_dataset(id)?.ok_or_else(gone)?;
     let cols = store.get_columns(id)?.ok_or_else(gone)?;
@@ -97,7 +97,7 @@ pub struct Checkpoints<'a> {
 /// Runs a job. `report` is called with progress at most every `every`; it returns false
 /// when the job was taken away (fenced), which stops the run.
 pub fn run(
-    store: &dyn Store,
+    store: &dyn WorkerStore,
     spec: &JobSpec,
     cancel: &AtomicBool,
     shutdown: &AtomicBool,
@@ -114,12 +114,16 @@ pub fn run(
 }
 
 /// Builds the initial network of a job (`Job` inits read the earlier job's stored model).
-pub fn initial_network(store: &dyn Store, spec: &JobSpec, ts: f64) -> Result<Network, RunError> {
+pub fn initial_network(
+    store: &dyn WorkerStore,
+    spec: &JobSpec,
+    ts: f64,
+) -> Result<Network, RunError> {
     fit::initial_network(spec, ts, |job_id| stored_model(store, job_id))
 }
 
 /// The network a succeeded job stored.
-pub fn stored_model(store: &dyn Store, job_id: &str) -> Result<Network, RunError> {
+pub fn stored_model(store: &dyn WorkerStore, job_id: &str) -> Result<Network, RunError> {
     Ok(Network::from_document(&succeeded_model(store, job_id)?)?)
 }
 
@@ -131,7 +135,7 @@ pub fn recorded_loop(meta: &crate::store::DatasetMeta) -> Result<Option<Simulati
 /// Loads the job's data, trains (resuming from a checkpoint that fits) under the
 /// supervisor's hook, and judges the result.
 fn run_inner(
-    store: &dyn Store,
+    store: &dyn WorkerStore,
     spec: &JobSpec,
     supervisor: &mut Supervisor<'_>,
 ) -> Result<RunOutcome, RunError> {
@@ -353,7 +357,7 @@ struct Judging {
 impl Judging {
     /// Loads them; `r` is the training dataset's reference, when recorded.
     fn load(
-        store: &dyn Store,
+        store: &dyn WorkerStore,
         spec: &JobSpec,
         meta: &DatasetMeta,
         r: Option<&[f64]>,

@@ -6,8 +6,8 @@ use std::sync::atomic::{AtomicI64, Ordering};
 
 use super::{
     CancelOutcome, Clock, DatasetSource, DeleteOutcome, IDEMPOTENCY_TTL_MS, IdempotencyState,
-    JobProgress, JobStatus, LeasePolicy, NewBatch, NewDataset, NewJob, NewStudy, Store, StoreError,
-    StoredResponse, SystemClock, new_id,
+    JobEnd, JobProgress, JobStatus, LeasePolicy, NewBatch, NewDataset, NewJob, NewStudy, Store,
+    StoreError, StoredResponse, SystemClock, new_id,
 };
 use crate::train::CriterionKind;
 
@@ -85,6 +85,11 @@ fn small_dataset() -> NewDataset {
         columns: vec![("u".into(), vec![1.0; 8]), ("y".into(), vec![2.0; 8])].into(),
         experiment_samples: vec![],
     }
+}
+
+/// What the store knows of key `key` with body hash `hash` in `scope`.
+fn begin(s: &dyn Store, scope: &str, key: &str, hash: &str) -> IdempotencyState {
+    s.idempotency_begin(key, scope, hash).unwrap()
 }
 
 /// Datasets, jobs, the studies among `studies` that exist, and columns over all datasets.
@@ -251,10 +256,7 @@ pub(crate) fn expired_leases_are_taken_over_and_the_old_worker_is_fenced(open: &
     assert_eq!((second.id.as_str(), second.attempt), (a.id.as_str(), 2));
     // The first worker can no longer write progress or a result.
     assert!(!s.update_progress(&a.id, 1, p).unwrap());
-    assert!(
-        !s.finish_job(&a.id, 1, JobStatus::Succeeded, None, None)
-            .unwrap()
-    );
+    assert!(!s.finish_job(&a.id, 1, JobStatus::Succeeded.into()).unwrap());
     // Two more lost workers: the third expiry fails it with a reason.
     clock.advance(30_001);
     assert_eq!(s.claim_next().unwrap().unwrap().attempt, 3);
@@ -263,10 +265,7 @@ pub(crate) fn expired_leases_are_taken_over_and_the_old_worker_is_fenced(open: &
     let gone = s.get_job(&a.id).unwrap().unwrap();
     assert_eq!(gone.status, JobStatus::Failed);
     assert!(gone.error.unwrap().contains("lost 3 times"));
-    assert!(
-        !s.finish_job(&a.id, 3, JobStatus::Succeeded, None, None)
-            .unwrap()
-    );
+    assert!(!s.finish_job(&a.id, 3, JobStatus::Succeeded.into()).unwrap());
 }
 
 pub(crate) fn a_key_left_in_flight_by_an_earlier_process_is_marked_interrupted_when_the_store_opens(
@@ -274,10 +273,7 @@ pub(crate) fn a_key_left_in_flight_by_an_earlier_process_is_marked_interrupted_w
 ) {
     let s = open_default(open);
     let scope = "POST /v1/studies";
-    assert_eq!(
-        s.idempotency_begin("k", scope, "h").unwrap(),
-        IdempotencyState::Fresh
-    );
+    assert_eq!(begin(&*s, scope, "k", "h"), IdempotencyState::Fresh);
     s.idempotency_begin("done", scope, "h").unwrap();
     let answer = StoredResponse {
         status: 202,
@@ -286,28 +282,16 @@ pub(crate) fn a_key_left_in_flight_by_an_earlier_process_is_marked_interrupted_w
         body: b"{}".to_vec(),
     };
     s.idempotency_finish("done", scope, &answer).unwrap();
-    assert_eq!(
-        s.idempotency_begin("k", scope, "h").unwrap(),
-        IdempotencyState::InFlight
-    );
+    assert_eq!(begin(&*s, scope, "k", "h"), IdempotencyState::InFlight);
     drop(s);
     let s = open_default(open);
-    assert_eq!(
-        s.idempotency_begin("k", scope, "h").unwrap(),
-        IdempotencyState::Interrupted
-    );
+    assert_eq!(begin(&*s, scope, "k", "h"), IdempotencyState::Interrupted);
     // The same key with another body is still a mismatch; a new key runs.
-    assert_eq!(
-        s.idempotency_begin("k", scope, "other").unwrap(),
-        IdempotencyState::Mismatch
-    );
-    assert_eq!(
-        s.idempotency_begin("k2", scope, "h").unwrap(),
-        IdempotencyState::Fresh
-    );
+    assert_eq!(begin(&*s, scope, "k", "other"), IdempotencyState::Mismatch);
+    assert_eq!(begin(&*s, scope, "k2", "h"), IdempotencyState::Fresh);
     // Kept answers survive the restart.
     assert_eq!(
-        s.idempotency_begin("done", scope, "h").unwrap(),
+        begin(&*s, scope, "done", "h"),
         IdempotencyState::Done(answer)
     );
 }
@@ -316,14 +300,8 @@ pub(crate) fn idempotency_keys_replay_refuse_and_expire(open: &Open<'_>) {
     let clock = FakeClock::at(5_000_000);
     let s = open(clock.clone(), LeasePolicy::default());
     let scope = "POST /v1/datasets";
-    assert_eq!(
-        s.idempotency_begin("k", scope, "h1").unwrap(),
-        IdempotencyState::Fresh
-    );
-    assert_eq!(
-        s.idempotency_begin("k", scope, "h1").unwrap(),
-        IdempotencyState::InFlight
-    );
+    assert_eq!(begin(&*s, scope, "k", "h1"), IdempotencyState::Fresh);
+    assert_eq!(begin(&*s, scope, "k", "h1"), IdempotencyState::InFlight);
     let resp = StoredResponse {
         status: 201,
         content_type: Some("application/json".into()),
@@ -331,30 +309,21 @@ pub(crate) fn idempotency_keys_replay_refuse_and_expire(open: &Open<'_>) {
         body: b"{}".to_vec(),
     };
     s.idempotency_finish("k", scope, &resp).unwrap();
-    assert_eq!(
-        s.idempotency_begin("k", scope, "h1").unwrap(),
-        IdempotencyState::Done(resp)
-    );
-    assert_eq!(
-        s.idempotency_begin("k", scope, "h2").unwrap(),
-        IdempotencyState::Mismatch
-    );
+    assert_eq!(begin(&*s, scope, "k", "h1"), IdempotencyState::Done(resp));
+    assert_eq!(begin(&*s, scope, "k", "h2"), IdempotencyState::Mismatch);
     // Another route is another scope.
     assert_eq!(
-        s.idempotency_begin("k", "POST /v1/jobs", "h2").unwrap(),
+        begin(&*s, "POST /v1/jobs", "k", "h2"),
         IdempotencyState::Fresh
     );
     s.idempotency_abort("k", "POST /v1/jobs").unwrap();
     assert_eq!(
-        s.idempotency_begin("k", "POST /v1/jobs", "h3").unwrap(),
+        begin(&*s, "POST /v1/jobs", "k", "h3"),
         IdempotencyState::Fresh
     );
     // After 24 h the key is forgotten.
     clock.advance(IDEMPOTENCY_TTL_MS + 1);
-    assert_eq!(
-        s.idempotency_begin("k", scope, "h2").unwrap(),
-        IdempotencyState::Fresh
-    );
+    assert_eq!(begin(&*s, scope, "k", "h2"), IdempotencyState::Fresh);
 }
 
 pub(crate) fn checkpoints_are_fenced_and_cleared_at_the_end(open: &Open<'_>) {
@@ -381,7 +350,7 @@ pub(crate) fn checkpoints_are_fenced_and_cleared_at_the_end(open: &Open<'_>) {
     assert!(!s.save_checkpoint(&a.id, run.attempt, b"stale").unwrap());
     assert!(s.save_checkpoint(&a.id, again.attempt, b"two").unwrap());
     assert!(
-        s.finish_job(&a.id, again.attempt, JobStatus::Succeeded, None, None)
+        s.finish_job(&a.id, again.attempt, JobStatus::Succeeded.into())
             .unwrap()
     );
     assert_eq!(s.get_checkpoint(&a.id).unwrap(), None);
@@ -405,17 +374,11 @@ pub(crate) fn claim_is_fifo_and_fenced_by_attempt(open: &Open<'_>) {
         cost: Some(1.5),
     };
     assert!(!s.update_progress(&a.id, 1, p).unwrap());
-    assert!(
-        !s.finish_job(&a.id, 1, JobStatus::Succeeded, None, None)
-            .unwrap()
-    );
+    assert!(!s.finish_job(&a.id, 1, JobStatus::Succeeded.into()).unwrap());
     assert!(s.update_progress(&a.id, 2, p).unwrap());
     assert_eq!(s.get_job(&a.id).unwrap().unwrap().progress, p);
     let result = serde_json::json!({"ok": true});
-    assert!(
-        s.finish_job(&a.id, 2, JobStatus::Succeeded, Some(&result), None)
-            .unwrap()
-    );
+    assert!(s.finish_job(&a.id, 2, JobEnd::succeeded(&result)).unwrap());
     assert_eq!(s.get_result(&a.id).unwrap(), Some(result));
     assert_eq!(s.claim_next().unwrap().unwrap().id, b.id);
     assert!(s.claim_next().unwrap().is_none());

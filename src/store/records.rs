@@ -198,6 +198,47 @@ pub struct JobRecord {
     pub instance: Option<String>,
 }
 
+/// How a running job ended, as its worker writes it: the final state, and what is stored
+/// with it (the result document of a success, the reason of a failure).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct JobEnd<'a> {
+    /// The final state.
+    pub status: JobStatus,
+    /// The result document to store.
+    pub result: Option<&'a serde_json::Value>,
+    /// Why it failed.
+    pub error: Option<&'a str>,
+}
+
+impl From<JobStatus> for JobEnd<'_> {
+    /// The state alone, nothing stored with it.
+    fn from(status: JobStatus) -> Self {
+        JobEnd {
+            status,
+            result: None,
+            error: None,
+        }
+    }
+}
+
+impl<'a> JobEnd<'a> {
+    /// A success with its result document.
+    pub fn succeeded(result: &'a serde_json::Value) -> Self {
+        JobEnd {
+            result: Some(result),
+            ..JobStatus::Succeeded.into()
+        }
+    }
+
+    /// A failure with its reason.
+    pub fn failed(reason: &'a str) -> Self {
+        JobEnd {
+            error: Some(reason),
+            ..JobStatus::Failed.into()
+        }
+    }
+}
+
 /// A job to enqueue.
 #[derive(Debug, Clone)]
 pub struct NewJob {

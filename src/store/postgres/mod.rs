@@ -1,9 +1,10 @@
 //! The shared store: PostgreSQL, for several ivnn instances serving one API and sharing
 //! one job queue. The schema is the numbered SQL steps of `migrations/`, applied at start
-//! under an advisory lock; each table's queries live in a module of their own, as for
-//! SQLite, and [`PgStore`] holds the connection pool and hands each call to them.
+//! under an advisory lock; the queries are the shared ones of [`super::sql`], and this
+//! module holds only PostgreSQL's part: the connection pool, its transactions and locks,
+//! the bindings, and the `NOTIFY` wake-ups of [`queue_watch`].
 //!
-//! Driver: the synchronous `postgres` crate with an `r2d2` pool. The [`Store`] trait is
+//! Driver: the synchronous `postgres` crate with an `r2d2` pool. The store's traits are
 //! synchronous and is called from `tokio::task::spawn_blocking` (HTTP handlers) and from
 //! the workers' plain OS threads; a blocking client fits both without a runtime handle
 //! (an async driver would need `Handle::block_on`, which the worker threads have no runtime
@@ -18,24 +19,18 @@
 //! restarting instance requeues only the jobs its own name claimed: another live instance's
 //! jobs come back by lease expiry alone.
 
-mod datasets;
-mod idempotency;
-mod jobs;
 mod migrations;
 mod queue_watch;
-mod studies;
 
 use std::sync::Arc;
 use std::time::Duration;
 
-use postgres::NoTls;
+use postgres::types::{ToSql, Type};
+use postgres::{GenericClient, NoTls};
 use r2d2_postgres::PostgresConnectionManager;
 
-use super::{
-    Batch, CancelOutcome, Clock, Columns, DatasetMeta, DeleteOutcome, IdempotencyState,
-    JobProgress, JobRecord, JobStatus, JobWithResult, LeasePolicy, NewBatch, QueueWatch, Store,
-    StoreError, StoreResult, StoredResponse, StudyRecord, Wake, timestamp,
-};
+use super::sql::{Backend, Claimant, Dialect, Param, Row, Sql, Value};
+use super::{Clock, LeasePolicy, QueueWatch, StoreError, StoreResult, Wake};
 
 /// The longest a store call waits for a pooled connection (or for a new one to be
 /// made) before it reports the database unavailable.
@@ -57,9 +52,7 @@ pub struct PgOptions {
 /// PostgreSQL-backed [`Store`], safe to share among many instances.
 pub struct PgStore {
     pool: r2d2::Pool<PostgresConnectionManager<NoTls>>,
-    clock: Arc<dyn Clock>,
-    leases: LeasePolicy,
-    instance: String,
+    claimant: Claimant,
     /// How to connect (the queue watch holds a connection of its own, outside the pool).
     config: postgres::Config,
     /// The schema the tables live in: the payload of the queue's notifications.
@@ -105,7 +98,7 @@ impl PgStore {
         // The first connection is made here, so an unreachable database is an error now.
         let mut first = config.connect(NoTls)?;
         migrations::migrate(&mut first, &schema)?;
-        idempotency::interrupt_in_flight(&mut first, &opts.instance)?;
+        super::sql::idempotency::interrupt_in_flight(&mut Pg(&mut first), Some(&opts.instance))?;
         drop(first);
         let pool = r2d2::Pool::builder()
             .max_size(opts.pool_size.max(1))
@@ -115,9 +108,11 @@ impl PgStore {
             .build_unchecked(PostgresConnectionManager::new(config.clone(), NoTls));
         Ok(Self {
             pool,
-            clock,
-            leases,
-            instance: opts.instance.clone(),
+            claimant: Claimant {
+                clock,
+                leases,
+                instance: opts.instance.clone(),
+            },
             config,
             schema,
         })
@@ -127,23 +122,6 @@ impl PgStore {
         self.pool
             .get()
             .map_err(|e| StoreError::Unavailable(format!("no database connection: {e}")))
-    }
-
-    /// Runs `write` in one transaction and, when `claimable` says its result made a job
-    /// claimable, announces the queue in the same transaction (delivered at commit).
-    fn write_announced<T>(
-        &self,
-        write: impl FnOnce(&mut postgres::Transaction<'_>) -> StoreResult<T>,
-        claimable: impl FnOnce(&T) -> bool,
-    ) -> StoreResult<T> {
-        let mut conn = self.conn()?;
-        let mut tx = conn.transaction()?;
-        let out = write(&mut tx)?;
-        if claimable(&out) {
-            queue_watch::announce(&mut tx, &self.schema)?;
-        }
-        tx.commit()?;
-        Ok(out)
     }
 }
 
@@ -160,179 +138,74 @@ pub(super) fn is_unavailable(e: &postgres::Error) -> bool {
     })
 }
 
-/// The status names bound as text parameters.
-fn st(s: JobStatus) -> &'static str {
-    use super::codec::StoredName;
-    s.name()
-}
+/// PostgreSQL's fragments: a claim locks the row it takes and skips rows other claims
+/// hold; a job's `uses` is searched as `jsonb`.
+static DIALECT: Dialect = Dialect {
+    claim_lock: " FOR UPDATE OF j SKIP LOCKED",
+    row_lock: " FOR UPDATE",
+    uses_dataset: "uses::jsonb ? $3",
+};
 
-impl Store for PgStore {
-    fn write_batch(&self, batch: NewBatch) -> StoreResult<Batch> {
+impl Backend for PgStore {
+    fn transaction<T>(&self, f: impl FnOnce(&mut dyn Sql) -> StoreResult<T>) -> StoreResult<T> {
         let mut conn = self.conn()?;
         let mut tx = conn.transaction()?;
-        if let Some(max) = batch.max_queued {
-            // Serializes the batches that check the limit, so together they cannot pass it.
-            tx.execute(
-                "SELECT pg_advisory_xact_lock($1, hashtext('queue limit'))",
-                &[&migrations::LOCK_SPACE],
-            )?;
-            let queued = jobs::count_queued(&mut tx)?;
-            if queued + batch.jobs.len() > max {
-                return Err(StoreError::QueueFull {
-                    queued,
-                    adding: batch.jobs.len(),
-                    max,
-                });
-            }
-        }
-        let created_at = timestamp();
-        let datasets = batch
-            .datasets
-            .into_iter()
-            .map(|(id, ds)| datasets::insert(&mut tx, id, ds, &created_at))
-            .collect::<StoreResult<Vec<_>>>()?;
-        let jobs = batch
-            .jobs
-            .into_iter()
-            .map(|(id, job)| jobs::insert(&mut tx, id, job, &created_at))
-            .collect::<StoreResult<Vec<_>>>()?;
-        let study = batch
-            .study
-            .map(|st| studies::insert(&mut tx, st, &created_at))
-            .transpose()?;
-        if !jobs.is_empty() {
-            queue_watch::announce(&mut tx, &self.schema)?;
-        }
+        let out = f(&mut Pg(&mut tx))?;
         tx.commit()?;
-        Ok(Batch {
-            datasets,
-            jobs,
-            study,
-        })
+        Ok(out)
     }
 
-    fn get_dataset(&self, id: &str) -> StoreResult<Option<DatasetMeta>> {
-        datasets::get(&mut *self.conn()?, id)
+    fn single<T>(&self, f: impl FnOnce(&mut dyn Sql) -> StoreResult<T>) -> StoreResult<T> {
+        f(&mut Pg(&mut *self.conn()?))
     }
 
-    fn get_columns(&self, id: &str) -> StoreResult<Option<Columns>> {
-        datasets::columns(&mut *self.conn()?, id)
-    }
-
-    fn list_datasets(&self, after: Option<&str>, limit: usize) -> StoreResult<Vec<DatasetMeta>> {
-        datasets::list(&mut *self.conn()?, after, limit)
-    }
-
-    fn delete_dataset(&self, id: &str) -> StoreResult<DeleteOutcome> {
-        datasets::delete(&mut *self.conn()?, id)
-    }
-
-    fn get_job(&self, id: &str) -> StoreResult<Option<JobRecord>> {
-        jobs::get(&mut *self.conn()?, id)
-    }
-
-    fn list_jobs(&self, after: Option<&str>, limit: usize) -> StoreResult<Vec<JobRecord>> {
-        jobs::list(&mut *self.conn()?, after, limit)
-    }
-
-    fn get_result(&self, id: &str) -> StoreResult<Option<serde_json::Value>> {
-        jobs::result(&mut *self.conn()?, id)
-    }
-
-    fn claim_next(&self) -> StoreResult<Option<JobRecord>> {
-        let claim = jobs::Claim {
-            now_ms: self.clock.now_ms(),
-            leases: self.leases,
-            instance: &self.instance,
-        };
-        jobs::claim_next(&mut *self.conn()?, &claim)
-    }
-
-    fn update_progress(&self, id: &str, attempt: u32, p: JobProgress) -> StoreResult<bool> {
-        let lease_until = self.clock.now_ms() + self.leases.lease_ms;
-        jobs::update_progress(&mut *self.conn()?, id, attempt, p, lease_until)
-    }
-
-    fn finish_job(
-        &self,
-        id: &str,
-        attempt: u32,
-        status: JobStatus,
-        result: Option<&serde_json::Value>,
-        error: Option<&str>,
-    ) -> StoreResult<bool> {
+    fn snapshot<T>(&self, f: impl FnOnce(&mut dyn Sql) -> StoreResult<T>) -> StoreResult<T> {
         let mut conn = self.conn()?;
-        if status != JobStatus::Succeeded {
-            // Nothing can start from a job that failed or was cancelled: nothing to announce.
-            return jobs::finish(&mut *conn, id, attempt, status, result, error);
-        }
-        let mut tx = conn.transaction()?;
-        let done = jobs::finish(&mut tx, id, attempt, status, result, error)?;
-        if done {
-            // The jobs that start from this one, if any, can run now.
-            queue_watch::announce_dependants(&mut tx, &self.schema, id)?;
-        }
+        let mut tx = conn
+            .build_transaction()
+            .read_only(true)
+            .isolation_level(postgres::IsolationLevel::RepeatableRead)
+            .start()?;
+        let out = f(&mut Pg(&mut tx))?;
         tx.commit()?;
-        Ok(done)
+        Ok(out)
     }
 
-    fn save_checkpoint(&self, id: &str, attempt: u32, state: &[u8]) -> StoreResult<bool> {
-        jobs::save_checkpoint(&mut *self.conn()?, id, attempt, state)
-    }
-
-    fn get_checkpoint(&self, id: &str) -> StoreResult<Option<Vec<u8>>> {
-        jobs::checkpoint(&mut *self.conn()?, id)
-    }
-
-    fn release_job(&self, id: &str, attempt: u32) -> StoreResult<bool> {
-        self.write_announced(|tx| jobs::release(tx, id, attempt), |released| *released)
-    }
-
-    fn request_cancel(&self, id: &str) -> StoreResult<CancelOutcome> {
-        jobs::request_cancel(&mut *self.conn()?, id)
-    }
-
-    fn requeue_running(&self) -> StoreResult<usize> {
-        self.write_announced(|tx| jobs::requeue_own(tx, &self.instance), |n| *n > 0)
-    }
-
-    fn count_jobs(&self) -> StoreResult<Vec<(JobStatus, u64)>> {
-        jobs::count_by_status(&mut *self.conn()?)
-    }
-
-    fn get_study(&self, id: &str) -> StoreResult<Option<StudyRecord>> {
-        studies::get(&mut *self.conn()?, id)
-    }
-
-    fn study_jobs(&self, id: &str) -> StoreResult<Vec<JobWithResult>> {
-        jobs::of_study(&mut *self.conn()?, id)
-    }
-
-    fn cancel_study(&self, id: &str) -> StoreResult<Vec<String>> {
-        studies::cancel(&mut *self.conn()?, id)
-    }
-
-    fn idempotency_begin(
+    fn claim<T>(
         &self,
-        key: &str,
-        scope: &str,
-        hash: &str,
-    ) -> StoreResult<IdempotencyState> {
-        let now_ms = self.clock.now_ms();
-        idempotency::begin(
-            &mut *self.conn()?,
-            now_ms,
-            &self.instance,
-            [key, scope, hash],
-        )
+        sweep: impl FnOnce(&mut dyn Sql) -> StoreResult<()>,
+        take: impl FnOnce(&mut dyn Sql) -> StoreResult<T>,
+    ) -> StoreResult<T> {
+        // The sweep commits on its own, so the rows it fails are not locked while the
+        // claim's transaction runs: other instances' claims do not wait for this one.
+        self.single(sweep)?;
+        self.transaction(take)
     }
 
-    fn idempotency_finish(&self, key: &str, scope: &str, resp: &StoredResponse) -> StoreResult<()> {
-        idempotency::finish(&mut *self.conn()?, key, scope, resp)
+    fn claimant(&self) -> &Claimant {
+        &self.claimant
     }
 
-    fn idempotency_abort(&self, key: &str, scope: &str) -> StoreResult<()> {
-        idempotency::abort(&mut *self.conn()?, key, scope)
+    fn owner(&self) -> Option<&str> {
+        Some(&self.claimant.instance)
+    }
+
+    fn lock_queue_limit(&self, tx: &mut dyn Sql) -> StoreResult<()> {
+        // Serializes the batches that check the limit, so together they cannot pass it.
+        let lock = format!(
+            "SELECT pg_advisory_xact_lock({}, hashtext('queue limit'))",
+            migrations::LOCK_SPACE
+        );
+        tx.execute(&lock, &[])?;
+        Ok(())
+    }
+
+    fn announce(&self, tx: &mut dyn Sql) -> StoreResult<()> {
+        queue_watch::announce(tx, &self.schema)
+    }
+
+    fn announce_dependants(&self, tx: &mut dyn Sql, id: &str) -> StoreResult<()> {
+        queue_watch::announce_dependants(tx, &self.schema, id)
     }
 
     fn watch_queue(&self, wake: Wake) -> Option<QueueWatch> {
@@ -341,6 +214,65 @@ impl Store for PgStore {
             self.schema.clone(),
             wake,
         ))
+    }
+}
+
+/// A connection or transaction of the driver running the shared statements.
+pub(crate) struct Pg<'a, C: GenericClient>(pub &'a mut C);
+
+/// The driver's parameters for the shared ones (the driver checks each against the type
+/// the server expects).
+fn bind<'p>(params: &'p [Param<'_>]) -> Vec<&'p (dyn ToSql + Sync)> {
+    params
+        .iter()
+        .map(|p| match p {
+            Param::Text(s) => s as &(dyn ToSql + Sync),
+            Param::Int(n) => n,
+            Param::Real(x) => x,
+            Param::Blob(b) => b,
+        })
+        .collect()
+}
+
+/// A row of the driver as a shared one, each column by its type.
+fn row(r: &postgres::Row) -> StoreResult<Row> {
+    let value = |i: usize, ty: &Type| -> StoreResult<Value> {
+        let v = match *ty {
+            Type::TEXT | Type::VARCHAR => r.try_get::<_, Option<String>>(i)?.map(Value::Text),
+            Type::INT8 => r.try_get::<_, Option<i64>>(i)?.map(Value::Int),
+            Type::INT4 => r
+                .try_get::<_, Option<i32>>(i)?
+                .map(|n| Value::Int(n.into())),
+            Type::FLOAT8 => r.try_get::<_, Option<f64>>(i)?.map(Value::Real),
+            Type::BOOL => r.try_get::<_, Option<bool>>(i)?.map(Value::Bool),
+            Type::BYTEA => r.try_get::<_, Option<Vec<u8>>>(i)?.map(Value::Blob),
+            _ => return Err(StoreError::Corrupt(format!("column {i} has type {ty}"))),
+        };
+        Ok(v.unwrap_or(Value::Null))
+    };
+    r.columns()
+        .iter()
+        .enumerate()
+        .map(|(i, c)| value(i, c.type_()))
+        .collect::<StoreResult<Vec<_>>>()
+        .map(Row)
+}
+
+impl<C: GenericClient> Sql for Pg<'_, C> {
+    fn dialect(&self) -> &'static Dialect {
+        &DIALECT
+    }
+
+    fn execute(&mut self, sql: &str, params: &[Param<'_>]) -> StoreResult<u64> {
+        Ok(self.0.execute(sql, &bind(params))?)
+    }
+
+    fn query(&mut self, sql: &str, params: &[Param<'_>]) -> StoreResult<Vec<Row>> {
+        self.0.query(sql, &bind(params))?.iter().map(row).collect()
+    }
+
+    fn batch(&mut self, sql: &str) -> StoreResult<()> {
+        Ok(self.0.batch_execute(sql)?)
     }
 }
 

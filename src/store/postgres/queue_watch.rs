@@ -11,10 +11,11 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
+use postgres::NoTls;
 use postgres::fallible_iterator::FallibleIterator;
-use postgres::{GenericClient, NoTls};
 
-use crate::store::{QueueWatch, StoreResult, Wake};
+use crate::store::sql::{Param, Sql};
+use crate::store::{JobStatus, QueueWatch, StoreResult, Wake};
 
 /// The notification channel, one per database; the payload names the schema, so instances
 /// on other schemas of the same database ignore it.
@@ -22,21 +23,25 @@ pub const CHANNEL: &str = "ivnn_jobs";
 
 /// Tells the instances on `schema` that a job may have become claimable (delivered when the
 /// surrounding transaction commits).
-pub(super) fn announce(c: &mut impl GenericClient, schema: &str) -> StoreResult<()> {
-    c.execute("SELECT pg_notify($1, $2)", &[&CHANNEL, &schema])?;
+pub(super) fn announce(c: &mut dyn Sql, schema: &str) -> StoreResult<()> {
+    c.execute(
+        "SELECT pg_notify($1, $2)",
+        &[Param::text(CHANNEL), Param::text(schema)],
+    )?;
     Ok(())
 }
 
 /// Announces the end of job `id` if jobs are queued that start from it (a study's runs
 /// waiting for phi0); otherwise says nothing, so ordinary successes wake no one.
-pub(super) fn announce_dependants(
-    c: &mut impl GenericClient,
-    schema: &str,
-    id: &str,
-) -> StoreResult<()> {
+pub(super) fn announce_dependants(c: &mut dyn Sql, schema: &str, id: &str) -> StoreResult<()> {
     c.execute(
         "SELECT pg_notify($1, $2) WHERE EXISTS (SELECT 1 FROM jobs WHERE depends_on = $3 AND status = $4)",
-        &[&CHANNEL, &schema, &id, &super::st(crate::store::JobStatus::Queued)],
+        &[
+            Param::text(CHANNEL),
+            Param::text(schema),
+            Param::text(id),
+            Param::name(JobStatus::Queued),
+        ],
     )?;
     Ok(())
 }

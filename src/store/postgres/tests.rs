@@ -8,7 +8,10 @@ use std::time::Duration;
 
 use super::{PgOptions, PgStore};
 use crate::store::conformance::{Open, store_conformance};
-use crate::store::{Clock, IdempotencyState, JobStatus, LeasePolicy, NewJob, Store, SystemClock};
+use crate::store::{
+    BatchStore, Clock, IdempotencyState, IdempotencyStore, JobEnd, JobQueue, JobStatus, JobStore,
+    LeasePolicy, NewJob, Store, SystemClock,
+};
 use crate::train::CriterionKind;
 
 /// The test database's URL, or `None` (after saying the test is skipped).
@@ -151,7 +154,7 @@ fn concurrent_claims_from_many_stores_take_each_job_once() {
                     let mut mine = Vec::new();
                     while let Some(j) = st.claim_next().unwrap() {
                         assert!(
-                            st.finish_job(&j.id, j.attempt, JobStatus::Succeeded, None, None)
+                            st.finish_job(&j.id, j.attempt, JobStatus::Succeeded.into())
                                 .unwrap()
                         );
                         mine.push(j.id);
@@ -257,7 +260,7 @@ fn another_instance_is_woken_when_a_job_becomes_claimable_and_only_on_its_own_sc
     let c1 = a.claim_next().unwrap().unwrap();
     let r = serde_json::json!({});
     assert!(
-        a.finish_job(&j1.id, c1.attempt, JobStatus::Succeeded, Some(&r), None)
+        a.finish_job(&j1.id, c1.attempt, JobEnd::succeeded(&r))
             .unwrap()
     );
     assert!(!woken(&on_b, quiet), "no job starts from it");
@@ -271,13 +274,13 @@ fn another_instance_is_woken_when_a_job_becomes_claimable_and_only_on_its_own_sc
     let c2 = a.claim_next().unwrap().unwrap();
     assert_eq!(c2.id, j2.id, "its dependant waits");
     assert!(
-        a.finish_job(&j2.id, c2.attempt, JobStatus::Succeeded, Some(&r), None)
+        a.finish_job(&j2.id, c2.attempt, JobEnd::succeeded(&r))
             .unwrap()
     );
     assert!(woken(&on_b, soon), "its dependant can run: B is woken");
     let c3 = a.claim_next().unwrap().unwrap();
     assert!(
-        a.finish_job(&c3.id, c3.attempt, JobStatus::Failed, None, Some("x"))
+        a.finish_job(&c3.id, c3.attempt, JobEnd::failed("x"))
             .unwrap()
     );
     assert!(!woken(&on_b, quiet), "a failure is not announced");

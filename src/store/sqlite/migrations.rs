@@ -1,45 +1,21 @@
-//! The schema as numbered SQL steps (`migrations/NNNN_name.sql`), applied at open in order,
-//! each once, in one transaction with the record of what ran (`schema_migrations`). A
-//! crash during a migration leaves the store as it was; two processes opening one folder
-//! at once migrate it one after the other.
+//! SQLite's schema steps (`migrations/NNNN_name.sql`), applied at open by the shared
+//! runner ([`sql::migrations`]) in one `BEGIN IMMEDIATE` transaction, so two processes
+//! opening one folder at once migrate it one after the other. SQLite's own part: the record
+//! table in its types, and adopting a store made before migrations were recorded.
 
-use rusqlite::{Connection, params};
+use rusqlite::Connection;
 
-use super::{all_rows, first_row, immediate};
-use crate::store::{StoreError, StoreResult, timestamp};
-
-/// One step of the schema.
-struct Migration {
-    /// Its number; steps run in increasing order.
-    version: i64,
-    /// What it does, as its file is named.
-    name: &'static str,
-    /// The statements.
-    sql: &'static str,
-}
+use super::immediate;
+use crate::store::StoreResult;
+use crate::store::sql::migrations::{self, Migration};
+use crate::store::sql::{Param, Sql};
 
 /// Every step, in order.
-const MIGRATIONS: &[Migration] = &[
-    Migration {
-        version: 1,
-        name: "initial",
-        sql: include_str!("migrations/0001_initial.sql"),
-    },
-    Migration {
-        version: 2,
-        name: "job_checkpoint",
-        sql: include_str!("migrations/0002_job_checkpoint.sql"),
-    },
-    Migration {
-        version: 3,
-        name: "dataset_experiments",
-        sql: include_str!("migrations/0003_dataset_experiments.sql"),
-    },
-    Migration {
-        version: 4,
-        name: "job_instance",
-        sql: include_str!("migrations/0004_job_instance.sql"),
-    },
+const MIGRATIONS: &[Migration] = migrations::steps![
+    "0001_initial",
+    "0002_job_checkpoint",
+    "0003_dataset_experiments",
+    "0004_job_instance",
 ];
 
 /// The record of the steps a store has had.
@@ -53,69 +29,43 @@ const RECORD: &str = "CREATE TABLE IF NOT EXISTS schema_migrations (
 /// recorded, then applies the steps it has not had. Refuses a store that had a step this
 /// build does not know.
 pub(super) fn migrate(conn: &mut Connection) -> StoreResult<()> {
-    let tx = immediate(conn)?;
-    let unrecorded = !table_exists(&tx, "schema_migrations")? && table_exists(&tx, "jobs")?;
-    tx.execute_batch(RECORD)?;
-    if unrecorded {
-        adopt_unrecorded(&tx)?;
-    }
-    let applied: Vec<i64> = all_rows(&tx, "SELECT version FROM schema_migrations", [], |r| {
-        Ok(r.get(0)?)
-    })?;
-    if let Some(&unknown) = applied
-        .iter()
-        .find(|v| !MIGRATIONS.iter().any(|m| m.version == **v))
-    {
-        return Err(StoreError::UnknownMigration(unknown));
-    }
-    for m in MIGRATIONS.iter().filter(|m| !applied.contains(&m.version)) {
-        tx.execute_batch(m.sql)?;
-        record(&tx, m)?;
-    }
-    tx.commit()?;
-    Ok(())
+    immediate(conn, |tx| {
+        let unrecorded = !table_exists(tx, "schema_migrations")? && table_exists(tx, "jobs")?;
+        tx.batch(RECORD)?;
+        if unrecorded {
+            adopt_unrecorded(tx)?;
+        }
+        migrations::apply(tx, MIGRATIONS)
+    })
 }
 
 /// A store made before migrations were recorded: the code of that time ran the schema of
 /// step 1 at every open (completing it here does the same) and added the checkpoint column
 /// of step 2 when it was missing, so step 2 is recorded only when the column is there.
-fn adopt_unrecorded(conn: &Connection) -> StoreResult<()> {
+fn adopt_unrecorded(tx: &mut dyn Sql) -> StoreResult<()> {
     let [initial, checkpoint, ..] = MIGRATIONS else {
         unreachable!("steps 1 and 2 exist");
     };
-    conn.execute_batch(initial.sql)?;
-    record(conn, initial)?;
-    if column_exists(conn, "jobs", "checkpoint")? {
-        record(conn, checkpoint)?;
+    tx.batch(initial.sql)?;
+    migrations::record(tx, initial)?;
+    if column_exists(tx, "jobs", "checkpoint")? {
+        migrations::record(tx, checkpoint)?;
     }
     Ok(())
 }
 
-/// Notes that a step ran.
-fn record(conn: &Connection, m: &Migration) -> StoreResult<()> {
-    conn.execute(
-        "INSERT INTO schema_migrations (version, name, applied_at) VALUES (?1, ?2, ?3)",
-        params![m.version, m.name, timestamp()],
-    )?;
-    Ok(())
-}
-
-fn table_exists(conn: &Connection, table: &str) -> StoreResult<bool> {
-    let found = first_row(
-        conn,
-        "SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = ?1",
-        [table],
-        |r| Ok(r.get::<_, i64>(0)?),
+fn table_exists(c: &mut dyn Sql, table: &str) -> StoreResult<bool> {
+    let found = c.query_opt(
+        "SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = $1",
+        &[Param::text(table)],
     )?;
     Ok(found.is_some())
 }
 
-fn column_exists(conn: &Connection, table: &str, column: &str) -> StoreResult<bool> {
-    let found = first_row(
-        conn,
-        "SELECT 1 FROM pragma_table_info(?1) WHERE name = ?2",
-        [table, column],
-        |r| Ok(r.get::<_, i64>(0)?),
+fn column_exists(c: &mut dyn Sql, table: &str, column: &str) -> StoreResult<bool> {
+    let found = c.query_opt(
+        "SELECT 1 FROM pragma_table_info($1) WHERE name = $2",
+        &[Param::text(table), Param::text(column)],
     )?;
     Ok(found.is_some())
 }
@@ -123,79 +73,25 @@ fn column_exists(conn: &Connection, table: &str, column: &str) -> StoreResult<bo
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::store::sqlite::SqliteStore;
     use crate::store::sqlite::tests::{TempDir, rows};
-    use crate::store::{DatasetSource, JobStatus, NewDataset, NewJob, Store};
+    use crate::store::sqlite::{Lite, SqliteStore};
+    use crate::store::{
+        BatchStore, DatasetSource, DatasetStore, JobQueue, JobStatus, JobStore, NewDataset, NewJob,
+        StoreError, StudyStore,
+    };
     use crate::train::CriterionKind;
 
-    /// The schema exactly as the code before numbered migrations ran it at every open
-    /// (after which it added `jobs.checkpoint` when missing); no record of migrations.
-    const SCHEMA_BEFORE_MIGRATIONS: &str = r#"
-CREATE TABLE IF NOT EXISTS datasets (
-    seq INTEGER PRIMARY KEY AUTOINCREMENT,
-    id TEXT NOT NULL UNIQUE,
-    name TEXT,
-    n INTEGER NOT NULL,
-    ts REAL NOT NULL,
-    columns TEXT NOT NULL,
-    source TEXT NOT NULL,
-    simulation TEXT,
-    created_at TEXT NOT NULL
-);
-CREATE TABLE IF NOT EXISTS dataset_columns (
-    dataset_id TEXT NOT NULL REFERENCES datasets(id) ON DELETE CASCADE,
-    position INTEGER NOT NULL,
-    name TEXT NOT NULL,
-    data BLOB NOT NULL,
-    PRIMARY KEY (dataset_id, name)
-);
-CREATE TABLE IF NOT EXISTS jobs (
-    seq INTEGER PRIMARY KEY AUTOINCREMENT,
-    id TEXT NOT NULL UNIQUE,
-    status TEXT NOT NULL,
-    criterion TEXT NOT NULL,
-    dataset_id TEXT NOT NULL,
-    uses TEXT NOT NULL,
-    spec TEXT NOT NULL,
-    attempt INTEGER NOT NULL DEFAULT 0,
-    created_at TEXT NOT NULL,
-    started_at TEXT,
-    finished_at TEXT,
-    iteration INTEGER NOT NULL DEFAULT 0,
-    max_iterations INTEGER NOT NULL DEFAULT 0,
-    cost REAL,
-    error TEXT,
-    cancel_requested INTEGER NOT NULL DEFAULT 0,
-    result TEXT,
-    depends_on TEXT,
-    study_id TEXT,
-    lease_until INTEGER,
-    checkpoint BLOB
-);
-CREATE INDEX IF NOT EXISTS jobs_status ON jobs(status, seq);
-CREATE INDEX IF NOT EXISTS jobs_study ON jobs(study_id, seq);
-CREATE TABLE IF NOT EXISTS idempotency (
-    key TEXT NOT NULL,
-    scope TEXT NOT NULL,
-    hash TEXT NOT NULL,
-    status INTEGER NOT NULL DEFAULT 0,
-    content_type TEXT,
-    location TEXT,
-    body BLOB,
-    created_ms INTEGER NOT NULL,
-    PRIMARY KEY (key, scope)
-);
-CREATE INDEX IF NOT EXISTS idempotency_age ON idempotency(created_ms);
-CREATE TABLE IF NOT EXISTS studies (
-    seq INTEGER PRIMARY KEY AUTOINCREMENT,
-    id TEXT NOT NULL UNIQUE,
-    spec TEXT NOT NULL,
-    phi0_job_id TEXT NOT NULL,
-    test_dataset_id TEXT NOT NULL,
-    cancelled INTEGER NOT NULL DEFAULT 0,
-    created_at TEXT NOT NULL
-);
-"#;
+    /// The schema as the code before numbered migrations ran it at every open: step 1's
+    /// tables with `jobs.checkpoint` (which that code added when missing); no record of
+    /// migrations.
+    fn schema_before_migrations(checkpoint: bool) -> String {
+        let initial = MIGRATIONS[0].sql;
+        if checkpoint {
+            format!("{initial}\nALTER TABLE jobs ADD COLUMN checkpoint BLOB;")
+        } else {
+            initial.to_string()
+        }
+    }
 
     /// Makes a store by hand as the old code would have, with one dataset (a column of
     /// 1.5, −0.25 as little-endian f64s), one succeeded job and one study; `checkpoint`
@@ -203,11 +99,8 @@ CREATE TABLE IF NOT EXISTS studies (
     fn old_store(dir: &TempDir, checkpoint: bool) {
         std::fs::create_dir_all(dir.path()).unwrap();
         let conn = Connection::open(dir.path().join("ivnn.sqlite3")).unwrap();
-        conn.execute_batch(SCHEMA_BEFORE_MIGRATIONS).unwrap();
-        if !checkpoint {
-            conn.execute_batch("ALTER TABLE jobs DROP COLUMN checkpoint")
-                .unwrap();
-        }
+        conn.execute_batch(&schema_before_migrations(checkpoint))
+            .unwrap();
         let blob: Vec<u8> = [1.5f64, -0.25]
             .iter()
             .flat_map(|v| v.to_le_bytes())
@@ -251,24 +144,24 @@ CREATE TABLE IF NOT EXISTS studies (
 
     /// The versions recorded, in order.
     fn recorded(s: &SqliteStore) -> Vec<i64> {
-        all_rows(
-            &s.conn(),
-            "SELECT version FROM schema_migrations ORDER BY version",
-            [],
-            |r| Ok(r.get(0)?),
-        )
-        .unwrap()
+        let conn = s.conn();
+        let mut stmt = conn
+            .prepare("SELECT version FROM schema_migrations ORDER BY version")
+            .unwrap();
+        let versions = stmt.query_map([], |r| r.get(0)).unwrap();
+        versions.map(Result::unwrap).collect()
     }
 
     /// The schema's SQL, every table and index, by name.
     fn schema(s: &SqliteStore) -> Vec<(String, Option<String>)> {
-        all_rows(
-            &s.conn(),
-            "SELECT name, sql FROM sqlite_master WHERE name NOT LIKE 'sqlite_%' ORDER BY name",
-            [],
-            |r| Ok((r.get(0)?, r.get(1)?)),
-        )
-        .unwrap()
+        let conn = s.conn();
+        let mut stmt = conn
+            .prepare(
+                "SELECT name, sql FROM sqlite_master WHERE name NOT LIKE 'sqlite_%' ORDER BY name",
+            )
+            .unwrap();
+        let tables = stmt.query_map([], |r| Ok((r.get(0)?, r.get(1)?))).unwrap();
+        tables.map(Result::unwrap).collect()
     }
 
     #[test]
@@ -300,7 +193,7 @@ CREATE TABLE IF NOT EXISTS studies (
         let s = SqliteStore::open(dir.path()).unwrap();
         assert_eq!(recorded(&s), [1, 2, 3, 4]);
         assert_old_rows_read_back(&s);
-        assert!(column_exists(&s.conn(), "jobs", "checkpoint").unwrap());
+        assert!(column_exists(&mut Lite(&s.conn()), "jobs", "checkpoint").unwrap());
     }
 
     #[test]
@@ -343,13 +236,14 @@ CREATE TABLE IF NOT EXISTS studies (
             "studies",
         ] {
             let columns = |s: &SqliteStore| -> Vec<(String, String)> {
-                all_rows(
-                    &s.conn(),
-                    "SELECT name, type FROM pragma_table_info(?1)",
-                    [table],
-                    |r| Ok((r.get(0)?, r.get(1)?)),
-                )
-                .unwrap()
+                let conn = s.conn();
+                let mut stmt = conn
+                    .prepare("SELECT name, type FROM pragma_table_info(?1)")
+                    .unwrap();
+                let columns = stmt
+                    .query_map([table], |r| Ok((r.get(0)?, r.get(1)?)))
+                    .unwrap();
+                columns.map(Result::unwrap).collect()
             };
             assert_eq!(columns(&fresh), columns(&old), "{table}");
         }
@@ -370,5 +264,10 @@ CREATE TABLE IF NOT EXISTS studies (
             SqliteStore::open(dir.path()),
             Err(StoreError::UnknownMigration(99))
         ));
+    }
+
+    #[test]
+    fn steps_are_numbered_one_by_one_as_their_files() {
+        migrations::assert_numbered(MIGRATIONS);
     }
 }

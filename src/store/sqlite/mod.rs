@@ -1,35 +1,34 @@
 //! The embedded store: one SQLite file in the data folder, WAL journal, full fsync. The
-//! schema is the numbered SQL steps of `migrations/`, applied at open; each table's queries live in a module
-//! of their own, and [`SqliteStore`] holds the connection and hands each call to them.
+//! schema is the numbered SQL steps of `migrations/`, applied at open; the queries are the
+//! shared ones of [`super::sql`], and this module holds only SQLite's part: one connection
+//! behind a mutex, `BEGIN IMMEDIATE` transactions, `?N` placeholders and the bindings.
 
-mod datasets;
-mod idempotency;
-mod jobs;
 mod migrations;
-mod studies;
 
 use std::path::Path;
 use std::sync::{Arc, Mutex, MutexGuard};
 
-use rusqlite::types::{Assign, FromSql, FromSqlError, FromSqlResult, ToSql, ValueRef};
-use rusqlite::{Connection, Params, Row, Transaction, TransactionBehavior};
+use rusqlite::types::{Assign, ValueRef};
+use rusqlite::{Connection, ToSql, TransactionBehavior};
 
-use super::codec::StoredName;
-use super::{
-    Batch, CancelOutcome, Clock, Columns, DatasetMeta, DatasetSource, DeleteOutcome,
-    IdempotencyState, JobProgress, JobRecord, JobStatus, JobWithResult, LeasePolicy, NewBatch,
-    Store, StoreError, StoreResult, StoredResponse, StudyRecord, SystemClock, timestamp,
-};
-use crate::train::CriterionKind;
+use super::sql::{self, Backend, Claimant, Dialect, Param, Row, Sql, Value};
+use super::{Clock, LeasePolicy, StoreError, StoreResult, SystemClock};
 
-/// SQLite-backed [`Store`]. One connection behind a mutex: every call is short (a point
-/// query or one transaction), so contention stays low at the request rates of this service.
+/// SQLite-backed [`Store`](super::Store). One connection behind a mutex: every call is short
+/// (a point query or one transaction), so contention stays low at the request rates of this
+/// service.
 pub struct SqliteStore {
     conn: Mutex<Connection>,
-    clock: Arc<dyn Clock>,
-    leases: LeasePolicy,
-    instance: String,
+    claimant: Claimant,
 }
+
+/// SQLite's fragments: its one connection's write lock already excludes other claims and
+/// writers, and a job's `uses` is searched with `json_each`.
+static DIALECT: Dialect = Dialect {
+    claim_lock: "",
+    row_lock: "",
+    uses_dataset: "EXISTS (SELECT 1 FROM json_each(jobs.uses) WHERE value = $3)",
+};
 
 impl SqliteStore {
     /// Opens (creating if needed) `ivnn.sqlite3` in `dir`, in WAL mode with full fsync and
@@ -50,19 +49,21 @@ impl SqliteStore {
         conn.pragma_update(None, "synchronous", "FULL")?;
         conn.pragma_update(None, "foreign_keys", "ON")?;
         migrations::migrate(&mut conn)?;
-        idempotency::interrupt_in_flight(&conn)?;
+        sql::idempotency::interrupt_in_flight(&mut Lite(&conn), None)?;
         Ok(Self {
             conn: Mutex::new(conn),
-            clock,
-            leases,
-            instance: "local".into(),
+            claimant: Claimant {
+                clock,
+                leases,
+                instance: "local".into(),
+            },
         })
     }
 
     /// Names the instance recorded on the jobs this store's workers claim
     /// (`--instance-name`; `local` by default).
     pub fn with_instance(mut self, name: impl Into<String>) -> Self {
-        self.instance = name.into();
+        self.claimant.instance = name.into();
         self
     }
 
@@ -72,190 +73,98 @@ impl SqliteStore {
     }
 }
 
-/// A write transaction that takes the write lock at once, so what it reads (the queue's
-/// length, the job to claim) cannot change before it writes.
-fn immediate(conn: &mut Connection) -> rusqlite::Result<Transaction<'_>> {
-    conn.transaction_with_behavior(TransactionBehavior::Immediate)
+/// Runs `f` in a write transaction that takes the write lock at once, so what it reads
+/// (the queue's length, the job to claim) cannot change before it writes; committed when
+/// `f` returns `Ok`.
+fn immediate<T>(
+    conn: &mut Connection,
+    f: impl FnOnce(&mut dyn Sql) -> StoreResult<T>,
+) -> StoreResult<T> {
+    let tx = conn.transaction_with_behavior(TransactionBehavior::Immediate)?;
+    let out = f(&mut Lite(&tx))?;
+    tx.commit()?;
+    Ok(out)
 }
 
-/// The first row of a query, mapped by `f`, or `None` when there is none.
-fn first_row<T>(
-    conn: &Connection,
-    sql: &str,
-    params: impl Params,
-    f: impl FnMut(&Row<'_>) -> StoreResult<T>,
-) -> StoreResult<Option<T>> {
-    let mut stmt = conn.prepare(sql)?;
-    let mut rows = stmt.query_and_then(params, f)?;
-    rows.next().transpose()
+impl Backend for SqliteStore {
+    fn transaction<T>(&self, f: impl FnOnce(&mut dyn Sql) -> StoreResult<T>) -> StoreResult<T> {
+        immediate(&mut self.conn(), f)
+    }
+
+    fn single<T>(&self, f: impl FnOnce(&mut dyn Sql) -> StoreResult<T>) -> StoreResult<T> {
+        f(&mut Lite(&self.conn()))
+    }
+
+    fn claimant(&self) -> &Claimant {
+        &self.claimant
+    }
+
+    fn owner(&self) -> Option<&str> {
+        // One process owns the folder: whatever was left running or in flight is its
+        // predecessor's, whatever name that one had.
+        None
+    }
 }
 
-/// Every row of a query, mapped by `f`.
-fn all_rows<T>(
-    conn: &Connection,
-    sql: &str,
-    params: impl Params,
-    f: impl FnMut(&Row<'_>) -> StoreResult<T>,
-) -> StoreResult<Vec<T>> {
-    let mut stmt = conn.prepare(sql)?;
-    let rows = stmt.query_and_then(params, f)?;
-    rows.collect()
+/// A connection (or a transaction, which derefs to one) running the shared statements.
+pub(crate) struct Lite<'a>(pub &'a Connection);
+
+/// SQLite's placeholders: `?N` for the shared statements' `$N` (no shared statement has a
+/// `$` elsewhere).
+fn placeholders(sql: &str) -> String {
+    sql.replace('$', "?")
 }
 
-/// The stored kinds bind and read as their [`StoredName`], so no query spells one by hand.
-macro_rules! sql_by_name {
-    ($($kind:ty),*) => {$(
-        impl ToSql for $kind {
-            fn to_sql(&self, a: Assign<'_>) -> rusqlite::Result<()> {
-                self.name().to_sql(a)
-            }
-        }
+impl Sql for Lite<'_> {
+    fn dialect(&self) -> &'static Dialect {
+        &DIALECT
+    }
 
-        impl FromSql for $kind {
-            fn column_result(value: ValueRef<'_>) -> FromSqlResult<Self> {
-                <$kind>::from_name(value.as_str()?).map_err(|e| FromSqlError::Other(Box::new(e)))
-            }
-        }
-    )*};
+    fn execute(&mut self, sql: &str, params: &[Param<'_>]) -> StoreResult<u64> {
+        let n = self
+            .0
+            .execute(&placeholders(sql), rusqlite::params_from_iter(params))?;
+        Ok(n as u64)
+    }
+
+    fn query(&mut self, sql: &str, params: &[Param<'_>]) -> StoreResult<Vec<Row>> {
+        let mut stmt = self.0.prepare(&placeholders(sql))?;
+        let width = stmt.column_count();
+        let rows = stmt.query_map(rusqlite::params_from_iter(params), |r| {
+            (0..width)
+                .map(|i| Ok(value(r.get_ref(i)?)))
+                .collect::<rusqlite::Result<Vec<_>>>()
+                .map(Row)
+        })?;
+        Ok(rows.collect::<rusqlite::Result<Vec<_>>>()?)
+    }
+
+    fn batch(&mut self, sql: &str) -> StoreResult<()> {
+        Ok(self.0.execute_batch(sql)?)
+    }
 }
 
-sql_by_name!(JobStatus, CriterionKind, DatasetSource);
-
-impl Store for SqliteStore {
-    fn write_batch(&self, batch: NewBatch) -> StoreResult<Batch> {
-        let mut conn = self.conn();
-        let tx = immediate(&mut conn)?;
-        if let Some(max) = batch.max_queued {
-            let queued = jobs::count_queued(&tx)?;
-            if queued + batch.jobs.len() > max {
-                return Err(StoreError::QueueFull {
-                    queued,
-                    adding: batch.jobs.len(),
-                    max,
-                });
-            }
-        }
-        let created_at = timestamp();
-        let datasets = batch
-            .datasets
-            .into_iter()
-            .map(|(id, ds)| datasets::insert(&tx, id, ds, &created_at))
-            .collect::<StoreResult<Vec<_>>>()?;
-        let jobs = batch
-            .jobs
-            .into_iter()
-            .map(|(id, job)| jobs::insert(&tx, id, job, &created_at))
-            .collect::<StoreResult<Vec<_>>>()?;
-        let study = batch
-            .study
-            .map(|st| studies::insert(&tx, st, &created_at))
-            .transpose()?;
-        tx.commit()?;
-        Ok(Batch {
-            datasets,
-            jobs,
-            study,
-        })
+/// A column's value as the shared rows hold it.
+fn value(v: ValueRef<'_>) -> Value {
+    match v {
+        ValueRef::Null => Value::Null,
+        ValueRef::Integer(n) => Value::Int(n),
+        ValueRef::Real(x) => Value::Real(x),
+        ValueRef::Text(t) => Value::Text(String::from_utf8_lossy(t).into_owned()),
+        ValueRef::Blob(b) => Value::Blob(b.to_vec()),
     }
+}
 
-    fn get_dataset(&self, id: &str) -> StoreResult<Option<DatasetMeta>> {
-        datasets::get(&self.conn(), id)
-    }
-
-    fn get_columns(&self, id: &str) -> StoreResult<Option<Columns>> {
-        datasets::columns(&self.conn(), id)
-    }
-
-    fn list_datasets(&self, after: Option<&str>, limit: usize) -> StoreResult<Vec<DatasetMeta>> {
-        datasets::list(&self.conn(), after, limit)
-    }
-
-    fn delete_dataset(&self, id: &str) -> StoreResult<DeleteOutcome> {
-        datasets::delete(&mut self.conn(), id)
-    }
-
-    fn get_job(&self, id: &str) -> StoreResult<Option<JobRecord>> {
-        jobs::get(&self.conn(), id)
-    }
-
-    fn list_jobs(&self, after: Option<&str>, limit: usize) -> StoreResult<Vec<JobRecord>> {
-        jobs::list(&self.conn(), after, limit)
-    }
-
-    fn get_result(&self, id: &str) -> StoreResult<Option<serde_json::Value>> {
-        jobs::result(&self.conn(), id)
-    }
-
-    fn claim_next(&self) -> StoreResult<Option<JobRecord>> {
-        jobs::claim_next(&mut self.conn(), &*self.clock, self.leases, &self.instance)
-    }
-
-    fn update_progress(&self, id: &str, attempt: u32, p: JobProgress) -> StoreResult<bool> {
-        jobs::update_progress(&self.conn(), &*self.clock, self.leases, id, attempt, p)
-    }
-
-    fn finish_job(
-        &self,
-        id: &str,
-        attempt: u32,
-        status: JobStatus,
-        result: Option<&serde_json::Value>,
-        error: Option<&str>,
-    ) -> StoreResult<bool> {
-        jobs::finish(&self.conn(), id, attempt, status, result, error)
-    }
-
-    fn save_checkpoint(&self, id: &str, attempt: u32, state: &[u8]) -> StoreResult<bool> {
-        jobs::save_checkpoint(&self.conn(), id, attempt, state)
-    }
-
-    fn get_checkpoint(&self, id: &str) -> StoreResult<Option<Vec<u8>>> {
-        jobs::checkpoint(&self.conn(), id)
-    }
-
-    fn release_job(&self, id: &str, attempt: u32) -> StoreResult<bool> {
-        jobs::release(&self.conn(), id, attempt)
-    }
-
-    fn request_cancel(&self, id: &str) -> StoreResult<CancelOutcome> {
-        jobs::request_cancel(&mut self.conn(), id)
-    }
-
-    fn requeue_running(&self) -> StoreResult<usize> {
-        jobs::requeue_running(&self.conn())
-    }
-
-    fn count_jobs(&self) -> StoreResult<Vec<(JobStatus, u64)>> {
-        jobs::count_by_status(&self.conn())
-    }
-
-    fn get_study(&self, id: &str) -> StoreResult<Option<StudyRecord>> {
-        studies::get(&self.conn(), id)
-    }
-
-    fn study_jobs(&self, id: &str) -> StoreResult<Vec<JobWithResult>> {
-        jobs::of_study(&self.conn(), id)
-    }
-
-    fn cancel_study(&self, id: &str) -> StoreResult<Vec<String>> {
-        studies::cancel(&mut self.conn(), id)
-    }
-
-    fn idempotency_begin(
-        &self,
-        key: &str,
-        scope: &str,
-        hash: &str,
-    ) -> StoreResult<IdempotencyState> {
-        idempotency::begin(&mut self.conn(), &*self.clock, key, scope, hash)
-    }
-
-    fn idempotency_finish(&self, key: &str, scope: &str, resp: &StoredResponse) -> StoreResult<()> {
-        idempotency::finish(&self.conn(), key, scope, resp)
-    }
-
-    fn idempotency_abort(&self, key: &str, scope: &str) -> StoreResult<()> {
-        idempotency::abort(&self.conn(), key, scope)
+impl ToSql for Param<'_> {
+    fn to_sql(&self, a: Assign<'_>) -> rusqlite::Result<()> {
+        let v = match *self {
+            Param::Text(Some(s)) => ValueRef::Text(s.as_bytes()),
+            Param::Int(n) => ValueRef::Integer(n),
+            Param::Real(Some(x)) => ValueRef::Real(x),
+            Param::Blob(Some(b)) => ValueRef::Blob(b),
+            Param::Text(None) | Param::Real(None) | Param::Blob(None) => ValueRef::Null,
+        };
+        v.to_sql(a)
     }
 }
 
@@ -263,7 +172,8 @@ impl Store for SqliteStore {
 mod tests {
     use super::*;
     use crate::store::conformance::{Open, store_conformance};
-    use crate::store::{NewDataset, NewJob, new_id};
+    use crate::store::{BatchStore, DatasetSource, NewBatch, NewDataset, NewJob, Store, new_id};
+    use crate::train::CriterionKind;
 
     /// A fresh folder under the system's temporary folder, removed when dropped.
     pub(super) struct TempDir(std::path::PathBuf);
