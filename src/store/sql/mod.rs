@@ -7,8 +7,9 @@
 //!
 //! A backend keeps only what differs: its driver, its dialect ([`Dialect`]), its locking
 //! (SQLite: one connection and `BEGIN IMMEDIATE`; PostgreSQL: row locks, advisory locks,
-//! `SKIP LOCKED`) and PostgreSQL's `NOTIFY`. A new table (e.g. API keys) is a module here
-//! and one migration step in each backend's `migrations/`.
+//! `SKIP LOCKED`) and PostgreSQL's `NOTIFY`. A new table (e.g. the API keys to come) is a
+//! module of queries here, a capability trait in [`super`] with its blanket impl below, and
+//! one migration step in each backend's `migrations/`: the step is the only per-backend part.
 
 pub(super) mod datasets;
 pub(super) mod idempotency;
