@@ -6,7 +6,7 @@
 
 use crate::nn::ModelDocument;
 use crate::pipeline::spec::JobResult;
-use crate::store::{JobRecord, JobStatus, Store, StoreError};
+use crate::store::{JobRecord, JobStatus, JobStore, StoreError};
 
 /// Why a job's model cannot be read.
 #[derive(Debug, thiserror::Error)]
@@ -44,7 +44,7 @@ pub fn encode(result: &JobResult) -> serde_json::Value {
 /// it. Errors say whether the job does not exist, has not succeeded (with a failed job's
 /// error), or has a missing or unreadable result.
 pub fn succeeded_result(
-    store: &dyn Store,
+    store: &dyn JobStore,
     job_id: &str,
 ) -> Result<(JobRecord, JobResult), JobModelError> {
     let job = store
@@ -66,6 +66,6 @@ pub fn succeeded_result(
 
 /// The model a succeeded job stored (see [`succeeded_result`]), for the job runner and the
 /// request's resolution alike.
-pub fn succeeded_model(store: &dyn Store, job_id: &str) -> Result<ModelDocument, JobModelError> {
+pub fn succeeded_model(store: &dyn JobStore, job_id: &str) -> Result<ModelDocument, JobModelError> {
     Ok(succeeded_result(store, job_id)?.1.model)
 }

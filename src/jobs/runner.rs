@@ -11,7 +11,7 @@ use crate::control::simulation::{SimulationError, SimulationSpec};
 use crate::nn::{ModelError, Network};
 use crate::pipeline::spec::{InitSpec, JobMetrics, JobResult, JobSpec};
 use crate::pipeline::{self, Fitted, Judges, PipelineError, Supervision, TrainingData};
-use crate::store::{Columns, DatasetMeta, JobProgress, Store, StoreError};
+use crate::store::{Columns, DatasetMeta, JobProgress, StoreError, WorkerStore};
 use crate::train::{LmReport, LmState, Progress, Termination};
 use serde::{Deserialize, Serialize};
 
@@ -66,7 +66,7 @@ pub enum RunError {
 }
 
 /// A dataset's metadata and columns.
-fn load(store: &dyn Store, id: &str) -> Result<(DatasetMeta, Columns), RunError> {
+fn load(store: &dyn WorkerStore, id: &str) -> Result<(DatasetMeta, Columns), RunError> {
     let gone = || RunError::DatasetGone(id.to_string());
     let meta = store.get_dataset(id)?.ok_or_else(gone)?;
     let cols = store.get_columns(id)?.ok_or_else(gone)?;
@@ -96,7 +96,7 @@ pub struct Checkpoints<'a> {
 /// Runs a job. `report` is called with progress at most every `every`; it returns false
 /// when the job was taken away (fenced), which stops the run.
 pub fn run(
-    store: &dyn Store,
+    store: &dyn WorkerStore,
     spec: &JobSpec,
     cancel: &AtomicBool,
     shutdown: &AtomicBool,
@@ -114,7 +114,7 @@ pub fn run(
 
 /// The model of the earlier job a `job` init names, read before training starts (the
 /// pipeline reads no store); None for the other inits.
-fn earlier_model(store: &dyn Store, spec: &JobSpec) -> Result<Option<Network>, RunError> {
+fn earlier_model(store: &dyn WorkerStore, spec: &JobSpec) -> Result<Option<Network>, RunError> {
     match &spec.init {
         InitSpec::Job { job_id } => Ok(Some(stored_model(store, job_id)?)),
         _ => Ok(None),
@@ -122,7 +122,7 @@ fn earlier_model(store: &dyn Store, spec: &JobSpec) -> Result<Option<Network>, R
 }
 
 /// The network a succeeded job stored.
-pub fn stored_model(store: &dyn Store, job_id: &str) -> Result<Network, RunError> {
+pub fn stored_model(store: &dyn WorkerStore, job_id: &str) -> Result<Network, RunError> {
     Ok(Network::from_document(&succeeded_model(store, job_id)?)?)
 }
 
@@ -134,7 +134,7 @@ pub fn recorded_loop(meta: &crate::store::DatasetMeta) -> Result<Option<Simulati
 /// Loads the job's data, trains (resuming from a checkpoint that fits) under the
 /// supervisor's hook, and judges the result.
 fn run_inner(
-    store: &dyn Store,
+    store: &dyn WorkerStore,
     spec: &JobSpec,
     supervisor: &mut Supervisor<'_>,
 ) -> Result<RunOutcome, RunError> {
@@ -353,7 +353,7 @@ struct Judging {
 impl Judging {
     /// Loads them; `r` is the training dataset's reference, when recorded.
     fn load(
-        store: &dyn Store,
+        store: &dyn WorkerStore,
         spec: &JobSpec,
         meta: &DatasetMeta,
         r: Option<&[f64]>,

@@ -7,7 +7,7 @@ use serde_json::{Value, json};
 
 use super::*;
 use crate::domain::datasets::{upload, upload_experiments};
-use crate::store::Columns;
+use crate::store::{BatchStore, Columns};
 use crate::store::sqlite::SqliteStore;
 use crate::train::lm::MAX_ITERATIONS_LIMIT;
 

@@ -5,6 +5,7 @@
 use serde_json::{Value, json};
 
 use super::*;
+use crate::store::BatchStore;
 use crate::store::sqlite::SqliteStore;
 
 /// A store in a fresh folder, removed on drop.
