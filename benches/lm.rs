@@ -25,7 +25,7 @@ use faer::{Mat, Par};
 use ivnn::control::simulation::{ReferenceSpec, SampledReference, SimulationSpec};
 use ivnn::nn::{InputTransform, Network};
 use ivnn::train::{
-    Criterion, InstrumentSource, Instruments, LmOptions, LmReport, Objective, levenberg_marquardt,
+    Criterion, InstrumentSource, Instruments, LmOptions, LmReport, LmState, Objective, lm,
 };
 
 /// Runs per case; the table shows their median.
@@ -134,9 +134,11 @@ fn timed_run(obj: &Objective, start: &[f64], case: &str, n: usize) -> (LmReport,
         xtol: 0.0,
         gtol: 0.0,
         ..LmOptions::default()
-    };
+    }
+    .check()
+    .expect("the bench's options are in range");
     let t = Instant::now();
-    let report = levenberg_marquardt(obj, start.to_vec(), &opts, |p| {
+    let report = lm::run(obj, LmState::fresh(obj, start.to_vec()), &opts, |p, _| {
         if p.cost <= target {
             ControlFlow::Break(())
         } else {

@@ -26,7 +26,7 @@ use ivnn::control::simulation::SimulationSpec;
 use ivnn::nn::{InputTransform, Network};
 use ivnn::train::{
     Criterion, InstrumentSource, Instruments, LeastSquares, Linearization, LmOptions, LmReport,
-    Objective, levenberg_marquardt,
+    LmState, Objective, lm,
 };
 use serde_json::{Value, json};
 
@@ -107,10 +107,13 @@ fn timed_run(obj: &Objective, start: &[f64]) -> (LmReport, f64, Value) {
         xtol: 0.0,
         gtol: 0.0,
         ..LmOptions::default()
-    };
+    }
+    .check()
+    .expect("options in range");
     let timed = Timed::new(obj);
     let t = Instant::now();
-    let rep = levenberg_marquardt(&timed, start.to_vec(), &opts, |_| ControlFlow::Continue(()));
+    let fresh = LmState::fresh(&timed, start.to_vec());
+    let rep = lm::run(&timed, fresh, &opts, |_, _| ControlFlow::Continue(()));
     let wall = t.elapsed().as_secs_f64();
     let (lin_s, cost_s) = (timed.linearize_s.get(), timed.cost_s.get());
     let split = json!({
@@ -202,11 +205,11 @@ fn main() {
     let start_opts = LmOptions {
         max_iterations: START_ITERATIONS,
         ..LmOptions::default()
-    };
-    net.params = levenberg_marquardt(&fit, net.params.clone(), &start_opts, |_| {
-        ControlFlow::Continue(())
-    })
-    .params;
+    }
+    .check()
+    .expect("options in range");
+    let fresh = LmState::fresh(&fit, net.params.clone());
+    net.params = lm::run(&fit, fresh, &start_opts, |_, _| ControlFlow::Continue(())).params;
     let start = net.params.clone();
     println!(
         "N={n} parameters={} start: seed {INIT_SEED} + {START_ITERATIONS} LS iterations on noiseless data; {ITERATIONS} iterations x {RUNS} runs, 1 thread",

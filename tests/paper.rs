@@ -13,9 +13,7 @@ use ivnn::control::LoopSignals;
 use ivnn::control::simulation::SimulationSpec;
 use ivnn::nn::{InputTransform, Network};
 use ivnn::train::metrics::{norm, parameter_distance, residuals, tracking, train_residual_rms};
-use ivnn::train::{
-    Criterion, InstrumentSource, Instruments, LmOptions, Objective, levenberg_marquardt,
-};
+use ivnn::train::{Criterion, InstrumentSource, Instruments, LmOptions, LmState, Objective, lm};
 
 struct Phi0 {
     net: Network,
@@ -27,10 +25,11 @@ fn fit(start: &Network, sig: &LoopSignals, criterion: Criterion, iterations: usi
     let opts = LmOptions {
         max_iterations: iterations,
         ..LmOptions::default()
-    };
-    let rep = levenberg_marquardt(&obj, start.params.clone(), &opts, |_| {
-        ControlFlow::Continue(())
-    });
+    }
+    .check()
+    .unwrap();
+    let fresh = LmState::fresh(&obj, start.params.clone());
+    let rep = lm::run(&obj, fresh, &opts, |_, _| ControlFlow::Continue(()));
     let mut out = start.clone();
     out.params = rep.params;
     out
@@ -49,9 +48,12 @@ fn phi0() -> &'static Phi0 {
         let opts = LmOptions {
             max_iterations: 5000,
             ..LmOptions::default()
-        };
+        }
+        .check()
+        .unwrap();
         // Train well past the threshold so phi0 is a converged noiseless fit.
-        let rep = levenberg_marquardt(&obj, net.params.clone(), &opts, |p| {
+        let fresh = LmState::fresh(&obj, net.params.clone());
+        let rep = lm::run(&obj, fresh, &opts, |p, _| {
             if (p.cost / m).sqrt() <= 2e-6 {
                 ControlFlow::Break(())
             } else {

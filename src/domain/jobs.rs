@@ -14,7 +14,7 @@ use crate::pipeline::spec::{
     ClosedForm, InitSpec, InstrumentSpec, JobSpec, PhysicsSpec, Preprocess, Regularization,
 };
 use crate::store::{NewBatch, NewDataset, NewJob, Store, new_id};
-use crate::train::{CriterionKind, InstrumentKind, LmOptions};
+use crate::train::{CriterionKind, InstrumentKind, InvalidOption, LmOptions};
 
 /// Network architecture of a job trained from random init.
 #[derive(Debug, Clone, Deserialize)]
@@ -259,7 +259,11 @@ pub fn resolve_job(store: &dyn Store, req: JobRequest) -> Result<ResolvedJob, Do
     check_repeated(&req, &data, &mut errors);
     let instruments = instruments(store, &req, &data, &mut errors)?;
     let optimizer = req.optimizer.unwrap_or_default();
-    if let Err((name, reason)) = optimizer.validate() {
+    if let Err(InvalidOption {
+        field: name,
+        reason,
+    }) = optimizer.check()
+    {
         errors.push(format!("/optimizer/{name}"), reason);
     }
     if let Some(id) = &req.test_dataset_id {

@@ -11,7 +11,7 @@ use crate::nn::Network;
 use crate::train::criteria::experiment_ranges;
 use crate::train::{
     Criterion, CriterionKind, InstrumentSource, Instruments, LmOptions, LmReport, LmState,
-    Objective, Progress, minimize,
+    Objective, Progress, lm,
 };
 
 /// Largest difference (m) two experiments' references may have to count as one reference.
@@ -296,7 +296,8 @@ pub fn train_cross(
             data.experiments,
         )?
         .whitened();
-        let rep = minimize(&obj, None, params.clone(), &inner, |pr, st| {
+        let start = LmState::fresh(&obj, params.clone());
+        let rep = lm::run(&obj, start, &inner.check()?, |pr, st| {
             let flow = hook(pr, st);
             stopped |= flow.is_break();
             flow

@@ -15,7 +15,7 @@ use crate::train::criteria::experiment_ranges;
 use crate::train::metrics::{norm, parameter_distance, residuals, tracking};
 use crate::train::{
     Criterion, CriterionError, CriterionKind, InstrumentKind, InstrumentSource, Instruments,
-    LeastSquares, LmOptions, LmReport, LmState, Objective, Progress, minimize,
+    InvalidOption, LeastSquares, LmOptions, LmReport, LmState, Objective, Progress, lm,
 };
 use spec::{InstrumentSpec, JobMetrics};
 
@@ -40,6 +40,9 @@ pub enum PipelineError {
     /// The experiments do not allow what was asked (averaging, cross-experiment IV).
     #[error("experiments: {0}")]
     Experiments(experiments::ExperimentsError),
+    /// An optimizer option out of range (a request's are checked before they reach here).
+    #[error("optimizer: {0}")]
+    Optimizer(#[from] InvalidOption),
 }
 
 /// The signals one training needs, already loaded.
@@ -185,7 +188,11 @@ pub fn train_from(
     }
     let criterion = criterion_for(kind, instruments, net, data)?;
     let obj = Objective::with_experiments(net, data.u, data.y, criterion, 1, data.experiments)?;
-    let rep = minimize(&obj, resume, net.params.clone(), opts, hook);
+    let start = match resume {
+        Some(saved) => LmState::resume(saved),
+        None => LmState::fresh(&obj, net.params.clone()),
+    };
+    let rep = lm::run(&obj, start, &opts.check()?, hook);
     let mut trained = net.clone();
     trained.params = rep.params.clone();
     Ok((trained, rep))

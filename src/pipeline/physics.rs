@@ -10,7 +10,7 @@ use super::{PipelineError, TrainingData};
 use crate::nn::{BasisFn, Network, Physics};
 use crate::train::physics::{Joint, eps_candidates_in, fit_theta_in, physics_sse_in};
 use crate::train::{
-    CriterionKind, LeastSquares, LmOptions, LmReport, LmState, Progress, Termination, minimize,
+    CriterionKind, LeastSquares, LmOptions, LmReport, LmState, Progress, Termination, lm,
 };
 
 /// Basis of `auto` and of a physics init without one: mass, viscous and smoothed Coulomb
@@ -178,7 +178,11 @@ pub fn train_joint(
         if kind == CriterionKind::Auto {
             opts.max_iterations = opts.max_iterations.min(AUTO_ITERATIONS);
         }
-        minimize(&obj, resume, phi0, &opts, hook)
+        let start = match resume {
+            Some(saved) => LmState::resume(saved),
+            None => LmState::fresh(&obj, phi0),
+        };
+        lm::run(&obj, start, &opts.check()?, hook)
     };
     let mut trained = net.clone();
     let pn = trained.n_params();
@@ -272,7 +276,11 @@ fn continuation(
             ..*opts
         };
         let (mut seen, mut cancelled) = (state.clone(), false);
-        let rep = minimize(&obj, state.take(), phi0.clone(), &stage_opts, |p, st| {
+        let start = match state.take() {
+            Some(saved) => LmState::resume(saved),
+            None => LmState::fresh(&obj, phi0.clone()),
+        };
+        let rep = lm::run(&obj, start, &stage_opts.check()?, |p, st| {
             let flow = hook(
                 &Progress {
                     max_iterations: total,

@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 use crate::pipeline::spec::{
     ClosedForm, InitSpec, InstrumentSpec, JobSpec, PhysicsSpec, Preprocess, StudyRun,
 };
-use crate::train::{CriterionKind, InstrumentKind, LmOptions};
+use crate::train::{CriterionKind, InstrumentKind, InvalidOption, LmOptions};
 
 /// What a study run trains: a criterion and the recipe around it (docs/estimators.md).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -301,10 +301,18 @@ impl StudySpec {
                 format!("{runs} runs; at most {MAX_RUNS} per study"),
             );
         }
-        if let Err((f, r)) = self.optimizer.validate() {
+        if let Err(InvalidOption {
+            field: f,
+            reason: r,
+        }) = self.optimizer.check()
+        {
             return bad(&format!("/optimizer/{f}"), r);
         }
-        if let Err((f, r)) = self.phi0_optimizer.validate() {
+        if let Err(InvalidOption {
+            field: f,
+            reason: r,
+        }) = self.phi0_optimizer.check()
+        {
             return bad(&format!("/phi0_optimizer/{f}"), r);
         }
         if self.instruments.kind == crate::train::InstrumentKind::DatasetOutputLags {

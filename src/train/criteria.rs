@@ -1148,7 +1148,7 @@ mod tests {
     #[test]
     fn lm_takes_the_same_path_with_fft_lag_products() {
         use crate::control::simulation::SimulationSpec;
-        use crate::train::lm::{LmOptions, levenberg_marquardt};
+        use crate::train::lm::{self, LmOptions, LmState};
         let mut spec = SimulationSpec::default();
         let clean = spec.run(None).unwrap();
         spec.disturbance.sigma = 0.005;
@@ -1161,7 +1161,8 @@ mod tests {
             max_iterations: 60,
             ..LmOptions::default()
         };
-        net.params = levenberg_marquardt(&ls, net.params.clone(), &start, |_| {
+        let fresh = LmState::fresh(&ls, net.params.clone());
+        net.params = lm::run(&ls, fresh, &start.check().unwrap(), |_, _| {
             std::ops::ControlFlow::Continue(())
         })
         .params;
@@ -1178,13 +1179,20 @@ mod tests {
             xtol: 0.0,
             gtol: 0.0,
             ..LmOptions::default()
-        };
+        }
+        .check()
+        .unwrap();
         let path = |obj: Objective| {
             let mut costs = Vec::new();
-            levenberg_marquardt(&obj, net.params.clone(), &opts, |p| {
-                costs.push(p.cost);
-                std::ops::ControlFlow::Continue(())
-            });
+            lm::run(
+                &obj,
+                LmState::fresh(&obj, net.params.clone()),
+                &opts,
+                |p, _| {
+                    costs.push(p.cost);
+                    std::ops::ControlFlow::Continue(())
+                },
+            );
             costs
         };
         let make = |t| Objective::new(&net, &sig.u, &sig.y, Criterion::Iv(ins.clone()), t);

@@ -79,13 +79,21 @@ impl Default for LmOptions {
 }
 
 impl LmOptions {
-    /// Names the first option out of range.
-    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+    /// The options as the driver takes them, or the first one out of range by name: the
+    /// iteration budgets at most [`MAX_ITERATIONS_LIMIT`], the tolerances finite and >= 0,
+    /// `stall_tolerance` (a fraction) at most 1.
+    pub fn check(&self) -> Result<CheckedOptions, InvalidOption> {
+        let invalid = |field, reason: &str| {
+            Err(InvalidOption {
+                field,
+                reason: reason.into(),
+            })
+        };
         if self.max_iterations > MAX_ITERATIONS_LIMIT {
-            return Err(("max_iterations", format!("at most {MAX_ITERATIONS_LIMIT}")));
+            return invalid("max_iterations", &format!("at most {MAX_ITERATIONS_LIMIT}"));
         }
         if self.stall_window > MAX_ITERATIONS_LIMIT {
-            return Err(("stall_window", format!("at most {MAX_ITERATIONS_LIMIT}")));
+            return invalid("stall_window", &format!("at most {MAX_ITERATIONS_LIMIT}"));
         }
         for (name, v) in [
             ("ftol", self.ftol),
@@ -94,16 +102,38 @@ impl LmOptions {
             ("stall_tolerance", self.stall_tolerance),
         ] {
             if !(v.is_finite() && v >= 0.0) {
-                return Err((name, "must be finite and >= 0".into()));
+                return invalid(name, "must be finite and >= 0");
             }
         }
         if self.stall_tolerance > 1.0 {
-            return Err((
-                "stall_tolerance",
-                "a fraction of the cost: at most 1".into(),
-            ));
+            return invalid("stall_tolerance", "a fraction of the cost: at most 1");
         }
-        Ok(())
+        Ok(CheckedOptions(*self))
+    }
+}
+
+/// An option of [`LmOptions`] out of range: its field name (as in a request's
+/// `optimizer` object) and why.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{field}: {reason}")]
+pub struct InvalidOption {
+    /// The field, e.g. `"ftol"`.
+    pub field: &'static str,
+    /// What the field must be.
+    pub reason: String,
+}
+
+/// Options that passed [`LmOptions::check`]: the only kind [`run`] takes, so a run never
+/// meets a negative tolerance or an iteration budget beyond the limit. Reads as the
+/// options it holds.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CheckedOptions(LmOptions);
+
+impl std::ops::Deref for CheckedOptions {
+    type Target = LmOptions;
+
+    fn deref(&self) -> &LmOptions {
+        &self.0
     }
 }
 
@@ -281,7 +311,7 @@ impl LmState {
 
     /// The stop that holds before an iteration starts: one recorded earlier, a zero cost,
     /// or the iteration limit.
-    fn stop_before_iteration(&self, opts: &LmOptions) -> Option<Termination> {
+    fn stop_before_iteration(&self, opts: &CheckedOptions) -> Option<Termination> {
         if let Some(t) = self.termination {
             Some(t)
         } else if self.cost == 0.0 {
@@ -298,7 +328,7 @@ impl LmState {
     /// most `stall_tolerance` of what the stage gained since its first iteration,
     /// `c[k-w] - c[k] <= stall_tolerance (c[1] - c[k])`, tested from `k = w + 1` on (all
     /// costs of the stage's objective).
-    fn stalled(&self, opts: &LmOptions) -> Option<Termination> {
+    fn stalled(&self, opts: &CheckedOptions) -> Option<Termination> {
         let (w, tol) = (opts.stall_window, opts.stall_tolerance);
         let stage = &self.cost_history[self.stage_iteration.min(self.cost_history.len())..];
         let k = stage.len();
@@ -311,53 +341,59 @@ impl LmState {
 
     /// One iteration's search: tries damped steps, growing the damping after each one that
     /// fails (no factorization) or is rejected, until a step is accepted or a stopping test
-    /// fires. Returns the test that fired; when the accepted trial was evaluated with its
-    /// linearization (`linearize_first`: the first trial of the iteration is), that
-    /// linearization, which the next iteration then need not recompute; and whether the
-    /// first trial was the one taken.
+    /// fires. `linearize_first`: the first trial is evaluated with its linearization.
     fn search(
         &mut self,
         obj: &impl LeastSquares,
         lin: &Linearization,
-        opts: &LmOptions,
+        opts: &CheckedOptions,
         linearize_first: bool,
-    ) -> (Option<Termination>, Option<Linearization>, bool) {
+    ) -> Search {
         let mut rejects = 0;
         loop {
             let first = rejects == 0 && linearize_first;
-            let (accepted, stop, trial_lin) = match damped_step(lin, &self.diag, self.lambda) {
+            let trial = match damped_step(lin, &self.diag, self.lambda) {
                 Some(step) => self.try_step(obj, lin, &step, opts, first),
-                None => (false, None, None),
+                None => Trial::UNSOLVED,
             };
-            if accepted {
-                return (stop, trial_lin, rejects == 0);
+            if trial.accepted {
+                return Search {
+                    stop: trial.stop,
+                    linearization: trial.linearization,
+                    first_taken: rejects == 0,
+                };
             }
             self.lambda *= self.nu;
             self.nu *= 2.0;
             rejects += 1;
-            if stop.is_some() {
-                return (stop, None, false);
-            }
-            if self.lambda > LAMBDA_MAX || rejects > MAX_REJECTS {
-                return (Some(Termination::NoProgress), None, false);
-            }
+            let stop = if trial.stop.is_some() {
+                trial.stop
+            } else if self.lambda > LAMBDA_MAX || rejects > MAX_REJECTS {
+                Some(Termination::NoProgress)
+            } else {
+                continue;
+            };
+            return Search {
+                stop,
+                linearization: None,
+                first_taken: false,
+            };
         }
     }
 
     /// Evaluates the trial point `params + step` (with its linearization when `linearize`
     /// is set: the pass that the next iteration would make if the trial is taken), takes it
     /// when the gain ratio says so (shrinking the damping), and runs MINPACK's tests on this
-    /// trial whether or not it was taken. Returns (accepted, the test that fired, the
-    /// trial's linearization when it was taken). A rejected trial leaves the damping to the
+    /// trial whether or not it was taken. A rejected trial leaves the damping to the
     /// caller.
     fn try_step(
         &mut self,
         obj: &impl LeastSquares,
         lin: &Linearization,
         step: &[f64],
-        opts: &LmOptions,
+        opts: &CheckedOptions,
         linearize: bool,
-    ) -> (bool, Option<Termination>, Option<Linearization>) {
+    ) -> Trial {
         let trial: Vec<f64> = self.params.iter().zip(step).map(|(a, b)| a + b).collect();
         let trial_lin = linearize.then(|| obj.linearize(&trial));
         let trial_cost = trial_lin
@@ -394,11 +430,15 @@ impl LmState {
         } else {
             None
         };
-        (accepted, stop, trial_lin.filter(|_| accepted))
+        Trial {
+            accepted,
+            stop,
+            linearization: trial_lin.filter(|_| accepted),
+        }
     }
 
     /// What the hook is told after an iteration.
-    fn progress(&self, opts: &LmOptions) -> Progress {
+    fn progress(&self, opts: &CheckedOptions) -> Progress {
         Progress {
             iteration: self.iterations,
             max_iterations: opts.max_iterations,
@@ -420,34 +460,89 @@ impl LmState {
     }
 }
 
-/// Minimizes the objective from `params`, calling `hook` after every iteration; the hook
-/// returns `Break` to stop the run (cancellation).
-pub fn levenberg_marquardt(
-    obj: &impl LeastSquares,
-    params: Vec<f64>,
-    opts: &LmOptions,
-    mut hook: impl FnMut(&Progress) -> ControlFlow<()>,
-) -> LmReport {
-    minimize(obj, None, params, opts, |p, _| hook(p))
+/// One trial point of an iteration, as [`LmState::try_step`] judged it.
+struct Trial {
+    /// The gain ratio took the step: the state moved to the trial point.
+    accepted: bool,
+    /// The MINPACK test (`ftol`, `xtol`) that fired on this trial, taken or not.
+    stop: Option<Termination>,
+    /// The trial's linearization, when it was computed and the trial taken: the next
+    /// iteration's, which it then need not recompute.
+    linearization: Option<Linearization>,
 }
 
-/// Runs LM from a fresh start (`resume` = None, from `params`) or continues a saved state
-/// (`params` is then ignored). The hook also sees the state after each iteration, to save
-/// it; it returns `Break` to stop (the state it saw then resumes the run unchanged).
-pub fn minimize(
+impl Trial {
+    /// A trial whose damped system had no solution (no factorization, or a non-finite
+    /// step): nothing evaluated, nothing taken.
+    const UNSOLVED: Trial = Trial {
+        accepted: false,
+        stop: None,
+        linearization: None,
+    };
+}
+
+/// How one iteration's search ended, as [`LmState::search`] returns it.
+struct Search {
+    /// The stopping test that fired (`ftol`, `xtol`, or `NoProgress`), if any.
+    stop: Option<Termination>,
+    /// The accepted trial's linearization, when it was computed with the trial.
+    linearization: Option<Linearization>,
+    /// The iteration's first trial was the one taken.
+    first_taken: bool,
+}
+
+/// Where a run begins: the optimizer state, and for a fresh start the linearization at its
+/// parameters (the first iteration uses it rather than computing it again). Made by
+/// [`LmState::fresh`] or [`LmState::resume`]; [`run`] takes it.
+#[derive(Debug, Clone)]
+pub struct LmStart {
+    state: LmState,
+    linearization: Option<Linearization>,
+}
+
+impl LmStart {
+    /// The state the run will begin from.
+    pub fn state(&self) -> &LmState {
+        &self.state
+    }
+}
+
+impl LmState {
+    /// A fresh run of `obj` from `params`: one linearization pass (the starting cost,
+    /// kept for the first iteration), the default damping (1e-3) and no scaling yet.
+    pub fn fresh(obj: &impl LeastSquares, params: Vec<f64>) -> LmStart {
+        let linearization = obj.linearize(&params);
+        LmStart {
+            state: LmState::start(params, linearization.cost),
+            linearization: Some(linearization),
+        }
+    }
+
+    /// A run continued from a saved state (a checkpoint, or a staged run's state after
+    /// [`LmState::next_stage`]): it takes exactly the steps the uninterrupted run would
+    /// have taken, the first linearization recomputed from the saved parameters.
+    pub fn resume(saved: LmState) -> LmStart {
+        LmStart {
+            state: saved,
+            linearization: None,
+        }
+    }
+}
+
+/// The one LM driver: runs from `start` until a stopping test fires, the iteration budget
+/// is spent, or `hook` (called after every iteration with its progress and the state, to
+/// save it) returns `Break`; the state the hook saw then resumes the run unchanged
+/// ([`LmState::resume`]). Panics when the start's parameters do not have `obj`'s length.
+pub fn run(
     obj: &impl LeastSquares,
-    resume: Option<LmState>,
-    params: Vec<f64>,
-    opts: &LmOptions,
+    start: LmStart,
+    opts: &CheckedOptions,
     mut hook: impl FnMut(&Progress, &LmState) -> ControlFlow<()>,
 ) -> LmReport {
-    let (mut st, mut fresh_lin) = match resume {
-        Some(st) => (st, None),
-        None => {
-            let lin = obj.linearize(&params);
-            (LmState::start(params, lin.cost), Some(lin))
-        }
-    };
+    let LmStart {
+        state: mut st,
+        linearization: mut fresh_lin,
+    } = start;
     let p = st.params.len();
     assert_eq!(p, obj.n_params(), "parameters have the wrong length");
     assert_eq!(st.diag.len(), p, "scaling has the wrong length");
@@ -467,11 +562,11 @@ pub fn minimize(
         }
         // The first trial is linearized while the previous iteration's first trial was
         // taken (nearly always): an accepted step then costs one pass instead of two.
-        let (stop, next, first_taken) = st.search(obj, &lin, opts, linearize_trials);
-        linearize_trials = first_taken;
-        fresh_lin = next;
+        let search = st.search(obj, &lin, opts, linearize_trials);
+        linearize_trials = search.first_taken;
+        fresh_lin = search.linearization;
         st.cost_history.push(st.cost);
-        let stop = stop.or_else(|| st.stalled(opts));
+        let stop = search.stop.or_else(|| st.stalled(opts));
         st.termination = stop;
         let flow = hook(&st.progress(opts), &st);
         if let Some(t) = stop {
@@ -535,6 +630,17 @@ fn damped_step(lin: &Linearization, diag: &[f64], lambda: f64) -> Option<Vec<f64
 mod tests {
     use super::*;
 
+    /// A fresh run of `obj` from `params` with `opts` (checked here).
+    fn fresh_run(
+        obj: &impl LeastSquares,
+        params: Vec<f64>,
+        opts: &LmOptions,
+        mut hook: impl FnMut(&Progress) -> ControlFlow<()>,
+    ) -> LmReport {
+        let opts = opts.check().expect("valid options");
+        run(obj, LmState::fresh(obj, params), &opts, |p, _| hook(p))
+    }
+
     /// Rosenbrock as residuals `[10 (x2 - x1^2), 1 - x1]`: minimum 0 at (1, 1).
     struct Rosenbrock;
     impl LeastSquares for Rosenbrock {
@@ -566,7 +672,7 @@ mod tests {
     #[test]
     fn solves_rosenbrock_from_the_classic_start() {
         let mut costs = Vec::new();
-        let rep = levenberg_marquardt(&Rosenbrock, vec![-1.2, 1.0], &LmOptions::default(), |p| {
+        let rep = fresh_run(&Rosenbrock, vec![-1.2, 1.0], &LmOptions::default(), |p| {
             costs.push(p.cost);
             ControlFlow::Continue(())
         });
@@ -584,9 +690,10 @@ mod tests {
 
     #[test]
     fn a_run_resumed_from_any_saved_state_ends_exactly_like_the_uninterrupted_one() {
-        let opts = LmOptions::default();
+        let opts = LmOptions::default().check().unwrap();
         let mut states = Vec::new();
-        let whole = minimize(&Rosenbrock, None, vec![-1.2, 1.0], &opts, |_, st| {
+        let start = LmState::fresh(&Rosenbrock, vec![-1.2, 1.0]);
+        let whole = run(&Rosenbrock, start, &opts, |_, st| {
             states.push(st.clone());
             ControlFlow::Continue(())
         });
@@ -597,7 +704,7 @@ mod tests {
                 serde_json::from_str(&serde_json::to_string(&st).unwrap()).unwrap();
             assert_eq!(saved, st);
             let k = st.iterations;
-            let rest = minimize(&Rosenbrock, Some(saved), vec![], &opts, |p, _| {
+            let rest = run(&Rosenbrock, LmState::resume(saved), &opts, |p, _| {
                 assert!(p.iteration > k);
                 ControlFlow::Continue(())
             });
@@ -609,6 +716,31 @@ mod tests {
             assert_eq!(bits(&rest.cost_history), bits(&whole.cost_history));
             assert_eq!(rest.cost_initial.to_bits(), whole.cost_initial.to_bits());
         }
+    }
+
+    /// A fresh Rosenbrock start from (-1.2, 1) as the service has saved checkpoints since
+    /// the stage fields were added (floats as IEEE-754 bits; cost 24.2 as the f64 nearest
+    /// to `(10 (1 - 1.44))^2 + 2.2^2`).
+    const SAVED_START: &str = r#"{"params":[13831455175580267315,4607182418800017408],"cost":4627504912118526770,"cost_initial":4627504912118526770,"diag":[0,0],"lambda":4562254508917369340,"nu":4611686018427387904,"iterations":0,"evaluations":0,"cost_history":[],"termination":null,"stage":0,"stage_start":[],"stage_iteration":0}"#;
+
+    #[test]
+    fn a_checkpoint_in_the_saved_format_resumes_like_a_fresh_run() {
+        let saved: LmState = serde_json::from_str(SAVED_START).unwrap();
+        assert_eq!(serde_json::to_string(&saved).unwrap(), SAVED_START);
+        let fresh = LmState::fresh(&Rosenbrock, vec![-1.2, 1.0]);
+        assert_eq!(&saved, fresh.state());
+        let opts = LmOptions::default().check().unwrap();
+        let go = |_: &Progress, _: &LmState| ControlFlow::Continue(());
+        let resumed = run(&Rosenbrock, LmState::resume(saved), &opts, go);
+        let whole = run(&Rosenbrock, fresh, &opts, go);
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&resumed.params), bits(&whole.params));
+        assert_eq!(bits(&resumed.cost_history), bits(&whole.cost_history));
+        assert_eq!(
+            (resumed.iterations, resumed.evaluations, resumed.termination),
+            (whole.iterations, whole.evaluations, whole.termination)
+        );
+        assert!(whole.cost_final < 1e-20, "{}", whole.cost_final);
     }
 
     #[test]
@@ -641,7 +773,7 @@ mod tests {
 
     #[test]
     fn hook_can_cancel() {
-        let rep = levenberg_marquardt(&Rosenbrock, vec![-1.2, 1.0], &LmOptions::default(), |p| {
+        let rep = fresh_run(&Rosenbrock, vec![-1.2, 1.0], &LmOptions::default(), |p| {
             if p.iteration == 3 {
                 ControlFlow::Break(())
             } else {
@@ -661,7 +793,7 @@ mod tests {
             gtol: 0.0,
             ..LmOptions::default()
         };
-        let rep = levenberg_marquardt(&Rosenbrock, vec![-1.2, 1.0], &opts, |_| {
+        let rep = fresh_run(&Rosenbrock, vec![-1.2, 1.0], &opts, |_| {
             ControlFlow::Continue(())
         });
         assert_eq!(rep.termination, Termination::MaxIterations);
@@ -670,7 +802,7 @@ mod tests {
             ftol: 1e-2,
             ..LmOptions::default()
         };
-        let rep = levenberg_marquardt(&Rosenbrock, vec![-1.2, 1.0], &loose, |_| {
+        let rep = fresh_run(&Rosenbrock, vec![-1.2, 1.0], &loose, |_| {
             ControlFlow::Continue(())
         });
         assert!(matches!(
@@ -682,7 +814,7 @@ mod tests {
                 ftol: -1.0,
                 ..LmOptions::default()
             }
-            .validate()
+            .check()
             .is_err()
         );
     }
@@ -726,7 +858,7 @@ mod tests {
 
     #[test]
     fn survives_a_nearly_singular_jacobian() {
-        let rep = levenberg_marquardt(&IllConditioned, vec![0.0; 3], &LmOptions::default(), |_| {
+        let rep = fresh_run(&IllConditioned, vec![0.0; 3], &LmOptions::default(), |_| {
             ControlFlow::Continue(())
         });
         assert!(rep.params.iter().all(|v| v.is_finite()));
@@ -766,8 +898,8 @@ mod tests {
         }
     }
 
-    fn run(obj: &Stiff, opts: &LmOptions) -> LmReport {
-        levenberg_marquardt(obj, vec![1.0], opts, |_| ControlFlow::Continue(()))
+    fn run_stiff(obj: &Stiff, opts: &LmOptions) -> LmReport {
+        fresh_run(obj, vec![1.0], opts, |_| ControlFlow::Continue(()))
     }
 
     /// The first k > w at which the last w iterations gained at most `tol` of the gain
@@ -783,7 +915,7 @@ mod tests {
             floor: 1.0,
         };
         // Without the rule the run goes on until ftol (the excess at ~1e-12 of the cost).
-        let free = run(&obj, &stall_opts(0, 0.0));
+        let free = run_stiff(&obj, &stall_opts(0, 0.0));
         assert_eq!(free.termination, Termination::Ftol);
         // The excess falls by (3/4)^2 per iteration (to 1e-3 of that relatively).
         let excess: Vec<f64> = free.cost_history.iter().map(|c| c - 1.0).collect();
@@ -795,7 +927,7 @@ mod tests {
         // (3/4)^(2(k - w - 1)) ~ tol: about w + 1 + 12.
         assert!((15..=21).contains(&expected), "{expected}");
         assert!(free.iterations > expected + 10, "{}", free.iterations);
-        let rep = run(&obj, &stall_opts(w, tol));
+        let rep = run_stiff(&obj, &stall_opts(w, tol));
         assert_eq!(rep.termination, Termination::Stalled);
         assert_eq!(rep.iterations, expected);
         assert_eq!(rep.cost_history, free.cost_history[..expected]);
@@ -809,7 +941,7 @@ mod tests {
             stiffness: 1000.0,
             floor: 100.0,
         };
-        let rep = run(&obj, &stall_opts(10, 0.05));
+        let rep = run_stiff(&obj, &stall_opts(10, 0.05));
         assert_eq!(rep.termination, Termination::MaxIterations);
         assert_eq!(rep.iterations, 100);
         let h = &rep.cost_history;
@@ -817,13 +949,13 @@ mod tests {
         assert!((h[89] - h[99]) / h[89] < 3e-4, "{} {}", h[89], h[99]);
         // The rule off (either field 0) runs the same path.
         for off in [stall_opts(0, 0.05), stall_opts(10, 0.0)] {
-            assert_eq!(run(&obj, &off).cost_history, *h);
+            assert_eq!(run_stiff(&obj, &off).cost_history, *h);
         }
     }
 
     #[test]
     fn the_stall_rule_compares_costs_of_the_current_stage_only() {
-        let opts = stall_opts(2, 0.5);
+        let opts = stall_opts(2, 0.5).check().unwrap();
         let mut st = LmState::start(vec![0.0], 20.0);
         st.cost_history = vec![10.0, 5.0];
         assert_eq!(st.stalled(&opts), None, "k = w: too early");
@@ -847,7 +979,7 @@ mod tests {
 
     #[test]
     fn stall_options_are_validated_by_name_and_default_off() {
-        let name = |o: LmOptions| o.validate().err().map(|e| e.0);
+        let name = |o: LmOptions| o.check().err().map(|e| e.field);
         assert_eq!(name(stall_opts(10, 0.05)), None);
         assert_eq!(name(stall_opts(10, 1.0)), None);
         for tol in [-0.1, 1.5, f64::NAN, f64::INFINITY] {

@@ -13,8 +13,8 @@ pub use criteria::{
     Criterion, CriterionError, InstrumentKind, InstrumentSource, Instruments, Objective,
 };
 pub use lm::{
-    LeastSquares, Linearization, LmOptions, LmReport, LmState, Progress, Termination,
-    levenberg_marquardt, minimize,
+    CheckedOptions, InvalidOption, LeastSquares, Linearization, LmOptions, LmReport, LmStart,
+    LmState, Progress, Termination,
 };
 
 /// LS, IV, or the automatic recipe.
