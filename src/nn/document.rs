@@ -4,8 +4,9 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::network::{Activation, ModelError, Network};
-use super::physics::PhysicsDocument;
+use super::basis::PhysicsDocument;
+use super::error::ModelError;
+use super::network::{Activation, Network};
 
 /// The `format` tag of version 1 documents (a network only).
 pub const FORMAT_V1: &str = "ivnn.feedforward.v1";

@@ -7,6 +7,9 @@ use rand_chacha::ChaCha20Rng;
 use rand_distr::{Distribution, Uniform};
 use serde::{Deserialize, Serialize};
 
+use super::basis::Physics;
+use super::error::ModelError;
+
 /// Element-wise activation of a layer.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -88,26 +91,6 @@ pub fn derivative_basis(lags: usize, ts: f64) -> Vec<Vec<f64>> {
                 .collect()
         })
         .collect()
-}
-
-/// Why a network description is unusable. `path` is a JSON pointer into the model
-/// document so a user can find the offending entry.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("{path}: {reason}")]
-pub struct ModelError {
-    /// JSON pointer of the offending entry, e.g. `/layers/1/weights/3`.
-    pub path: String,
-    /// What is wrong.
-    pub reason: String,
-}
-
-impl ModelError {
-    pub(crate) fn new(path: impl Into<String>, reason: impl Into<String>) -> Self {
-        Self {
-            path: path.into(),
-            reason: reason.into(),
-        }
-    }
 }
 
 /// The `(p+1) x (p+1)` input transform of `lags` = p lags, checked, flattened row-major.
@@ -203,7 +186,7 @@ pub struct Network {
     pub params: Vec<f64>,
     /// The physical part `theta^T b(x)` added to the network's output, when the model is
     /// physics-guided (docs/mathematics.md); `None` keeps the plain network.
-    pub physics: Option<super::physics::Physics>,
+    pub physics: Option<Physics>,
 }
 
 /// Scratch space for one forward/backward pass, reused across samples.

@@ -8,7 +8,7 @@ use super::experiments::ridge_for;
 use super::spec::{ClosedForm, Method, MethodStep, PhysicsSpec, Regularization};
 use super::{PipelineError, TrainingData};
 use crate::nn::{BasisFn, Network, Physics};
-use crate::train::physics::{Joint, eps_candidates_in, fit_theta_in, physics_sse_in};
+use crate::train::joint::{Joint, eps_candidates, fit_theta, physics_sse};
 use crate::train::{
     CriterionKind, LeastSquares, LmOptions, LmReport, LmState, Progress, Termination, lm,
 };
@@ -100,11 +100,11 @@ pub fn physics_start(
     let eps = match (basis.contains(&BasisFn::SignDx), given_eps) {
         (true, None) => {
             let mut best: Option<(f64, f64)> = None;
-            let candidates = eps_candidates_in(data.y, ts, &ranges);
+            let candidates = eps_candidates(data.y, ts, &ranges);
             for &eps in &candidates {
                 let mut ph = Physics::new(basis.clone(), Some(eps), lags)?;
-                ph.weights = fit_theta_in(&ph, ts, lags, data.u, data.y, data.y, &ranges);
-                let sse = physics_sse_in(&ph, ts, lags, data.u, data.y, &ranges);
+                ph.weights = fit_theta(&ph, ts, lags, data.u, data.y, data.y, &ranges);
+                let sse = physics_sse(&ph, ts, lags, data.u, data.y, &ranges);
                 if sse.is_finite() && best.is_none_or(|(_, b)| sse < b) {
                     best = Some((eps, sse));
                 }
@@ -127,12 +127,12 @@ pub fn physics_start(
         (Some(ClosedForm::Ls), _) | (None, None) => (data.y, "ls"),
         (_, Some(r)) => (r, "iv"),
     };
-    physics.weights = fit_theta_in(&physics, ts, lags, data.u, data.y, z, &ranges);
+    physics.weights = fit_theta(&physics, ts, lags, data.u, data.y, z, &ranges);
     steps.push(MethodStep {
         step: "physics_closed_form".into(),
         criterion: criterion.into(),
         iterations: 0,
-        cost: physics_sse_in(&physics, ts, lags, data.u, data.y, &ranges),
+        cost: physics_sse(&physics, ts, lags, data.u, data.y, &ranges),
     });
     // Without a network the output layer is zero: F = theta^T b exactly.
     let scale = if spec.is_none_or(|s| s.network) {

@@ -3,9 +3,10 @@
 
 pub mod correlate;
 pub mod criteria;
+pub mod joint;
 pub mod lm;
 pub mod metrics;
-pub mod physics;
+pub mod normal;
 
 use serde::{Deserialize, Serialize};
 

@@ -5,7 +5,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::network::ModelError;
+use super::error::ModelError;
 
 /// One basis function of the physical part, named as in requests and model documents.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

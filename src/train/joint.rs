@@ -15,11 +15,11 @@ use std::sync::Mutex;
 use faer::linalg::matmul::matmul;
 use faer::{Accum, Mat, MatMut, MatRef, Par};
 
-use super::criteria::{CHUNK, add_layered_normal_equations};
 use super::lm::{LeastSquares, Linearization};
+use super::normal::{
+    CHUNK, STRIDE, add_layered_normal_equations, cholesky, forward_subst, solve_dense,
+};
 use crate::nn::{BatchWorkspace, GramAccumulator, Network, Physics};
-
-const STRIDE: usize = CHUNK + 8;
 
 /// The delay line `[x(k), x(k-1), x(k-2)]` (as far as `lags` reaches) of `signal`.
 #[inline]
@@ -34,24 +34,12 @@ fn window(signal: &[f64], k: usize, lags: usize) -> [f64; 3] {
     [at(0), at(1), at(2)]
 }
 
-/// Linear IV for theta: solves `sum_k b(z(k)) (u(k) - b(y(k))^T theta) = 0` over
-/// `k = lags .. N`; `z = y` is the LS estimate, `z = r` the closed-loop-consistent IV
-/// estimate. A singular direction leaves its weight at 0.
+/// Linear IV for theta: solves `sum_k b(z(k)) (u(k) - b(y(k))^T theta) = 0` over the
+/// samples of each experiment (sample ranges of the concatenated signals; one experiment:
+/// `&[0..N]`) past its first `lags`, which only feed its delay line; `z = y` is the LS
+/// estimate, `z = r` the closed-loop-consistent IV estimate. A singular direction leaves
+/// its weight at 0.
 pub fn fit_theta(
-    physics: &Physics,
-    ts: f64,
-    lags: usize,
-    u: &[f64],
-    y: &[f64],
-    z: &[f64],
-) -> Vec<f64> {
-    let n = u.len().min(y.len()).min(z.len());
-    fit_theta_in(physics, ts, lags, u, y, z, std::slice::from_ref(&(0..n)))
-}
-
-/// [`fit_theta`] summed over experiments (sample ranges of the concatenated signals): each
-/// experiment's first `lags` samples only feed its delay line.
-pub fn fit_theta_in(
     physics: &Physics,
     ts: f64,
     lags: usize,
@@ -81,14 +69,9 @@ pub fn fit_theta_in(
     rhs
 }
 
-/// `sum_k (u(k) - theta^T b(y(k)))^2` over `k = lags .. N`, N^2.
-pub fn physics_sse(physics: &Physics, ts: f64, lags: usize, u: &[f64], y: &[f64]) -> f64 {
-    let all = 0..u.len().min(y.len());
-    physics_sse_in(physics, ts, lags, u, y, std::slice::from_ref(&all))
-}
-
-/// [`physics_sse`] summed over experiments, no delay line across a boundary, N^2.
-pub fn physics_sse_in(
+/// `sum_k (u(k) - theta^T b(y(k)))^2` over the samples of each experiment past its first
+/// `lags` (one experiment: `&[0..N]`; no delay line across a boundary), N^2.
+pub fn physics_sse(
     physics: &Physics,
     ts: f64,
     lags: usize,
@@ -107,14 +90,9 @@ pub fn physics_sse_in(
         .sum()
 }
 
-/// The `eps` candidates of the scan, m/s: fractions of the largest |dy| of the data
-/// (docs/estimators.md, section 5: {0.05 .. 0.5} m/s at a peak speed of 0.5 m/s).
-pub fn eps_candidates(y: &[f64], ts: f64) -> Vec<f64> {
-    eps_candidates_in(y, ts, std::slice::from_ref(&(0..y.len())))
-}
-
-/// [`eps_candidates`] with the largest |dy| taken within each experiment.
-pub fn eps_candidates_in(y: &[f64], ts: f64, experiments: &[Range<usize>]) -> Vec<f64> {
+/// The `eps` candidates of the scan, m/s: fractions of the largest |dy| within an experiment
+/// of the data (docs/estimators.md, section 5: {0.05 .. 0.5} m/s at a peak speed of 0.5 m/s).
+pub fn eps_candidates(y: &[f64], ts: f64, experiments: &[Range<usize>]) -> Vec<f64> {
     let vmax = experiments
         .iter()
         .flat_map(|e| y[e.clone()].windows(2))
@@ -129,80 +107,6 @@ pub fn eps_candidates_in(y: &[f64], ts: f64, experiments: &[Range<usize>]) -> Ve
         .iter()
         .map(|f| f * scale)
         .collect()
-}
-
-/// Solves `A x = b` in place (x in `b`), `A` `n x n` row-major, by Gaussian elimination
-/// with partial pivoting; a (numerically) singular pivot leaves that unknown at 0.
-pub fn solve_dense(a: &mut [f64], b: &mut [f64], n: usize) {
-    let scale = a.iter().fold(0.0f64, |m, v| m.max(v.abs())).max(1e-300);
-    for c in 0..n {
-        let piv = (c..n)
-            .max_by(|&i, &j| a[i * n + c].abs().total_cmp(&a[j * n + c].abs()))
-            .unwrap_or(c);
-        if piv != c {
-            for j in 0..n {
-                a.swap(c * n + j, piv * n + j);
-            }
-            b.swap(c, piv);
-        }
-        let d = a[c * n + c];
-        if d.abs() <= 1e-14 * scale {
-            continue;
-        }
-        for i in c + 1..n {
-            let f = a[i * n + c] / d;
-            if f != 0.0 {
-                for j in c..n {
-                    a[i * n + j] -= f * a[c * n + j];
-                }
-                b[i] -= f * b[c];
-            }
-        }
-    }
-    for c in (0..n).rev() {
-        let d = a[c * n + c];
-        let s: f64 = (c + 1..n).map(|j| a[c * n + j] * b[j]).sum();
-        b[c] = if d.abs() <= 1e-14 * scale {
-            0.0
-        } else {
-            (b[c] - s) / d
-        };
-    }
-}
-
-/// Lower Cholesky factor of a symmetric positive semidefinite `n x n` row-major matrix,
-/// with `ridge * max diag` added to the diagonal (so a rank-deficient basis still factors).
-pub(crate) fn cholesky(a: &[f64], n: usize, ridge: f64) -> Vec<f64> {
-    let dmax = (0..n)
-        .map(|i| a[i * n + i])
-        .fold(0.0f64, f64::max)
-        .max(1e-300);
-    let mut l = vec![0.0; n * n];
-    for i in 0..n {
-        for j in 0..=i {
-            let mut s = a[i * n + j];
-            if i == j {
-                s += ridge * dmax;
-            }
-            for k in 0..j {
-                s -= l[i * n + k] * l[j * n + k];
-            }
-            l[i * n + j] = if i == j {
-                s.max(1e-300 * dmax).sqrt()
-            } else {
-                s / l[j * n + j]
-            };
-        }
-    }
-    l
-}
-
-/// Solves `L x = b` in place for a lower-triangular row-major `L`.
-pub(crate) fn forward_subst(l: &[f64], b: &mut [f64], n: usize) {
-    for i in 0..n {
-        let s: f64 = (0..i).map(|k| l[i * n + k] * b[k]).sum();
-        b[i] = (b[i] - s) / l[i * n + i];
-    }
 }
 
 /// The joint objective of a physics-guided model on one experiment: LS data rows, the
@@ -533,7 +437,7 @@ mod tests {
         let u: Vec<f64> = (0..y.len())
             .map(|k| ph.apply(&window(&y, k, 2), ts))
             .collect();
-        let got = fit_theta(&ph, ts, 2, &u, &y, &y);
+        let got = fit_theta(&ph, ts, 2, &u, &y, &y, std::slice::from_ref(&(0..y.len())));
         for (g, t) in got.iter().zip(&ph.weights) {
             assert!((g - t).abs() < 1e-6 * t.abs().max(1.0), "{got:?}");
         }
@@ -580,9 +484,18 @@ mod tests {
             }
         }
         let ranges = [0..n1, n1..n];
-        let sse = physics_sse_in(&ph, 1e-3, 2, &u, &y, &ranges);
-        let parts = physics_sse(&ph, 1e-3, 2, &u[..n1], &y[..n1])
-            + physics_sse(&ph, 1e-3, 2, &u[n1..], &y[n1..]);
+        let sse = physics_sse(&ph, 1e-3, 2, &u, &y, &ranges);
+        let one = |e: Range<usize>| {
+            physics_sse(
+                &ph,
+                1e-3,
+                2,
+                &u[e.clone()],
+                &y[e.clone()],
+                std::slice::from_ref(&(0..e.len())),
+            )
+        };
+        let parts = one(0..n1) + one(n1..n);
         assert!(close(sse, parts, sse));
         // A model exact on each part is recovered from the concatenation although the
         // boundary is a jump (a delay line across it would see a huge d2x).
@@ -599,7 +512,7 @@ mod tests {
                     .collect::<Vec<_>>()
             })
             .collect();
-        let got = fit_theta_in(&ph, 1e-3, 2, &exact, &y2, &y2, &ranges);
+        let got = fit_theta(&ph, 1e-3, 2, &exact, &y2, &y2, &ranges);
         for (g, t) in got.iter().zip(&ph.weights) {
             assert!((g - t).abs() < 1e-8 * t.abs().max(1.0), "{got:?}");
         }
