@@ -245,6 +245,32 @@ fn fft_lag_products_equal_the_dense_ones_on_1e5_samples() {
     assert!(mat < 1e-12 && vec < 1e-12, "{mat:e} {vec:e}");
 }
 
+/// `d cost / d phi = 2 J^T res`: the linearization's gradient at `params` against central
+/// differences of `obj`'s cost in the coordinates `js` and the last one, to 1e-5 relative
+/// (or 1e-6 of the cost). The step is large enough that cancellation in the cost
+/// difference stays far below the tolerance; the truncation error is O(h^2).
+fn assert_gradient_is_half_the_cost_derivative(
+    obj: &Objective,
+    params: &[f64],
+    lin: &Linearization,
+    js: &[usize],
+) {
+    let h = 1e-4;
+    for &j in js.iter().chain([params.len() - 1].iter()) {
+        let mut pp = params.to_vec();
+        pp[j] += h;
+        let cp = obj.cost(&pp);
+        pp[j] -= 2.0 * h;
+        let cm = obj.cost(&pp);
+        let fd = (cp - cm) / (2.0 * h);
+        let an = 2.0 * lin.gradient[j];
+        assert!(
+            (fd - an).abs() <= 1e-5 * an.abs().max(1e-6 * lin.cost),
+            "{j}: {fd} vs {an}"
+        );
+    }
+}
+
 #[test]
 fn gradient_is_half_the_cost_derivative() {
     // d cost / d phi = 2 J^T res: checked by central differences on the cost itself.
@@ -259,22 +285,7 @@ fn gradient_is_half_the_cost_derivative() {
     for crit in [Criterion::Ls, Criterion::Iv(ins)] {
         let obj = Objective::new(&net, &u, &y, crit, 1).unwrap();
         let lin = obj.linearize(&net.params);
-        for j in [0, 17, 40, net.n_params() - 1] {
-            // Step large enough that cancellation in the cost difference stays far
-            // below the tolerance; the truncation error is O(h^2).
-            let h = 1e-4;
-            let mut pp = net.params.clone();
-            pp[j] += h;
-            let cp = obj.cost(&pp);
-            pp[j] -= 2.0 * h;
-            let cm = obj.cost(&pp);
-            let fd = (cp - cm) / (2.0 * h);
-            let an = 2.0 * lin.gradient[j];
-            assert!(
-                (fd - an).abs() <= 1e-5 * an.abs().max(1e-6 * lin.cost),
-                "{j}: {fd} vs {an}"
-            );
-        }
+        assert_gradient_is_half_the_cost_derivative(&obj, &net.params, &lin, &[0, 17, 40]);
     }
 }
 
@@ -526,20 +537,7 @@ fn whitened_iv_is_the_projected_cost() {
     assert!((got - want).abs() <= 1e-8 * want, "{got} vs {want}");
     let lin = white.linearize(&net.params);
     assert!((lin.cost - got).abs() <= 1e-12 * got);
-    for j in [0, 20, net.n_params() - 1] {
-        let h = 1e-4;
-        let mut pp = net.params.clone();
-        pp[j] += h;
-        let cp = white.cost(&pp);
-        pp[j] -= 2.0 * h;
-        let cm = white.cost(&pp);
-        let fd = (cp - cm) / (2.0 * h);
-        let an = 2.0 * lin.gradient[j];
-        assert!(
-            (fd - an).abs() <= 1e-5 * an.abs().max(1e-6 * lin.cost),
-            "{j}: {fd} vs {an}"
-        );
-    }
+    assert_gradient_is_half_the_cost_derivative(&white, &net.params, &lin, &[0, 20]);
 }
 
 #[test]
