@@ -6,7 +6,7 @@
 
 use std::fmt::Write;
 
-use super::{Checked, Provenance, lit, provenance_lines};
+use super::{Checked, Provenance, lit, provenance_lines, tanh_literals};
 use crate::nn::{Activation, BasisFn, ModelDocument, ModelError};
 
 /// The C99 source of the feedforward `doc` describes (checked first; errors name the
@@ -101,7 +101,8 @@ fn arrays(out: &mut String, doc: &ModelDocument) {
 
 /// The service's `tanh` in C (see `crate::nn::network::tanh_constants`), without any library call.
 fn tanh_function() -> String {
-    use crate::nn::network::tanh_constants::{LN2_HI, LN2_LO, P, Q, TAYLOR};
+    use crate::nn::network::tanh_constants::TAYLOR;
+    let [log2e, hi, lo, first, p0, p1, p2, q0, q1, q2] = tanh_literals();
     let horner: String = TAYLOR[1..]
         .iter()
         .map(|c| format!("    p = p * r + {};\n", lit(*c)))
@@ -124,16 +125,6 @@ fn tanh_function() -> String {
          if (ax > 22.0) {{\n        return x > 0.0 ? 1.0 : -1.0;\n    }}\n    {{\n        \
          const double t = 1.0 - 2.0 / (ivnn_ff_exp_small(2.0 * ax) + 1.0);\n        \
          return x < 0.0 ? -t : t;\n    }}\n}}\n\n",
-        log2e = lit(std::f64::consts::LOG2_E),
-        hi = lit(LN2_HI),
-        lo = lit(LN2_LO),
-        first = lit(TAYLOR[0]),
-        p0 = lit(P[0]),
-        p1 = lit(P[1]),
-        p2 = lit(P[2]),
-        q0 = lit(Q[0]),
-        q1 = lit(Q[1]),
-        q2 = lit(Q[2]),
     )
 }
 

@@ -45,6 +45,27 @@ fn lit(v: f64) -> String {
     format!("{v:e}")
 }
 
+/// The constants of the service's `tanh` (`nn::network::tanh_constants`) as literals, in the
+/// order both generators' templates name them: `log2e` (log2 e), `hi` and `lo` (ln 2 split
+/// in two), `first` (the Taylor series' first term), `p0..p2` and `q0..q2` (the rational
+/// approximation's numerator and denominator); the same bits in C and Python.
+fn tanh_literals() -> [String; 10] {
+    use crate::nn::network::tanh_constants::{LN2_HI, LN2_LO, P, Q, TAYLOR};
+    [
+        std::f64::consts::LOG2_E,
+        LN2_HI,
+        LN2_LO,
+        TAYLOR[0],
+        P[0],
+        P[1],
+        P[2],
+        Q[0],
+        Q[1],
+        Q[2],
+    ]
+    .map(lit)
+}
+
 /// The header lines both generators write (without comment markers): the model's format,
 /// shape, the job and its training metrics.
 fn provenance_lines(c: &Checked<'_>, about: &Provenance<'_>) -> Vec<String> {

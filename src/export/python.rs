@@ -6,7 +6,7 @@
 
 use std::fmt::Write;
 
-use super::{Checked, Provenance, lit, provenance_lines};
+use super::{Checked, Provenance, lit, provenance_lines, tanh_literals};
 use crate::nn::{Activation, BasisFn, ModelDocument, ModelError};
 
 /// The Python source of the feedforward `doc` describes (checked first).
@@ -48,7 +48,8 @@ pub fn python_source(doc: &ModelDocument, about: &Provenance<'_>) -> Result<Stri
 
 /// The service's `tanh` in Python (see `crate::nn::network::tanh_constants`).
 fn tanh_function() -> String {
-    use crate::nn::network::tanh_constants::{LN2_HI, LN2_LO, P, Q, TAYLOR};
+    use crate::nn::network::tanh_constants::TAYLOR;
+    let [log2e, hi, lo, first, p0, p1, p2, q0, q1, q2] = tanh_literals();
     let taylor = join(&TAYLOR[1..]);
     format!(
         r#"
@@ -76,16 +77,6 @@ def _tanh(x):
     t = 1.0 - 2.0 / (_exp_small(2.0 * ax) + 1.0)
     return -t if x < 0.0 else t
 "#,
-        log2e = lit(std::f64::consts::LOG2_E),
-        hi = lit(LN2_HI),
-        lo = lit(LN2_LO),
-        first = lit(TAYLOR[0]),
-        p0 = lit(P[0]),
-        p1 = lit(P[1]),
-        p2 = lit(P[2]),
-        q0 = lit(Q[0]),
-        q1 = lit(Q[1]),
-        q2 = lit(Q[2]),
     )
 }
 

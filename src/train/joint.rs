@@ -443,21 +443,29 @@ mod tests {
         }
     }
 
-    /// On concatenated experiments the data rows of the joint objective and the physics
-    /// residual are the sums of the parts' (no delay line across the boundary), to 1e-12.
-    #[test]
-    fn experiments_sum_their_parts() {
+    /// A 2-lag `[4, 3]` network (Glorot seed 3) with the physical part `basis` (eps 0.05
+    /// m/s, weights 0), and `n` samples of u (N) and y (m): a slow sine with a fast ripple.
+    fn guided_setup(basis: Vec<BasisFn>, n: usize) -> (Network, Vec<f64>, Vec<f64>) {
         let mut net = Network::new(1e-3, 2, &InputTransform::Derivative, &[4, 3]).unwrap();
         net.randomize(3);
-        let basis = vec![BasisFn::D2x, BasisFn::Dx, BasisFn::SignDx];
-        let mut ph = Physics::new(basis, Some(0.05), 2).unwrap();
-        ph.weights = vec![5.0, 1.0, 0.3];
-        net.physics = Some(ph.clone());
-        let n = 1500;
+        net.physics = Some(Physics::new(basis, Some(0.05), 2).unwrap());
         let y: Vec<f64> = (0..n)
             .map(|k| 0.1 * (k as f64 * 0.004).sin() + 1e-5 * (k as f64 * 0.7).cos())
             .collect();
         let u: Vec<f64> = (0..n).map(|k| (k as f64 * 0.01).sin()).collect();
+        (net, u, y)
+    }
+
+    /// On concatenated experiments the data rows of the joint objective and the physics
+    /// residual are the sums of the parts' (no delay line across the boundary), to 1e-12.
+    #[test]
+    fn experiments_sum_their_parts() {
+        let basis = vec![BasisFn::D2x, BasisFn::Dx, BasisFn::SignDx];
+        let n = 1500;
+        let (mut net, u, y) = guided_setup(basis, n);
+        let mut ph = net.physics.clone().unwrap();
+        ph.weights = vec![5.0, 1.0, 0.3];
+        net.physics = Some(ph.clone());
         let n1 = 600;
         let mut params = net.params.clone();
         params.extend([5.0, 1.0, 0.3]);
@@ -522,15 +530,8 @@ mod tests {
     /// central-difference Jacobian of the dense residual vector.
     #[test]
     fn analytic_jacobian_matches_finite_differences() {
-        let mut net = Network::new(1e-3, 2, &InputTransform::Derivative, &[4, 3]).unwrap();
-        net.randomize(3);
         let basis = vec![BasisFn::D2x, BasisFn::Dx, BasisFn::SignDx, BasisFn::One];
-        net.physics = Some(Physics::new(basis, Some(0.05), 2).unwrap());
-        let n = 700;
-        let y: Vec<f64> = (0..n)
-            .map(|k| 0.1 * (k as f64 * 0.004).sin() + 1e-5 * (k as f64 * 0.7).cos())
-            .collect();
-        let u: Vec<f64> = (0..n).map(|k| (k as f64 * 0.01).sin()).collect();
+        let (net, u, y) = guided_setup(basis, 700);
         let mut params = net.params.clone();
         params.extend([5.0, 1.0, 0.3, 0.1]);
         let reference: Vec<f64> = params.iter().map(|v| v * 0.9).collect();
