@@ -9,7 +9,9 @@ use std::ops::Range;
 use super::spec::{Method, Preprocess};
 use crate::nn::Network;
 use crate::train::criteria::experiment_ranges;
-use crate::train::{CriterionError, CriterionKind, LmReport};
+use crate::train::{
+    CriterionError, CriterionKind, InvalidOption, LeastSquares, LmReport, LmStart, LmState,
+};
 
 /// The signals one training needs, already loaded.
 #[derive(Clone, Copy)]
@@ -73,6 +75,18 @@ pub enum PipelineError {
     /// reads it from the store before training, see `pipeline::fit`).
     #[error("init job {0}: its model was not given")]
     NoEarlierModel(String),
+    /// An optimizer option out of range (a request's are checked before they reach here).
+    #[error("optimizer: {0}")]
+    Optimizer(#[from] InvalidOption),
+}
+
+/// Where an LM run starts: the saved state of an earlier attempt when there is one (it
+/// carries its own parameters), else `params`, linearized afresh.
+pub fn lm_start(obj: &impl LeastSquares, resume: Option<LmState>, params: Vec<f64>) -> LmStart {
+    match resume {
+        Some(saved) => LmState::resume(saved),
+        None => LmState::fresh(obj, params),
+    }
 }
 
 /// The rule that criterion IV does not train a physics-guided model (not provided:

@@ -7,14 +7,14 @@
 use std::ops::ControlFlow;
 
 use super::data::{
-    Averaged, Fitted, PipelineError, TrainingData, noise_variance, trains_physics_guided,
+    Averaged, Fitted, PipelineError, TrainingData, lm_start, noise_variance, trains_physics_guided,
 };
 use super::spec::{ClosedForm, InitSpec, JobSpec, Method, MethodStep, PhysicsSpec, Regularization};
 use super::supervision::Supervision;
 use crate::nn::{BasisFn, Network, Physics};
-use crate::train::physics::{Joint, eps_candidates_in, fit_theta_in, physics_sse_in};
+use crate::train::joint::{Joint, eps_candidates, fit_theta, physics_sse};
 use crate::train::{
-    CriterionKind, LeastSquares, LmOptions, LmReport, LmState, Progress, Termination, minimize,
+    CriterionKind, LeastSquares, LmOptions, LmReport, LmState, Progress, Termination, lm,
 };
 
 /// Basis of `auto` and of a physics init without one: mass, viscous and smoothed Coulomb
@@ -228,11 +228,11 @@ pub fn physics_start(
     let eps = match (basis.contains(&BasisFn::SignDx), given_eps) {
         (true, None) => {
             let mut best: Option<(f64, f64)> = None;
-            let candidates = eps_candidates_in(data.y, ts, &ranges);
+            let candidates = eps_candidates(data.y, ts, &ranges);
             for &eps in &candidates {
                 let mut ph = Physics::new(basis.clone(), Some(eps), lags)?;
-                ph.weights = fit_theta_in(&ph, ts, lags, data.u, data.y, data.y, &ranges);
-                let sse = physics_sse_in(&ph, ts, lags, data.u, data.y, &ranges);
+                ph.weights = fit_theta(&ph, ts, lags, data.u, data.y, data.y, &ranges);
+                let sse = physics_sse(&ph, ts, lags, data.u, data.y, &ranges);
                 if sse.is_finite() && best.is_none_or(|(_, b)| sse < b) {
                     best = Some((eps, sse));
                 }
@@ -255,12 +255,12 @@ pub fn physics_start(
         (Some(ClosedForm::Ls), _) | (None, None) => (data.y, "ls"),
         (_, Some(r)) => (r, "iv"),
     };
-    physics.weights = fit_theta_in(&physics, ts, lags, data.u, data.y, z, &ranges);
+    physics.weights = fit_theta(&physics, ts, lags, data.u, data.y, z, &ranges);
     steps.push(MethodStep {
         step: "physics_closed_form".into(),
         criterion: criterion.into(),
         iterations: 0,
-        cost: physics_sse_in(&physics, ts, lags, data.u, data.y, &ranges),
+        cost: physics_sse(&physics, ts, lags, data.u, data.y, &ranges),
     });
     // Without a network the output layer is zero: F = theta^T b exactly.
     let scale = if spec.is_none_or(|s| s.network) {
@@ -306,7 +306,7 @@ pub fn train_joint(
         if kind == CriterionKind::Auto {
             opts.max_iterations = opts.max_iterations.min(AUTO_ITERATIONS);
         }
-        minimize(&obj, resume, phi0, &opts, hook)
+        lm::run(&obj, lm_start(&obj, resume, phi0), &opts.check()?, hook)
     };
     let mut trained = net.clone();
     let pn = trained.n_params();
@@ -400,7 +400,8 @@ fn continuation(
             ..*opts
         };
         let (mut seen, mut cancelled) = (state.clone(), false);
-        let rep = minimize(&obj, state.take(), phi0.clone(), &stage_opts, |p, st| {
+        let start = lm_start(&obj, state.take(), phi0.clone());
+        let rep = lm::run(&obj, start, &stage_opts.check()?, |p, st| {
             let flow = hook(
                 &Progress {
                     max_iterations: total,

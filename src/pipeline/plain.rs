@@ -5,13 +5,15 @@
 use std::ops::ControlFlow;
 
 use super::criterion::criterion_for;
-use super::data::{Fitted, PipelineError, TrainingData, check_repetitions, leave_one_out_means};
+use super::data::{
+    Fitted, PipelineError, TrainingData, check_repetitions, leave_one_out_means, lm_start,
+};
 use super::spec::{InitSpec, InstrumentSpec, JobSpec, MethodStep};
 use super::supervision::Supervision;
 use crate::nn::Network;
 use crate::train::{
     Criterion, CriterionKind, InstrumentKind, InstrumentSource, Instruments, LmOptions, LmReport,
-    LmState, Objective, Progress, minimize,
+    LmState, Objective, Progress, lm,
 };
 
 /// Trains the plain network `net` (the job's initial network) as `spec` asks on `data`:
@@ -66,7 +68,12 @@ pub fn train(
     }
     let criterion = criterion_for(kind, instruments, net, data)?;
     let obj = Objective::with_experiments(net, data.u, data.y, criterion, 1, data.experiments)?;
-    let rep = minimize(&obj, resume, net.params.clone(), opts, hook);
+    let rep = lm::run(
+        &obj,
+        lm_start(&obj, resume, net.params.clone()),
+        &opts.check()?,
+        hook,
+    );
     let mut trained = net.clone();
     trained.params = rep.params.clone();
     Ok((trained, rep))
@@ -179,7 +186,8 @@ pub fn train_cross(
             data.experiments,
         )?
         .whitened();
-        let rep = minimize(&obj, None, params.clone(), &inner, |pr, st| {
+        let start = LmState::fresh(&obj, params.clone());
+        let rep = lm::run(&obj, start, &inner.check()?, |pr, st| {
             let flow = hook(pr, st);
             stopped |= flow.is_break();
             flow

@@ -3,9 +3,10 @@
 
 pub mod correlate;
 pub mod criteria;
+pub mod joint;
 pub mod lm;
 pub mod metrics;
-pub mod physics;
+pub mod normal;
 
 use serde::{Deserialize, Serialize};
 
@@ -13,8 +14,8 @@ pub use criteria::{
     Criterion, CriterionError, InstrumentKind, InstrumentSource, Instruments, Objective,
 };
 pub use lm::{
-    LeastSquares, Linearization, LmOptions, LmReport, LmState, Progress, Termination,
-    levenberg_marquardt, minimize,
+    CheckedOptions, InvalidOption, LeastSquares, Linearization, LmOptions, LmReport, LmStart,
+    LmState, Progress, Termination,
 };
 
 /// LS, IV, or the automatic recipe.

@@ -7,8 +7,8 @@ use serde_json::{Value, json};
 
 use super::*;
 use crate::domain::datasets::{upload, upload_experiments};
-use crate::store::{BatchStore, Columns};
 use crate::store::sqlite::SqliteStore;
+use crate::store::{BatchStore, Columns};
 use crate::train::lm::MAX_ITERATIONS_LIMIT;
 
 /// A store in a fresh folder (removed on drop) with the datasets the cases name.
