@@ -5,9 +5,16 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::closed_loop::paper_controller;
-use super::simulation::{SimulationError, err, tf_err};
+use super::field_error::{SimulationError, err, tf_err};
 use super::tf::{Filter, TransferFunction};
+
+/// The paper's feedback controller `C(z) = (123.38 z - 122.76) / (z^2 - 1.908 z + 0.91)`.
+pub fn paper_controller() -> TransferFunction {
+    TransferFunction {
+        num: vec![123.38, -122.76],
+        den: vec![1.0, -1.908, 0.91],
+    }
+}
 
 /// A transfer function by its coefficients in ascending powers of `z^-1`:
 /// `(num[0] + num[1] z^-1 + ...) / (den[0] + den[1] z^-1 + ...)`, `den[0] != 0`.

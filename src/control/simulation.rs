@@ -6,9 +6,11 @@ use serde::{Deserialize, Serialize};
 
 use super::closed_loop::{ClosedLoop, LoopError, LoopSignals, paper_disturbance};
 use super::controller::ControllerSpec;
+pub use super::field_error::SimulationError;
+pub(crate) use super::field_error::{err, tf_err};
 use super::plant::{PlantError, PlantParams, StribeckPlant};
 use super::reference::{Bounds, ReferenceError, Segment, build_reference, default_segments};
-use super::tf::{TfError, TransferFunction};
+use super::tf::TransferFunction;
 
 /// The disturbance `d = H(z) nu`: filter coefficients and the standard deviation of the
 /// white noise nu (N).
@@ -175,34 +177,6 @@ impl Default for SimulationSpec {
             delay: 0,
         }
     }
-}
-
-/// Why a simulation spec cannot run; `field` is a JSON pointer into the spec.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("{field}: {reason}")]
-pub struct SimulationError {
-    /// JSON pointer of the offending field, e.g. `/controller/den`.
-    pub field: String,
-    /// What is wrong.
-    pub reason: String,
-}
-
-/// A field error at JSON pointer `field`.
-pub(crate) fn err(field: impl Into<String>, reason: impl ToString) -> SimulationError {
-    SimulationError {
-        field: field.into(),
-        reason: reason.to_string(),
-    }
-}
-
-/// A transfer function's error as a field error under `prefix`.
-pub(crate) fn tf_err(prefix: &str, e: TfError) -> SimulationError {
-    let field = match &e {
-        TfError::Empty { field } | TfError::NonFinite { field, .. } => format!("{prefix}/{field}"),
-        TfError::LeadingZero => format!("{prefix}/den"),
-        TfError::Improper { .. } => format!("{prefix}/num"),
-    };
-    err(field, e)
 }
 
 impl SimulationSpec {

@@ -15,6 +15,8 @@ pub mod jobs;
 pub mod models;
 pub mod simulations;
 pub mod studies;
+#[cfg(test)]
+mod test_support;
 
 pub use error::{BoxError, Context, DomainError, FieldError, FieldErrors};
 

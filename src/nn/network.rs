@@ -423,7 +423,7 @@ impl Network {
 
 /// The constants of [`tanh`] and its `exp` (Cephes' rational form below 0.625, fdlibm's
 /// Cody–Waite split of ln 2, the Taylor coefficients of `e^r`), in one place: the exported
-/// C and Python feedforwards (`crate::export`) print them, so that their hidden layers
+/// C and Python feedforwards (the `export` module) print them, so that their hidden layers
 /// compute the service's values bit for bit.
 #[allow(clippy::excessive_precision)] // Cephes' and fdlibm's coefficients, as published.
 pub mod tanh_constants {

@@ -3,6 +3,7 @@
 //! reported at once, and uploads that pass into what the store keeps.
 
 use super::*;
+use crate::domain::test_support::at;
 
 fn cols(columns: &[(&str, &[f64])]) -> Columns {
     Columns(
@@ -21,10 +22,6 @@ fn refusals<T: std::fmt::Debug>(result: Result<T, DomainError>) -> Vec<(String, 
         }
         other => panic!("expected field errors, got {other:?}"),
     }
-}
-
-fn at(field: &str, reason: &str) -> (String, String) {
-    (field.to_string(), reason.to_string())
 }
 
 #[test]

@@ -7,14 +7,13 @@ use serde_json::{Value, json};
 
 use super::*;
 use crate::domain::datasets::{upload, upload_experiments};
-use crate::store::sqlite::SqliteStore;
+use crate::domain::test_support::{TempStore, at};
 use crate::store::{BatchStore, Columns};
 use crate::train::lm::MAX_ITERATIONS_LIMIT;
 
 /// A store in a fresh folder (removed on drop) with the datasets the cases name.
 struct Fixture {
-    store: SqliteStore,
-    dir: std::path::PathBuf,
+    store: TempStore,
     /// u and y, 4 samples at 1 ms: no reference.
     no_r: String,
     /// r, u and y, 3 samples: too short for 2 lags.
@@ -45,13 +44,7 @@ fn reference(n: usize, gain: f64) -> Vec<f64> {
 
 impl Fixture {
     fn new() -> Self {
-        let dir = std::env::temp_dir().join(format!(
-            "ivnn-domain-jobs-{}-{}",
-            std::process::id(),
-            uuid::Uuid::new_v4().simple()
-        ));
-        std::fs::create_dir_all(&dir).unwrap();
-        let store = SqliteStore::open(&dir).unwrap();
+        let store = TempStore::new("jobs");
         let insert = |ds: NewDataset| store.insert_dataset(ds).unwrap().id;
         let no_r = insert(
             upload(
@@ -77,7 +70,6 @@ impl Fixture {
         let different = two(2.0);
         Self {
             store,
-            dir,
             no_r,
             tiny,
             with_r,
@@ -89,7 +81,7 @@ impl Fixture {
     /// The request `body` resolved against the store.
     fn resolve(&self, body: Value) -> Result<ResolvedJob, DomainError> {
         let req: JobRequest = serde_json::from_value(body).expect("a well-formed request");
-        resolve_job(&self.store, req)
+        resolve_job(&*self.store, req)
     }
 
     /// The (field, reason) of every refusal of `body`, in the order they were found.
@@ -116,17 +108,6 @@ impl Fixture {
             Err(e) => panic!("{body}: refused: {e}"),
         }
     }
-}
-
-impl Drop for Fixture {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.dir);
-    }
-}
-
-/// `(field, reason)` as owned strings, for comparisons.
-fn at(field: &str, reason: &str) -> (String, String) {
-    (field.to_string(), reason.to_string())
 }
 
 #[test]
@@ -609,10 +590,10 @@ fn a_job_from_a_full_queue_is_refused_before_it_is_resolved() {
     let fx = Fixture::new();
     let req: JobRequest =
         serde_json::from_value(json!({"criterion": "ls", "dataset_id": fx.no_r})).unwrap();
-    let batch = plan_job(&fx.store, req.clone(), 1).expect("room for one");
+    let batch = plan_job(&*fx.store, req.clone(), 1).expect("room for one");
     assert_eq!(batch.jobs.len(), 1);
     fx.store.write_batch(batch).unwrap();
-    match plan_job(&fx.store, req, 1) {
+    match plan_job(&*fx.store, req, 1) {
         Err(DomainError::QueueFull {
             queued: 1,
             adding: 1,

@@ -5,31 +5,25 @@
 use serde_json::{Value, json};
 
 use super::*;
+use crate::domain::test_support::{TempStore, at};
 use crate::store::BatchStore;
-use crate::store::sqlite::SqliteStore;
 
 /// A store in a fresh folder, removed on drop.
 struct Fixture {
-    store: SqliteStore,
-    dir: std::path::PathBuf,
+    store: TempStore,
 }
 
 impl Fixture {
     fn new() -> Self {
-        let dir = std::env::temp_dir().join(format!(
-            "ivnn-domain-studies-{}-{}",
-            std::process::id(),
-            uuid::Uuid::new_v4().simple()
-        ));
-        std::fs::create_dir_all(&dir).unwrap();
-        let store = SqliteStore::open(&dir).unwrap();
-        Self { store, dir }
+        Self {
+            store: TempStore::new("studies"),
+        }
     }
 
     /// The study `body` planned against a queue of at most `max_queue` jobs.
     fn plan(&self, body: Value, max_queue: usize) -> Result<NewBatch, DomainError> {
         let spec: StudySpec = serde_json::from_value(body).expect("a well-formed study");
-        plan_study(&self.store, spec, max_queue, || Ok::<(), DomainError>(()))
+        plan_study(&*self.store, spec, max_queue, || Ok::<(), DomainError>(()))
     }
 
     /// The one refusal of `body`.
@@ -42,16 +36,6 @@ impl Fixture {
             other => panic!("{body}: expected one field error, got {other:?}"),
         }
     }
-}
-
-impl Drop for Fixture {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.dir);
-    }
-}
-
-fn at(field: &str, reason: &str) -> (String, String) {
-    (field.to_string(), reason.to_string())
 }
 
 #[test]
@@ -97,7 +81,7 @@ fn a_study_larger_than_the_whole_queue_is_refused_and_a_full_queue_answered_as_s
     fx.store
         .write_batch(fx.plan(small.clone(), 13).unwrap())
         .unwrap();
-    let queued = queued_jobs(&fx.store).unwrap();
+    let queued = queued_jobs(&*fx.store).unwrap();
     assert!(queued >= 1, "phi0 waits for a worker");
     match fx.plan(small, queued + 12) {
         Err(DomainError::QueueFull {
