@@ -193,7 +193,7 @@ pub struct StudySpec {
     pub model: StudyModel,
     /// Optimizer of each run from phi0: a fixed budget of 100 iterations by default. The
     /// stall rule is off here too: IV's `|phi - phi0|` grows steadily over the whole budget
-    /// (README, the study), so any rule that ends IV runs earlier changes the table
+    /// (docs/paper-study.md), so any rule that ends IV runs earlier changes the table
     /// beyond its spread (docs/mathematics.md, the stall rule, has the measured trade-off).
     pub optimizer: LmOptions,
     /// Optimizer of the noiseless fit phi0.

@@ -403,7 +403,7 @@ mod tests {
     use super::*;
 
     /// The noiseless level's realizations of one estimator are one training; noisy runs and
-    /// other estimators are never twins. (tests/studies.rs checks the copied rows against
+    /// other estimators are never twins. (tests/api/studies.rs checks the copied rows against
     /// the same runs trained one by one on a server.)
     #[test]
     fn only_the_noiseless_realizations_of_one_estimator_are_twins() {
