@@ -553,7 +553,9 @@ paths:
       description: |
         Computes the feedforward `f = F(r)` (N) of a model — given inline or as the result
         of a succeeded job — on the reference samples `r` (m). Values before the start are
-        padded with `r(1)`, so `f` has the length of `r`.
+        padded with `r(1)`. `f[k]` is the force to apply at sample k: a model with an input
+        `delay` d reads r up to k + d, so `f` has `len(r) - d` values (the length of `r`
+        for a model without delay); `r` must have more than d samples.
       parameters:
         - $ref: '#/components/parameters/IdempotencyKey'
       requestBody:
@@ -567,7 +569,7 @@ paths:
               r: [0.0, 0.0, 0.00001, 0.00004]
       responses:
         '200':
-          description: The feedforward, one value per reference sample.
+          description: The feedforward, one value per reference sample (the last `delay` excepted).
           headers:
             x-request-id:
               $ref: '#/components/headers/RequestId'
@@ -2025,6 +2027,8 @@ components:
         `input_transform`, then the layers `h = act(W h + b)` in order; the last layer's
         single output is the feedforward, N. `ivnn.feedforward.v2` (written only for
         physics-guided models) adds `physics`, whose theta^T b(x) is added to the output.
+        `delay` (either format, written only when > 0): the force to apply at sample k is the
+        output on the delay line ending at x(k + delay).
       required: [format, ts, lags, input_transform, layers]
       properties:
         format:
@@ -2032,6 +2036,11 @@ components:
           enum: [ivnn.feedforward.v1, ivnn.feedforward.v2]
         physics:
           $ref: '#/components/schemas/Physics'
+        delay:
+          type: integer
+          minimum: 1
+          maximum: 100
+          description: Input delay d, samples; absent means 0. The feedforward at k reads x up to k + d.
         ts:
           type: number
           description: Sample time the model was trained at, s.
@@ -2086,6 +2095,12 @@ components:
         physics:
           $ref: '#/components/schemas/Physics'
           description: v2 only.
+        delay:
+          type: integer
+          minimum: 0
+          maximum: 100
+          default: 0
+          description: Input delay d, samples (see `ModelDocument`).
         ts:
           type: number
           exclusiveMinimum: 0
@@ -2156,7 +2171,7 @@ components:
       properties:
         f:
           type: array
-          description: Feedforward F(r), N, one value per reference sample.
+          description: Feedforward F(r), N, at samples 0 .. len(r) - delay - 1 (f[k] from r up to k + delay).
           items:
             type: number
     # ---------------------------------------------------------------- jobs
@@ -2205,6 +2220,35 @@ components:
             `average`: train on the sample-wise mean of the dataset's experiments, which must repeat one
             reference (at least 2, equal lengths, r equal to 1e-12; simulated repetitions do): the noise
             variance falls by P. `auto` averages repetitions by itself and sets its ridge from their spread.
+        delay:
+          type: integer
+          minimum: 0
+          maximum: 100
+          default: 0
+          description: |
+            Input delay d, samples: u(k) is explained by y up to k + d (a log's computation, hold,
+            drive and sensor latency). Each experiment is aligned before training, u(k) paired with
+            y(k + d) and r(k + d); it loses its last d samples, and no delay line crosses from one
+            experiment into the next. Every criterion applies unchanged to the aligned data. The
+            model document records `delay`; evaluation, tracking metrics and the residual metrics
+            (`test_residual_norm`, `validation_residual_rms`) apply it.
+        validation:
+          type: object
+          description: |
+            Hold out data for `metrics.validation_residual_rms`, not trained on. One experiment:
+            its last round(fraction * N) samples. P >= 2 experiments: the last round(fraction * P)
+            experiments (at least 1, at most P - 1). The held-out part starts its own delay line
+            (none crosses the cut). Nothing is held out unless asked. Not with `validation_dataset_id`.
+          additionalProperties: false
+          required: [fraction]
+          properties:
+            fraction:
+              type: number
+              exclusiveMinimum: 0
+              exclusiveMaximum: 1
+        validation_dataset_id:
+          type: string
+          description: Another dataset (same ts, u and y) for `metrics.validation_residual_rms`. Not with `validation`.
         regularization:
           type: object
           description: Penalties of a physics-guided model's objective (auto, init physics, model.physics, or a physics-guided init model only). Default for `auto` orthogonal 1, ridge 1e-4; otherwise 0.
@@ -2606,7 +2650,10 @@ components:
           description: '|| Z^T (u - F(y)) ||^2 with the job''s instruments (reference lags for LS jobs); null when the dataset has no r.'
         test_residual_norm:
           type: [number, 'null']
-          description: '|| u_test - F(y_test) ||_2, N; null without `test_dataset_id`.'
+          description: '|| u_test - F(y_test) ||_2, N (with the model''s delay applied); null without `test_dataset_id`.'
+        validation_residual_rms:
+          type: number
+          description: 'rms of u - F(y) over the held-out samples (`validation` or `validation_dataset_id`), N, with the trained model and its delay; absent without held-out data.'
         parameter_distance:
           type: [number, 'null']
           description: '|| phi - phi_ref ||_2; null without `reference_model`.'

@@ -7,15 +7,17 @@ use serde::Deserialize;
 use super::models::{ModelRef, network_from, succeeded_model};
 use super::simulations::{SimulationRequest, simulate};
 use super::{DomainError, FieldErrors, queued_jobs};
+use crate::nn::network::MAX_DELAY;
 use crate::nn::{BasisFn, Physics};
 use crate::nn::{InputTransform, ModelDocument, Network};
 use crate::pipeline::data::{
-    ExperimentsError, PHYSICS_IV, check_repetitions, trains_physics_guided,
+    ExperimentsError, PHYSICS_IV, check_repetitions, split_lengths, trains_physics_guided,
 };
 use crate::pipeline::guided::CONTINUATION_ITERATIONS;
 use crate::pipeline::is_guided;
 use crate::pipeline::spec::{
     ClosedForm, InitSpec, InstrumentSpec, JobSpec, PhysicsSpec, Preprocess, Regularization,
+    ValidationSpec,
 };
 use crate::store::{NewBatch, NewDataset, NewJob, Store, new_id};
 use crate::train::{CriterionKind, InstrumentKind, LmOptions};
@@ -136,6 +138,16 @@ pub struct JobRequest {
     /// What to do to the experiments before training (`average`).
     #[serde(default)]
     pub preprocess: Option<Preprocess>,
+    /// Input delay d, samples (0 to `MAX_DELAY`, default 0): u(k) is explained by y up to
+    /// k + d (a real log's computation, hold and drive latency).
+    #[serde(default)]
+    pub delay: usize,
+    /// Hold out the last part of the training data for `validation_residual_rms`.
+    #[serde(default)]
+    pub validation: Option<ValidationSpec>,
+    /// Another dataset (same ts) for `validation_residual_rms`.
+    #[serde(default)]
+    pub validation_dataset_id: Option<String>,
 }
 
 /// A checked job request: the spec, and the dataset of an inline simulation that must be
@@ -269,6 +281,11 @@ pub fn resolve_job(store: &dyn Store, req: JobRequest) -> Result<ResolvedJob, Do
     if let Some(id) = &req.test_dataset_id {
         check_test_dataset(store, id, &net, &mut errors)?;
     }
+    check_delay(&req, &data, &net, &mut errors);
+    check_validation(&req, &data, &net, &mut errors);
+    if let Some(id) = &req.validation_dataset_id {
+        check_validation_dataset(store, id, &data, &net, req.delay, &mut errors)?;
+    }
     let reference_model = reference_model(store, req.reference_model.as_ref(), &net, &mut errors)?;
     let init = physics_init(&req, &model, start.init, &net, data.has_r, &mut errors);
     errors.finish()?;
@@ -290,6 +307,9 @@ pub fn resolve_job(store: &dyn Store, req: JobRequest) -> Result<ResolvedJob, Do
         physics: model.physics,
         regularization: req.regularization,
         preprocess: req.preprocess,
+        delay: req.delay,
+        validation: req.validation,
+        validation_dataset_id: req.validation_dataset_id,
     };
     Ok(ResolvedJob { spec, simulated })
 }
@@ -428,6 +448,120 @@ fn check_experiment_lengths(data: &DatasetFacts, net: &Network, errors: &mut Fie
             ),
         );
     }
+}
+
+/// The samples each experiment needs for `lags` and an input delay of `delay`: after the
+/// alignment drops `delay` samples, more than the delay line plus one.
+fn needed_samples(lags: usize, delay: usize) -> usize {
+    lags + 2 + delay
+}
+
+/// The experiment lengths of a dataset's facts (its whole length for one experiment).
+fn lengths(data: &DatasetFacts) -> Vec<usize> {
+    if data.experiments.is_empty() {
+        vec![data.n]
+    } else {
+        data.experiments.clone()
+    }
+}
+
+/// The first experiment in `lengths` too short for `lags` and `delay`, as a reason.
+fn too_short(lengths: &[usize], lags: usize, delay: usize) -> Option<String> {
+    let need = needed_samples(lags, delay);
+    lengths
+        .iter()
+        .enumerate()
+        .find(|(_, l)| **l < need)
+        .map(|(i, l)| {
+            format!(
+                "experiment {i} has {l} samples; {lags} lags and a delay of {delay} need at least {need}"
+            )
+        })
+}
+
+/// The input delay: at most [`MAX_DELAY`], and every experiment longer than the delay line
+/// after the alignment.
+fn check_delay(req: &JobRequest, data: &DatasetFacts, net: &Network, errors: &mut FieldErrors) {
+    if req.delay > MAX_DELAY {
+        errors.push(
+            "/delay",
+            format!("must be between 0 and {MAX_DELAY} samples"),
+        );
+    } else if req.delay > 0
+        && let Some(reason) = too_short(&lengths(data), net.lags, req.delay)
+    {
+        errors.push("/delay", reason);
+    }
+}
+
+/// The held-out share: one of `validation` and `validation_dataset_id`, `0 < fraction < 1`,
+/// both parts of every experiment long enough for the delay line and the delay, and two
+/// training experiments left where averaging or cross-experiment instruments need them.
+fn check_validation(
+    req: &JobRequest,
+    data: &DatasetFacts,
+    net: &Network,
+    errors: &mut FieldErrors,
+) {
+    let Some(v) = req.validation else { return };
+    if req.validation_dataset_id.is_some() {
+        errors.push(
+            "/validation_dataset_id",
+            "give at most one of validation and validation_dataset_id",
+        );
+    }
+    let field = "/validation/fraction";
+    if !(v.fraction.is_finite() && v.fraction > 0.0 && v.fraction < 1.0) {
+        errors.push(field, "must be between 0 and 1, both excluded");
+        return;
+    }
+    let (train, held) = split_lengths(data.n, &lengths(data), v.fraction);
+    let delay = req.delay.min(MAX_DELAY);
+    for (part, name) in [(&train, "training"), (&held, "held-out")] {
+        if let Some(reason) = too_short(part, net.lags, delay) {
+            errors.push(field, format!("in the {name} part, {reason}"));
+        }
+    }
+    let cross = req
+        .instruments
+        .as_ref()
+        .is_some_and(|i| i.kind == InstrumentKind::CrossExperiment);
+    let average = req.preprocess == Some(Preprocess::Average);
+    if (cross || average) && data.experiments.len() >= 2 && train.len() < 2 {
+        errors.push(
+            field,
+            format!(
+                "leaves {} experiment to train on; averaging and cross_experiment instruments need at least 2",
+                train.len()
+            ),
+        );
+    }
+}
+
+/// The validation dataset must exist, have the training data's sample time, and every
+/// experiment be longer than the delay line after the alignment.
+fn check_validation_dataset(
+    store: &dyn Store,
+    id: &str,
+    data: &DatasetFacts,
+    net: &Network,
+    delay: usize,
+    errors: &mut FieldErrors,
+) -> Result<(), DomainError> {
+    let field = "/validation_dataset_id";
+    let Some(f) = errors.gather(facts(store, id, field))? else {
+        return Ok(());
+    };
+    if (f.ts - data.ts).abs() > 1e-12 * data.ts {
+        errors.push(
+            field,
+            format!("has ts {} s, the training dataset {} s", f.ts, data.ts),
+        );
+    }
+    if let Some(reason) = too_short(&lengths(&f), net.lags, delay.min(MAX_DELAY)) {
+        errors.push(field, reason);
+    }
+    Ok(())
 }
 
 /// `preprocess: average` and `cross_experiment` instruments need repetitions of one
@@ -701,4 +835,94 @@ fn reference_model(
         );
     }
     Ok(Some(Box::new(doc)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A request from JSON, as a client sends it.
+    fn request(extra: serde_json::Value) -> JobRequest {
+        let mut v = serde_json::json!({"dataset_id": "ds", "criterion": "ls"});
+        v.as_object_mut()
+            .unwrap()
+            .extend(extra.as_object().unwrap().clone());
+        serde_json::from_value(v).unwrap()
+    }
+
+    /// The facts of a dataset of experiments `lengths` at 1 ms.
+    fn dataset(lengths: &[usize]) -> DatasetFacts {
+        DatasetFacts {
+            n: lengths.iter().sum(),
+            ts: 1e-3,
+            has_r: true,
+            experiments: lengths.to_vec(),
+            repetitions: check_repetitions(lengths, None),
+        }
+    }
+
+    /// The fields the delay and validation checks name for `extra` on `data`.
+    fn fields(extra: serde_json::Value, data: &DatasetFacts) -> Vec<String> {
+        let req = request(extra);
+        let net = Network::new(1e-3, 2, &InputTransform::Derivative, &[3]).unwrap();
+        let mut errors = FieldErrors::default();
+        check_delay(&req, data, &net, &mut errors);
+        check_validation(&req, data, &net, &mut errors);
+        match errors.finish() {
+            Ok(()) => Vec::new(),
+            Err(DomainError::Invalid(v)) => v.iter().map(|f| f.field.clone()).collect(),
+            Err(e) => panic!("{e}"),
+        }
+    }
+
+    #[test]
+    fn the_delay_is_bounded_and_needs_long_enough_experiments() {
+        let long = dataset(&[1000]);
+        assert!(fields(serde_json::json!({"delay": 2}), &long).is_empty());
+        assert!(fields(serde_json::json!({"delay": MAX_DELAY}), &long).is_empty());
+        assert_eq!(
+            fields(serde_json::json!({"delay": MAX_DELAY + 1}), &long),
+            ["/delay"]
+        );
+        // 2 lags + 2 + delay 3 = 7 samples in every experiment.
+        assert!(fields(serde_json::json!({"delay": 3}), &dataset(&[7, 7])).is_empty());
+        assert_eq!(
+            fields(serde_json::json!({"delay": 3}), &dataset(&[7, 6])),
+            ["/delay"]
+        );
+        // A negative delay is not a request.
+        let v = serde_json::json!({"dataset_id": "ds", "criterion": "ls", "delay": -1});
+        assert!(serde_json::from_value::<JobRequest>(v).is_err());
+    }
+
+    #[test]
+    fn the_validation_fraction_is_checked_against_the_experiments() {
+        let long = dataset(&[1000]);
+        let ok = serde_json::json!({"validation": {"fraction": 0.2}, "delay": 2});
+        assert!(fields(ok, &long).is_empty());
+        for bad in [0.0, 1.0, -0.5, 1.5] {
+            let v = serde_json::json!({"validation": {"fraction": bad}});
+            assert_eq!(fields(v, &long), ["/validation/fraction"], "{bad}");
+        }
+        // 10 samples at 0.2: 2 held out, too few for 2 lags (4 needed).
+        let v = serde_json::json!({"validation": {"fraction": 0.2}});
+        assert_eq!(fields(v, &dataset(&[10])), ["/validation/fraction"]);
+        // Averaging needs two training experiments: 3 experiments at 0.5 leave 1.
+        let v = serde_json::json!({"validation": {"fraction": 0.5}, "preprocess": "average"});
+        assert_eq!(
+            fields(v.clone(), &dataset(&[50, 50, 50])),
+            ["/validation/fraction"]
+        );
+        assert!(fields(v, &dataset(&[50, 50, 50, 50])).is_empty());
+        // One of the two ways of holding data out.
+        let both = serde_json::json!({
+            "validation": {"fraction": 0.2},
+            "validation_dataset_id": "other",
+        });
+        assert_eq!(fields(both, &long), ["/validation_dataset_id"]);
+        let unknown = serde_json::json!({
+            "dataset_id": "ds", "criterion": "ls", "validation": {"fraction": 0.2, "x": 1},
+        });
+        assert!(serde_json::from_value::<JobRequest>(unknown).is_err());
+    }
 }

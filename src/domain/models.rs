@@ -72,7 +72,8 @@ pub struct EvaluateRequest {
 }
 
 /// The feedforward F(r), N, a model gives on a reference (padded with r(1) before the
-/// start), refused where it is not finite.
+/// start), refused where it is not finite. `f[k]` is the force to apply at sample k: a
+/// model with input delay d reads r up to k + d, so it returns `r.len() - d` values.
 pub fn evaluate(store: &dyn Store, req: EvaluateRequest) -> Result<Vec<f64>, DomainError> {
     let reference = match (req.job_id, req.model) {
         (Some(job_id), None) => ModelRef::Job { job_id },
@@ -97,10 +98,19 @@ pub fn evaluate(store: &dyn Store, req: EvaluateRequest) -> Result<Vec<f64>, Dom
         return Err(DomainError::field(format!("/r/{i}"), "must be finite"));
     }
     let (net, _) = reference.resolve(store)?;
-    let f = net.evaluate(&req.r);
+    if req.r.len() <= net.delay {
+        return Err(DomainError::field(
+            "/r",
+            format!(
+                "the model reads the reference {} samples ahead: give more than {} samples",
+                net.delay, net.delay
+            ),
+        ));
+    }
+    let f = net.feedforward(&req.r);
     match f.iter().position(|v| !v.is_finite()) {
         Some(i) => Err(DomainError::field(
-            format!("/r/{i}"),
+            format!("/r/{}", i + net.delay),
             "the model's output overflows here; the reference is far outside what it was trained on",
         )),
         None => Ok(f),

@@ -163,7 +163,7 @@ impl Experiment {
         feedforward: Option<&Network>,
         seed: u64,
     ) -> Result<LoopSignals, DomainError> {
-        let f = feedforward.map(|net| net.evaluate(&self.reference));
+        let f = feedforward.map(|net| net.feedforward_held(&self.reference));
         self.closed_loop
             .simulate(
                 &self.reference,

@@ -51,6 +51,15 @@ fn header(out: &mut String, c: &Checked<'_>, about: &Provenance<'_>) {
         doc.lags,
         lit(doc.ts),
     );
+    if doc.delay > 0 {
+        let _ = write!(
+            out,
+            "/* This model has an input delay of {d} samples (its document's `delay`): the force to\n \
+             * apply at sample k is ivnn_ff_step(s, r(k + {d})). Feed the reference {d} samples\n \
+             * ahead; POST /v1/models/evaluate's f[k] is the step that received r(k + {d}). */\n\n",
+            d = doc.delay,
+        );
+    }
 }
 
 /// `name` as a `static const double` matrix of `rows`.

@@ -21,8 +21,18 @@ pub fn python_source(doc: &ModelDocument, about: &Provenance<'_>) -> Result<Stri
     out.push_str(
         "\nFeedforward().step(r) takes the reference r(k) in m and returns the feedforward\n\
          force F(k) in N, as POST /v1/models/evaluate computes it (the delay line padded with\n\
-         the first sample); evaluate(rs) does a whole reference.\n\"\"\"\n\nimport math\n\n",
+         the first sample); evaluate(rs) does a whole reference.\n",
     );
+    if doc.delay > 0 {
+        let _ = write!(
+            out,
+            "\nThis model has an input delay of {d} samples (its document's `delay`): the force to\n\
+             apply at sample k is step(r(k + {d})). Feed the reference {d} samples ahead;\n\
+             POST /v1/models/evaluate's f is evaluate(rs)[{d}:].\n",
+            d = doc.delay,
+        );
+    }
+    out.push_str("\"\"\"\n\nimport math\n\n");
     let _ = writeln!(out, "TS = {}  # s\nLAGS = {}", lit(doc.ts), doc.lags);
     let _ = writeln!(out, "TRANSFORM = {}", rows(&doc.input_transform));
     out.push_str("# (weights, bias, tanh?) from input to output\nLAYERS = [\n");

@@ -283,7 +283,7 @@ pub fn tracking_errors(
         Some(r) => r.to_vec(),
         None => sim.reference().map_err(|e| e.to_string())?,
     };
-    let f = net.evaluate(&r);
+    let f = net.feedforward_held(&r);
     let err = |ff: Option<&[f64]>| -> Result<Vec<f64>, String> {
         let s = cl.simulate(&r, ff, 0.0, 0).map_err(|e| e.to_string())?;
         Ok(s.r.iter().zip(&s.y).map(|(r, y)| r - y).collect())

@@ -45,6 +45,9 @@ pub enum RunError {
     /// The test dataset lacks a signal.
     #[error("test dataset has no {0}")]
     NoTestColumn(&'static str),
+    /// The validation dataset lacks a signal.
+    #[error("validation dataset has no {0}")]
+    NoValidationColumn(&'static str),
     /// The init or reference job's model cannot be read.
     #[error(transparent)]
     JobModel(#[from] JobModelError),
@@ -345,6 +348,8 @@ fn fitting_checkpoint(bytes: &[u8], net: &Network) -> Option<Checkpoint> {
 struct Judging {
     /// The test dataset's columns (checked to hold u and y) and its experiments' samples.
     test: Option<(Columns, Vec<usize>)>,
+    /// The validation dataset's, the same way.
+    validation: Option<(Columns, Vec<usize>)>,
     reference: Option<Network>,
     /// The recorded loop and its noise-free reference r, m.
     closed_loop: Option<(ClosedLoop, Vec<f64>)>,
@@ -358,18 +363,16 @@ impl Judging {
         meta: &DatasetMeta,
         r: Option<&[f64]>,
     ) -> Result<Self, RunError> {
-        let test = match &spec.test_dataset_id {
-            Some(id) => {
-                let (m, c) = load(store, id)?;
-                Some((c, m.experiment_samples))
-            }
-            None => None,
-        };
-        if let Some((c, _)) = &test {
-            for name in ["u", "y"] {
-                c.get(name).ok_or(RunError::NoTestColumn(name))?;
-            }
-        }
+        let test = signals(
+            store,
+            spec.test_dataset_id.as_deref(),
+            RunError::NoTestColumn,
+        )?;
+        let validation = signals(
+            store,
+            spec.validation_dataset_id.as_deref(),
+            RunError::NoValidationColumn,
+        )?;
         let reference = match (&spec.reference_model, &spec.reference_job_id) {
             (Some(doc), _) => Some(Network::from_document(doc)?),
             (None, Some(job)) => Some(stored_model(store, job)?),
@@ -390,6 +393,7 @@ impl Judging {
         };
         Ok(Self {
             test,
+            validation,
             reference,
             closed_loop,
         })
@@ -403,15 +407,34 @@ impl Judging {
         raw: &TrainingData,
         seconds: f64,
     ) -> Result<JobMetrics, PipelineError> {
-        let judges = Judges {
-            test: self.test.as_ref().and_then(|(c, e)| {
+        fn uy(s: &Option<(Columns, Vec<usize>)>) -> Option<(&[f64], &[f64], &[usize])> {
+            s.as_ref().and_then(|(c, e)| {
                 c.get("u")
                     .zip(c.get("y"))
                     .map(|(u, y)| (u, y, e.as_slice()))
-            }),
+            })
+        }
+        let judges = Judges {
+            test: uy(&self.test),
+            validation: uy(&self.validation),
             reference: self.reference.as_ref(),
             closed_loop: self.closed_loop.as_ref().map(|(cl, r)| (cl, r.as_slice())),
         };
         fitted.metrics(spec, raw, &judges, seconds)
     }
+}
+
+/// A judging dataset's columns, checked to hold u and y (`missing` names the one that does
+/// not), and its experiments' samples; None without a dataset.
+fn signals(
+    store: &dyn Store,
+    id: Option<&str>,
+    missing: fn(&'static str) -> RunError,
+) -> Result<Option<(Columns, Vec<usize>)>, RunError> {
+    let Some(id) = id else { return Ok(None) };
+    let (m, c) = load(store, id)?;
+    for name in ["u", "y"] {
+        c.get(name).ok_or_else(|| missing(name))?;
+    }
+    Ok(Some((c, m.experiment_samples)))
 }

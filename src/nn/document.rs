@@ -4,7 +4,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::network::{Activation, ModelError, Network};
+use super::network::{Activation, MAX_DELAY, ModelError, Network};
 use super::physics::PhysicsDocument;
 
 /// The `format` tag of version 1 documents (a network only).
@@ -43,6 +43,15 @@ pub struct ModelDocument {
     /// The physical part `theta^T b(x)` added to the network's output (v2 only).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub physics: Option<PhysicsDocument>,
+    /// Input delay d, samples (0 to `MAX_DELAY`): the force at k is computed from the
+    /// reference up to k + d. Written only when d > 0, so every document of a model without
+    /// delay stays as it was, in either format.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub delay: usize,
+}
+
+fn is_zero(d: &usize) -> bool {
+    *d == 0
 }
 
 impl Network {
@@ -75,6 +84,7 @@ impl Network {
             input_transform,
             layers,
             physics: self.physics.as_ref().map(PhysicsDocument::from),
+            delay: self.delay,
         }
     }
 
@@ -94,6 +104,12 @@ impl Network {
             return Err(ModelError::new(
                 "/physics",
                 format!("needs format \"{FORMAT_V2}\""),
+            ));
+        }
+        if doc.delay > MAX_DELAY {
+            return Err(ModelError::new(
+                "/delay",
+                format!("must be between 0 and {MAX_DELAY} samples"),
             ));
         }
         if doc.layers.is_empty() {
@@ -126,6 +142,7 @@ impl Network {
             Some(p) => Some(p.to_physics(doc.lags)?),
             None => None,
         };
+        net.delay = doc.delay;
         Ok(net)
     }
 }
@@ -359,5 +376,37 @@ mod tests {
         let mut v = serde_json::to_value(net.to_document()).unwrap();
         v["physics"]["basis"][0] = "jerk".into();
         assert!(serde_json::from_value::<ModelDocument>(v).is_err());
+    }
+
+    /// The delay is written only when it is > 0 (a document without delay is unchanged),
+    /// round-trips, is refused above `MAX_DELAY`, and makes the feedforward read the
+    /// reference `delay` samples ahead: `f[k]` of the delayed model is `f[k + d]` of the
+    /// same network without delay, `n - d` values, and the held form repeats the last one.
+    #[test]
+    fn the_delay_is_written_when_present_and_shifts_the_feedforward() {
+        let mut net = physics_net();
+        let v = serde_json::to_value(net.to_document()).unwrap();
+        assert!(v.get("delay").is_none());
+        net.delay = 2;
+        let v = serde_json::to_value(net.to_document()).unwrap();
+        assert_eq!(v["delay"], 2);
+        let back = Network::from_document(&serde_json::from_value(v.clone()).unwrap()).unwrap();
+        assert_eq!(back, net);
+        let mut too_long = v;
+        too_long["delay"] = (MAX_DELAY + 1).into();
+        let doc: ModelDocument = serde_json::from_value(too_long).unwrap();
+        assert_eq!(Network::from_document(&doc).unwrap_err().path, "/delay");
+        let sig: Vec<f64> = (0..30).map(|k| (k as f64 * 0.05).sin() * 0.1).collect();
+        let mut undelayed = net.clone();
+        undelayed.delay = 0;
+        let (f, g) = (net.feedforward(&sig), undelayed.evaluate(&sig));
+        assert_eq!(undelayed.feedforward(&sig), g);
+        assert_eq!(f.len(), sig.len() - 2);
+        assert_eq!(f[..], g[2..]);
+        let held = net.feedforward_held(&sig);
+        assert_eq!(held.len(), sig.len());
+        assert_eq!(held[..28], f[..]);
+        assert_eq!(held[28..], [g[29], g[29]]);
+        assert!(net.feedforward(&sig[..2]).is_empty());
     }
 }

@@ -204,7 +204,15 @@ pub struct Network {
     /// The physical part `theta^T b(x)` added to the network's output, when the model is
     /// physics-guided (docs/mathematics.md); `None` keeps the plain network.
     pub physics: Option<super::physics::Physics>,
+    /// Input delay d, samples: the force to apply at k is explained by the position up
+    /// to k + d (a log's computation, hold and drive latency; issue 23). 0 for the paper's
+    /// loop; the training aligns the data by it (`pipeline::data::aligned`), and
+    /// [`Network::feedforward`] reads the reference d samples ahead.
+    pub delay: usize,
 }
+
+/// Largest input delay a job or a model document may carry, samples.
+pub const MAX_DELAY: usize = 100;
 
 /// Scratch space for one forward/backward pass, reused across samples.
 #[derive(Debug, Clone)]
@@ -259,6 +267,7 @@ impl Network {
             layers,
             params: vec![0.0; n_params],
             physics: None,
+            delay: 0,
         })
     }
 
@@ -435,6 +444,31 @@ impl Network {
             }
         }
         out
+    }
+
+    /// The force to apply at each sample k of a reference `r` (N), read from r up to
+    /// k + delay: `f[k] = evaluate(r)[k + delay]`, so `r.len() - delay` values (none when
+    /// the reference is not longer than the delay). With delay 0, [`Network::evaluate`].
+    pub fn feedforward(&self, r: &[f64]) -> Vec<f64> {
+        let mut f = self.evaluate(r);
+        f.drain(..self.delay.min(f.len()));
+        f
+    }
+
+    /// [`Network::feedforward`] over the whole reference, as a loop applies it: the last
+    /// `delay` samples, whose reference lies beyond its end, hold the last value (the
+    /// force that holds the final position, offset and friction included, rather than a
+    /// jump to 0).
+    pub fn feedforward_held(&self, r: &[f64]) -> Vec<f64> {
+        let mut f = self.feedforward(r);
+        let last = f
+            .last()
+            .copied()
+            .or_else(|| self.evaluate(r).last().copied());
+        if let Some(v) = last {
+            f.resize(r.len(), v);
+        }
+        f
     }
 }
 

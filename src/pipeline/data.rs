@@ -45,6 +45,142 @@ impl<'a> TrainingData<'a> {
     }
 }
 
+/// Owned training signals, laid out like [`TrainingData`]: a job's data after its input
+/// delay's alignment ([`aligned`]) or its validation split ([`Prepared`]).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Signals {
+    /// Controller output u, N.
+    pub u: Vec<f64>,
+    /// Plant output y, m.
+    pub y: Vec<f64>,
+    /// Reference r, m, when recorded.
+    pub r: Option<Vec<f64>>,
+    /// Another realization's y, for `dataset_output_lags`.
+    pub instrument_y: Option<Vec<f64>>,
+    /// Samples of each experiment (empty for one experiment given without lengths).
+    pub experiments: Vec<usize>,
+}
+
+impl Signals {
+    /// These signals as the training data the criteria read.
+    pub fn data(&self) -> TrainingData<'_> {
+        TrainingData {
+            u: &self.u,
+            y: &self.y,
+            r: self.r.as_deref(),
+            instrument_y: self.instrument_y.as_deref(),
+            experiments: &self.experiments,
+        }
+    }
+}
+
+/// The data aligned by an input delay of `delay` samples (u(k) is explained by y up to
+/// k + delay): in each experiment of m samples, u(k) is paired with y(k + delay),
+/// r(k + delay) and the instrument y(k + delay) for k = 0 .. m - delay - 1, so that each
+/// experiment loses its last `delay` samples of u and its first `delay` of the rest, and
+/// no delay line crosses from one experiment into the next. A criterion on the result is
+/// the criterion on the delayed pairing, unchanged; with delay 0 a copy of `data`.
+pub fn aligned(data: &TrainingData, delay: usize) -> Signals {
+    let mut out = Signals {
+        r: data.r.map(|_| Vec::new()),
+        instrument_y: data.instrument_y.map(|_| Vec::new()),
+        ..Signals::default()
+    };
+    for e in data.ranges() {
+        let len = e.len().saturating_sub(delay);
+        let (early, late) = (e.start..e.start + len, e.end - len..e.end);
+        out.u.extend_from_slice(&data.u[early]);
+        out.y.extend_from_slice(&data.y[late.clone()]);
+        if let (Some(o), Some(r)) = (out.r.as_mut(), data.r) {
+            o.extend_from_slice(&r[late.clone()]);
+        }
+        if let (Some(o), Some(iy)) = (out.instrument_y.as_mut(), data.instrument_y) {
+            o.extend_from_slice(&iy[late]);
+        }
+        if !data.experiments.is_empty() {
+            out.experiments.push(len);
+        }
+    }
+    out
+}
+
+/// The experiment lengths of a validation split of `n` samples in experiments `lengths`
+/// (empty or one entry: one experiment) with held-out share `fraction` (0 < fraction < 1):
+/// one experiment keeps its first `n - round(fraction n)` samples to train and holds out
+/// the rest; P >= 2 experiments hold out the last `round(fraction P)`, at least one and at
+/// most P - 1. Returns (training, held-out) lengths, each part's experiments in order.
+pub fn split_lengths(n: usize, lengths: &[usize], fraction: f64) -> (Vec<usize>, Vec<usize>) {
+    let p = lengths.len();
+    if p >= 2 {
+        let held = ((fraction * p as f64).round() as usize).clamp(1, p - 1);
+        (lengths[..p - held].to_vec(), lengths[p - held..].to_vec())
+    } else {
+        let held = ((fraction * n as f64).round() as usize).min(n);
+        (vec![n - held], vec![held])
+    }
+}
+
+/// `data` cut by [`split_lengths`] into the part trained on and the part held out, each
+/// its own experiments (no delay line crosses the cut: each part starts its own).
+pub fn split<'a>(data: &TrainingData<'a>, fraction: f64) -> (TrainingData<'a>, TrainingData<'a>) {
+    let (train, _) = split_lengths(data.u.len(), data.experiments, fraction);
+    let cut: usize = train.iter().sum();
+    let parts = if data.experiments.len() >= 2 {
+        data.experiments.split_at(train.len())
+    } else {
+        (&[][..], &[][..])
+    };
+    let at = |x: &'a [f64]| x.split_at(cut);
+    let (u, y) = (at(data.u), at(data.y));
+    let (r, iy) = (data.r.map(at), data.instrument_y.map(at));
+    let part = |first: bool, experiments| {
+        let pick = |(a, b): (&'a [f64], &'a [f64])| if first { a } else { b };
+        TrainingData {
+            u: pick(u),
+            y: pick(y),
+            r: r.map(pick),
+            instrument_y: iy.map(pick),
+            experiments,
+        }
+    };
+    (part(true, parts.0), part(false, parts.1))
+}
+
+/// A job's data as its spec prepares them before training: the validation split when it
+/// asks for one, and each part aligned by its input delay. `None` parts are the raw data
+/// unchanged (no delay, no split), so such a job trains on exactly what it trained on
+/// before these options existed.
+#[derive(Debug, Clone, Default)]
+pub struct Prepared {
+    /// What the job trains on, when it differs from the raw data.
+    pub train: Option<Signals>,
+    /// The held-out part of the training dataset (`validation`), aligned.
+    pub held_out: Option<Signals>,
+}
+
+impl Prepared {
+    /// Prepares `raw` with the input delay `delay` (samples) and the held-out share
+    /// `fraction` when given.
+    pub fn of(raw: &TrainingData, delay: usize, fraction: Option<f64>) -> Self {
+        let (train, held) = match fraction {
+            Some(f) => {
+                let (t, h) = split(raw, f);
+                (t, Some(h))
+            }
+            None => (*raw, None),
+        };
+        Self {
+            train: (delay > 0 || held.is_some()).then(|| aligned(&train, delay)),
+            held_out: held.map(|h| aligned(&h, delay)),
+        }
+    }
+
+    /// The data the job trains on: the prepared part, or `raw` itself.
+    pub fn train<'a>(&'a self, raw: &TrainingData<'a>) -> TrainingData<'a> {
+        self.train.as_ref().map_or(*raw, Signals::data)
+    }
+}
+
 /// Why a job's data cannot be trained on as asked.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum PipelineError {
@@ -279,12 +415,18 @@ pub struct Fitted {
     pub method: Option<Method>,
     /// The average the run trained on instead of the raw experiments ([`averaged_for`]).
     pub averaged: Option<Averaged>,
+    /// The delay's alignment and the validation split of the raw data ([`Prepared`]).
+    pub prepared: Prepared,
 }
 
 impl Fitted {
-    /// The data the run trained on: its average of `raw`, or `raw` itself.
+    /// The data the run trained on: its average of `raw`, or `raw` as prepared (aligned,
+    /// split), or `raw` itself.
     pub fn data<'a>(&'a self, raw: &TrainingData<'a>) -> TrainingData<'a> {
-        self.averaged.as_ref().map_or(*raw, Averaged::data)
+        match &self.averaged {
+            Some(avg) => avg.data(),
+            None => self.prepared.train(raw),
+        }
     }
 }
 
@@ -410,6 +552,83 @@ mod tests {
         );
         assert!(t_iv < 2.0 * null, "cross IV {t_iv} vs {null}");
         assert!(t_ls > 1e3 * null, "LS {t_ls} vs {null}");
+    }
+
+    /// The alignment on two hand-made experiments of 5 and 4 samples with delay 2: u(k) is
+    /// paired with y(k + 2), r(k + 2) and the instrument y(k + 2) of its own experiment,
+    /// each experiment loses 2 samples, and nothing of experiment 0 meets experiment 1.
+    #[test]
+    fn the_alignment_pairs_u_with_later_samples_of_its_own_experiment() {
+        let u = [0.0, 1.0, 2.0, 3.0, 4.0, 10.0, 11.0, 12.0, 13.0];
+        let y = [
+            100.0, 101.0, 102.0, 103.0, 104.0, 110.0, 111.0, 112.0, 113.0,
+        ];
+        let r: Vec<f64> = y.iter().map(|v| v + 1000.0).collect();
+        let iy: Vec<f64> = y.iter().map(|v| -v).collect();
+        let lengths = [5, 4];
+        let data = TrainingData {
+            u: &u,
+            y: &y,
+            r: Some(&r),
+            instrument_y: Some(&iy),
+            experiments: &lengths,
+        };
+        let a = aligned(&data, 2);
+        assert_eq!(a.experiments, vec![3, 2]);
+        assert_eq!(a.u, vec![0.0, 1.0, 2.0, 10.0, 11.0]);
+        assert_eq!(a.y, vec![102.0, 103.0, 104.0, 112.0, 113.0]);
+        assert_eq!(a.r.unwrap(), vec![1102.0, 1103.0, 1104.0, 1112.0, 1113.0]);
+        assert_eq!(
+            a.instrument_y.unwrap(),
+            vec![-102.0, -103.0, -104.0, -112.0, -113.0]
+        );
+        // One experiment given without lengths stays one; delay 0 is the data as given.
+        let one = aligned(&TrainingData::single(&u[..5], &y[..5], None), 1);
+        assert_eq!((one.u, one.y), (u[..4].to_vec(), y[1..5].to_vec()));
+        assert!(one.experiments.is_empty() && one.r.is_none());
+        let same = aligned(&data, 0);
+        assert_eq!((same.u, same.y), (u.to_vec(), y.to_vec()));
+    }
+
+    /// The validation split: the last round(fraction n) samples of one experiment, the last
+    /// round(fraction P) experiments of several (at least one, at most P - 1), each part its
+    /// own experiments; with a delay each part is aligned on its own.
+    #[test]
+    fn the_validation_split_holds_out_the_end_of_the_data() {
+        assert_eq!(split_lengths(10, &[], 0.3), (vec![7], vec![3]));
+        assert_eq!(split_lengths(10, &[10], 0.25), (vec![7], vec![3]));
+        assert_eq!(
+            split_lengths(12, &[3, 3, 3, 3], 0.5),
+            (vec![3, 3], vec![3, 3])
+        );
+        assert_eq!(split_lengths(12, &[4, 4, 4], 0.1), (vec![4, 4], vec![4]));
+        assert_eq!(split_lengths(8, &[4, 4], 0.9), (vec![4], vec![4]));
+        let u: Vec<f64> = (0..10).map(f64::from).collect();
+        let y: Vec<f64> = (0..10).map(|k| 100.0 + f64::from(k)).collect();
+        let (train, held) = split(&TrainingData::single(&u, &y, Some(&y)), 0.3);
+        assert_eq!((train.u, train.y), (&u[..7], &y[..7]));
+        assert_eq!((held.u, held.r), (&u[7..], Some(&y[7..])));
+        let lengths = [4, 3, 3];
+        let data = TrainingData {
+            experiments: &lengths,
+            ..TrainingData::single(&u, &y, None)
+        };
+        let (train, held) = split(&data, 0.6);
+        assert_eq!((train.u, train.experiments), (&u[..4], &lengths[..1]));
+        assert_eq!((held.y, held.experiments), (&y[4..], &lengths[1..]));
+        let prepared = Prepared::of(&data, 1, Some(0.6));
+        let t = prepared.train.unwrap();
+        assert_eq!(
+            (t.u, t.y, t.experiments),
+            (u[..3].to_vec(), y[1..4].to_vec(), vec![3])
+        );
+        let h = prepared.held_out.unwrap();
+        assert_eq!(h.u, vec![4.0, 5.0, 7.0, 8.0]);
+        assert_eq!(h.y, vec![105.0, 106.0, 108.0, 109.0]);
+        assert_eq!(h.experiments, vec![2, 2]);
+        // Neither option: nothing prepared, the raw data trained on as they are.
+        let none = Prepared::of(&data, 0, None);
+        assert!(none.train.is_none() && none.held_out.is_none());
     }
 
     #[test]

@@ -95,6 +95,7 @@ pub fn fit(
         report,
         method: Some(method),
         averaged: None,
+        prepared: Default::default(),
     })
 }
 

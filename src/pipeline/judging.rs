@@ -3,7 +3,7 @@
 //! say of it. The pipeline's last step.
 
 use super::criterion::criterion_for;
-use super::data::{Fitted, PipelineError, TrainingData};
+use super::data::{Fitted, PipelineError, TrainingData, aligned};
 use super::spec::{InstrumentSpec, JobMetrics, JobSpec};
 use crate::control::ClosedLoop;
 use crate::nn::Network;
@@ -22,12 +22,43 @@ pub fn residuals_in(net: &Network, u: &[f64], y: &[f64], experiments: &[usize]) 
         .collect()
 }
 
+/// [`residuals_in`] of a model with input delay `delay` (samples) on data recorded without
+/// alignment: each experiment aligned first ([`aligned`]), so u(k) meets y up to k + delay.
+pub fn delayed_residuals(
+    net: &Network,
+    u: &[f64],
+    y: &[f64],
+    experiments: &[usize],
+    delay: usize,
+) -> Vec<f64> {
+    if delay == 0 {
+        return residuals_in(net, u, y, experiments);
+    }
+    let raw = TrainingData {
+        u,
+        y,
+        r: None,
+        instrument_y: None,
+        experiments,
+    };
+    let s = aligned(&raw, delay);
+    residuals_in(net, &s.u, &s.y, &s.experiments)
+}
+
+/// The root mean square of the residuals `e`, N (0 for none).
+fn rms(e: &[f64]) -> f64 {
+    (norm(e).powi(2) / e.len().max(1) as f64).sqrt()
+}
+
 /// What a trained model is judged on besides its training data.
 #[derive(Default)]
 pub struct Judges<'a> {
     /// A test set (u, y, its experiments' samples, empty for one): `test_residual_norm`,
     /// summed over its experiments.
     pub test: Option<(&'a [f64], &'a [f64], &'a [usize])>,
+    /// A validation dataset (u, y, its experiments' samples): `validation_residual_rms`
+    /// (a job's held-out part of its own data is judged instead when it has one).
+    pub validation: Option<(&'a [f64], &'a [f64], &'a [usize])>,
     /// A reference model: `parameter_distance`.
     pub reference: Option<&'a Network>,
     /// The known closed loop and its reference: `tracking_error_norm`.
@@ -49,6 +80,17 @@ impl Fitted {
         let (start, trained, rep) = (&self.start, &self.trained, &self.report);
         let mut metrics = metrics(start, trained, rep, kind, ins, &data, judges, seconds)?;
         metrics.method = self.method.clone();
+        let delay = trained.delay;
+        metrics.validation_residual_rms = match (&self.prepared.held_out, judges.validation) {
+            (Some(held), _) => Some(rms(&residuals_in(
+                trained,
+                &held.u,
+                &held.y,
+                &held.experiments,
+            ))),
+            (None, Some((u, y, e))) => Some(rms(&delayed_residuals(trained, u, y, e, delay))),
+            (None, None) => None,
+        };
         Ok(metrics)
     }
 }
@@ -78,7 +120,7 @@ pub fn metrics(
     };
     let test_residual_norm = judges
         .test
-        .map(|(u, y, e)| norm(&residuals_in(trained, u, y, e)));
+        .map(|(u, y, e)| norm(&delayed_residuals(trained, u, y, e, trained.delay)));
     let parameter_distance = judges
         .reference
         .filter(|r| r.n_params() == trained.n_params())
@@ -98,9 +140,10 @@ pub fn metrics(
         cost_initial: rep.cost_initial,
         cost_final: rep.cost_final,
         j_ls,
-        train_residual_rms: (j_ls / res.len().max(1) as f64).sqrt(),
+        train_residual_rms: rms(&res),
         j_iv,
         test_residual_norm,
+        validation_residual_rms: None,
         parameter_distance,
         tracking_error_norm,
         tracking_error_norm_without_feedforward: without,

@@ -42,6 +42,7 @@ pub fn fit(
         report,
         method: None,
         averaged: None,
+        prepared: Default::default(),
     })
 }
 

@@ -122,6 +122,30 @@ pub struct JobSpec {
     /// What is done to the experiments before training.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub preprocess: Option<Preprocess>,
+    /// Input delay d, samples: u(k) is explained by y up to k + d; the data are aligned by
+    /// it before training (`pipeline::data::aligned`). 0 (absent) is the paper's pairing.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub delay: usize,
+    /// The part of the training dataset held out for `validation_residual_rms`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub validation: Option<ValidationSpec>,
+    /// Another dataset (same ts) for `validation_residual_rms`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub validation_dataset_id: Option<String>,
+}
+
+fn is_zero(d: &usize) -> bool {
+    *d == 0
+}
+
+/// Held-out validation within the training dataset: the last `fraction` of one experiment,
+/// or the last `round(fraction * P)` of P experiments (at least one, and at least one left
+/// to train on); see `pipeline::data::split`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ValidationSpec {
+    /// Share held out, 0 < fraction < 1.
+    pub fraction: f64,
 }
 
 /// A preprocessing of a dataset of several experiments.
@@ -138,6 +162,9 @@ impl JobSpec {
     pub fn datasets(&self) -> Vec<String> {
         let mut v = vec![self.dataset_id.clone()];
         if let Some(t) = &self.test_dataset_id {
+            v.push(t.clone());
+        }
+        if let Some(t) = &self.validation_dataset_id {
             v.push(t.clone());
         }
         if let Some(InstrumentSpec {
@@ -184,6 +211,11 @@ pub struct JobMetrics {
     pub j_iv: Option<f64>,
     /// `|u_test - F(y_test)|`, N, with a test dataset.
     pub test_residual_norm: Option<f64>,
+    /// rms of `u - F(y)` over the held-out samples (`validation` or
+    /// `validation_dataset_id`), N, with the trained model and its delay; absent without
+    /// held-out data.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub validation_residual_rms: Option<f64>,
     /// `|phi - phi_ref|` with a reference model.
     pub parameter_distance: Option<f64>,
     /// Noiseless closed-loop `|r - y|` (m) with the learned feedforward, for simulated data.

@@ -380,6 +380,9 @@ impl StudySpec {
             physics: None,
             regularization: None,
             preprocess: None,
+            delay: 0,
+            validation: None,
+            validation_dataset_id: None,
         }
     }
 

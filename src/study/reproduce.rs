@@ -148,6 +148,7 @@ fn fit_phi0(
     let seconds = started.elapsed().as_secs_f64();
     let clean_judges = Judges {
         test: Some((&clean.u, &clean.y, &[])),
+        validation: None,
         reference: None,
         closed_loop: Some((cl, &clean.r)),
     };
@@ -203,6 +204,7 @@ pub fn run_sharing_phi0(
         .build()?;
     let judges = Judges {
         test: Some((&clean.u, &clean.y, &[])),
+        validation: None,
         reference: Some(&phi0),
         closed_loop: Some((&cl, &clean.r)),
     };

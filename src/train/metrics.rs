@@ -53,13 +53,14 @@ pub struct Tracking {
     pub without_feedforward: f64,
 }
 
-/// Runs the noiseless loop on `r` with and without `F(r)` (padded at the start).
+/// Runs the noiseless loop on `r` with and without `F(r)` (padded at the start; a model
+/// with an input delay reads r that many samples ahead, `Network::feedforward_held`).
 pub fn tracking(
     cl: &ClosedLoop,
     net: &Network,
     r: &[f64],
 ) -> Result<Tracking, crate::control::LoopError> {
-    let f = net.evaluate(r);
+    let f = net.feedforward_held(r);
     let with = cl.simulate(r, Some(&f), 0.0, 0)?;
     let without = cl.simulate(r, None, 0.0, 0)?;
     let err = |s: &crate::control::LoopSignals| {
