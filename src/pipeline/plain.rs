@@ -44,6 +44,7 @@ pub fn fit(
         report,
         method: None,
         averaged: None,
+        prepared: Default::default(),
     })
 }
 

@@ -389,6 +389,9 @@ impl StudySpec {
             physics: None,
             regularization: None,
             preprocess: None,
+            delay: 0,
+            validation: None,
+            validation_dataset_id: None,
         }
     }
 
