@@ -427,7 +427,7 @@ impl Judging {
 /// A judging dataset's columns, checked to hold u and y (`missing` names the one that does
 /// not), and its experiments' samples; None without a dataset.
 fn signals(
-    store: &dyn Store,
+    store: &dyn WorkerStore,
     id: Option<&str>,
     missing: fn(&'static str) -> RunError,
 ) -> Result<Option<(Columns, Vec<usize>)>, RunError> {
