@@ -294,28 +294,7 @@ impl StribeckPlant {
         if gv == 0.0 {
             return Some(y1 + ts * v);
         }
-        // Bracket: walk away from v against the sign of g until it changes.
-        let mut step = (gv.abs() / k_lin).max(1e-12 * (1.0 + v.abs()));
-        let (mut lo, mut hi);
-        let mut other = v;
-        let mut g_other = gv;
-        let mut tries = 0;
-        while g_other.signum() == gv.signum() {
-            other = if gv > 0.0 { v - step } else { v + step };
-            g_other = g(other);
-            step *= 2.0;
-            tries += 1;
-            if tries > 200 || !g_other.is_finite() {
-                return None;
-            }
-        }
-        if other < v {
-            lo = other;
-            hi = v;
-        } else {
-            lo = v;
-            hi = other;
-        }
+        let (mut lo, mut hi) = bracket(&g, v, gv, k_lin)?;
         let mut g_lo = g(lo);
         for _ in 0..100 {
             let d = dg(v);
@@ -343,6 +322,27 @@ impl StribeckPlant {
         }
         None
     }
+}
+
+/// A sign-change bracket `(lo, hi)` of `g` around `v` (where `g(v) = gv != 0`): walks away
+/// from v against the sign of g in doubling steps, starting at `|gv| / k_lin` (m/s, with
+/// `k_lin` the linearized slope). None when 200 doublings find no change or g stops being
+/// finite.
+fn bracket(g: &impl Fn(f64) -> f64, v: f64, gv: f64, k_lin: f64) -> Option<(f64, f64)> {
+    let mut step = (gv.abs() / k_lin).max(1e-12 * (1.0 + v.abs()));
+    let mut other = v;
+    let mut g_other = gv;
+    let mut tries = 0;
+    while g_other.signum() == gv.signum() {
+        other = if gv > 0.0 { v - step } else { v + step };
+        g_other = g(other);
+        step *= 2.0;
+        tries += 1;
+        if tries > 200 || !g_other.is_finite() {
+            return None;
+        }
+    }
+    Some(if other < v { (other, v) } else { (v, other) })
 }
 
 #[cfg(test)]
